@@ -1,0 +1,183 @@
+"""Frozen data passed between reconstruction stages.
+
+Conventions (all stages):
+- Pixel coordinates: x right, y down, origin at the top-left corner of the top-left pixel's
+  centre ... i.e. OpenCV's convention (pixel centres at integer coordinates).
+- Camera frame: OpenCV (x right, y down, z forward along the optical axis).
+- `world_T_cam` is a 4x4 float64 rigid transform mapping camera coordinates to world coordinates
+  (its translation is the camera centre in the world frame). `cam_T_world` is its inverse.
+- `i2_T_i1` maps points from camera i1's frame into camera i2's frame.
+- World units: metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _check(name: str, arr: np.ndarray, shape: tuple, dtype=None) -> None:
+    if not isinstance(arr, np.ndarray):
+        raise ValueError(f"{name} must be a numpy array, got {type(arr).__name__}")
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if dtype is not None and arr.dtype != dtype:
+        raise ValueError(f"{name} must have dtype {np.dtype(dtype)}, got {arr.dtype}")
+
+
+@dataclass(frozen=True, slots=True)
+class Intrinsics:
+    """Pinhole camera with OpenCV distortion.
+
+    K: (3, 3) float64 camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]].
+    dist: (5,) float64 OpenCV distortion (k1, k2, p1, p2, k3); zeros when undistorted.
+    width_px, height_px: image size the matrix refers to.
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    width_px: int
+    height_px: int
+
+    def __post_init__(self) -> None:
+        _check("K", self.K, (3, 3), np.float64)
+        _check("dist", self.dist, (5,), np.float64)
+        if self.width_px <= 0 or self.height_px <= 0:
+            raise ValueError(f"image size must be positive, got {self.width_px}x{self.height_px}")
+
+    def scaled(self, scale: float) -> "Intrinsics":
+        """Intrinsics for the image resized by `scale` (pixel-centre convention kept)."""
+        K = self.K.copy()
+        K[0, 0] *= scale
+        K[1, 1] *= scale
+        K[0, 2] = (K[0, 2] + 0.5) * scale - 0.5
+        K[1, 2] = (K[1, 2] + 0.5) * scale - 0.5
+        return Intrinsics(K, self.dist.copy(), int(round(self.width_px * scale)), int(round(self.height_px * scale)))
+
+
+@dataclass(frozen=True, slots=True)
+class ViewInput:
+    """One image handed to the engine.
+
+    path: image file. prior_world_T_cam: (4, 4) float64 pose tag, or None when unknown.
+    """
+
+    name: str
+    path: str
+    intrinsics: Intrinsics | None
+    prior_world_T_cam: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.prior_world_T_cam is not None:
+            _check("prior_world_T_cam", self.prior_world_T_cam, (4, 4), np.float64)
+
+
+@dataclass(frozen=True, slots=True)
+class Features:
+    """Features of one image.
+
+    points_px: (N, 2) float64 keypoint positions (pixels, in the image as loaded after any
+        downscaling). descriptors: (N, D) float32 (SIFT: D = 128). colors_rgb: (N, 3) uint8.
+    An empty set keeps its trailing dimensions, e.g. points_px (0, 2).
+    """
+
+    points_px: np.ndarray
+    descriptors: np.ndarray
+    colors_rgb: np.ndarray
+
+    def __post_init__(self) -> None:
+        _check("points_px", self.points_px, (None, 2), np.float64)
+        n = self.points_px.shape[0]
+        _check("descriptors", self.descriptors, (n, None), np.float32)
+        _check("colors_rgb", self.colors_rgb, (n, 3), np.uint8)
+
+    def __len__(self) -> int:
+        return int(self.points_px.shape[0])
+
+
+@dataclass(frozen=True, slots=True)
+class PairMatches:
+    """Putative matches between images i1 < i2.
+
+    hypothesis: (M, 2) int64 feature indices (i1, i2) that pass the ratio test.
+    validation: (K, 2) int64 nearest-neighbour matches that fail it (the first paper's test set).
+    """
+
+    i1: int
+    i2: int
+    hypothesis: np.ndarray
+    validation: np.ndarray
+
+    def __post_init__(self) -> None:
+        _check("hypothesis", self.hypothesis, (None, 2), np.int64)
+        _check("validation", self.validation, (None, 2), np.int64)
+
+
+@dataclass(frozen=True, slots=True)
+class TwoViewReport:
+    """What a two-view estimation did. `reason` is None on success, else why it failed."""
+
+    num_hypothesis: int
+    num_validation: int
+    num_inliers_hypothesis: int
+    num_inliers_validation: int
+    iterations: int
+    reason: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class TwoViewResult:
+    """Verified relative pose of a pair.
+
+    i2_R_i1: (3, 3) float64, i2_t_i1: (3,) float64 unit-norm translation (up to scale), or None
+    when estimation failed. inliers: (L, 2) int64 feature indices (i1, i2) of verified matches,
+    drawn from both the hypothesis and the validation sets.
+    """
+
+    i1: int
+    i2: int
+    i2_R_i1: np.ndarray | None
+    i2_t_i1: np.ndarray | None
+    inliers: np.ndarray
+    report: TwoViewReport
+
+    def __post_init__(self) -> None:
+        _check("inliers", self.inliers, (None, 2), np.int64)
+        if self.i2_R_i1 is not None:
+            _check("i2_R_i1", self.i2_R_i1, (3, 3), np.float64)
+            _check("i2_t_i1", self.i2_t_i1, (3,), np.float64)
+
+    def valid(self) -> bool:
+        return self.report.reason is None and self.i2_R_i1 is not None
+
+
+@dataclass(frozen=True, slots=True)
+class Track:
+    """One landmark's observations: (image index, feature index) pairs, at most one per image.
+
+    observations: (T, 2) int64.
+    """
+
+    observations: np.ndarray
+
+    def __post_init__(self) -> None:
+        _check("observations", self.observations, (None, 2), np.int64)
+
+
+@dataclass(frozen=True, slots=True)
+class Landmarks:
+    """Triangulated points.
+
+    points_world: (P, 3) float64 metres. colors_rgb: (P, 3) uint8. tracks: P tracks, aligned.
+    """
+
+    points_world: np.ndarray
+    colors_rgb: np.ndarray
+    tracks: tuple[Track, ...]
+
+    def __post_init__(self) -> None:
+        _check("points_world", self.points_world, (None, 3), np.float64)
+        _check("colors_rgb", self.colors_rgb, (self.points_world.shape[0], 3), np.uint8)
+        if len(self.tracks) != self.points_world.shape[0]:
+            raise ValueError(f"{len(self.tracks)} tracks for {self.points_world.shape[0]} points")
