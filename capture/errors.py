@@ -1,0 +1,17 @@
+"""Exceptions of the capture package."""
+
+from __future__ import annotations
+
+from rig.errors import RigError
+
+
+class CaptureError(RigError):
+    """Root of every error raised by the `capture` package."""
+
+
+class PlanError(ValueError, CaptureError):
+    """A plan file or preset is malformed or unknown."""
+
+
+class StackError(CaptureError):
+    """A stack directory is malformed, or cannot be written or resumed."""

@@ -1,0 +1,222 @@
+"""The image-stack directory: the contract between capture, the queue and the reconstruction.
+
+Layout (format "rig-stack", version 1; see README "Stack format"):
+
+    STACK/manifest.json   rewritten atomically (temp file + os.replace) after every shot
+    STACK/images/NNNN.png one file per shot, written atomically before its manifest entry
+    STACK/COMPLETE        written last, only when every planned shot is present
+
+`StackWriter` creates or resumes a stack; `read_stack` validates and loads one.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from capture.errors import StackError
+
+logger = logging.getLogger(__name__)
+
+FORMAT = "rig-stack"
+VERSION = 1
+MANIFEST = "manifest.json"
+COMPLETE = "COMPLETE"
+IMAGES = "images"
+
+
+def utc_now() -> str:
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write `data` to `path` so that readers see either the old or the new file, never half."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+@dataclass(frozen=True, slots=True)
+class StackImage:
+    """One image of a stack. world_T_cam: (4, 4) float64, the pose the shot was tagged with;
+    world_T_cam_commanded: (4, 4) the pose the plan asked for (None for imported stacks)."""
+
+    index: int
+    file: str
+    world_T_cam: np.ndarray
+    world_T_cam_source: str
+    world_T_cam_commanded: np.ndarray | None
+    record: dict  # the full manifest entry (stack, sector_deg, joints_rad, ...)
+
+
+@dataclass(frozen=True, slots=True)
+class Stack:
+    """A loaded stack. K: (3, 3), dist: (5,) (None when the stack carries no intrinsics)."""
+
+    path: Path
+    manifest: dict
+    images: tuple[StackImage, ...]
+
+    @property
+    def status(self) -> str:
+        return self.manifest["status"]
+
+    @property
+    def complete(self) -> bool:
+        return (self.path / COMPLETE).exists() and self.status == "complete"
+
+    def image_path(self, image: StackImage) -> Path:
+        return self.path / image.file
+
+
+def _matrix(value: Any, shape: tuple[int, ...], where: str) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise StackError(f"{where}: expected a numeric {shape} array") from None
+    if arr.shape != shape:
+        raise StackError(f"{where}: expected shape {shape}, got {arr.shape}")
+    return arr
+
+
+def read_stack(path: str | Path) -> Stack:
+    """Load and validate a stack directory. Raises StackError naming the file and entry."""
+    path = Path(path)
+    mpath = path / MANIFEST
+    try:
+        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise StackError(f"{path}: not a stack (no {MANIFEST})") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise StackError(f"{mpath}: cannot read manifest: {exc}") from None
+    if manifest.get("format") != FORMAT:
+        raise StackError(f"{mpath}: format is {manifest.get('format')!r}, expected {FORMAT!r}")
+    if manifest.get("version") != VERSION:
+        raise StackError(f"{mpath}: version {manifest.get('version')!r} not supported (this rig reads {VERSION})")
+    images = []
+    for k, rec in enumerate(manifest.get("images", [])):
+        where = f"{mpath}: images[{k}]"
+        try:
+            cmd = rec.get("world_T_cam_commanded")
+            images.append(
+                StackImage(
+                    int(rec["index"]),
+                    str(rec["file"]),
+                    _matrix(rec["world_T_cam"], (4, 4), f"{where}.world_T_cam"),
+                    str(rec.get("world_T_cam_source", "unknown")),
+                    None if cmd is None else _matrix(cmd, (4, 4), f"{where}.world_T_cam_commanded"),
+                    rec,
+                )
+            )
+        except KeyError as exc:
+            raise StackError(f"{where}: missing key {exc.args[0]!r}") from None
+    cam = manifest.get("camera")
+    if cam is not None:
+        _matrix(cam.get("K"), (3, 3), f"{mpath}: camera.K")
+        _matrix(cam.get("dist"), (5,), f"{mpath}: camera.dist")
+    return Stack(path, manifest, tuple(images))
+
+
+class StackWriter:
+    """Writes one stack. Create with `StackWriter.create(...)` or continue with `.resume(path)`."""
+
+    def __init__(self, path: Path, manifest: dict, image_format: str = "png", jpeg_quality: int = 95):
+        self.path = path
+        self.manifest = manifest
+        self.image_format = image_format
+        self.jpeg_quality = jpeg_quality
+
+    @classmethod
+    def create(cls, path: str | Path, header: dict, image_format: str = "png", jpeg_quality: int = 95) -> "StackWriter":
+        """Start a new stack at `path` (must not exist or be empty). `header` supplies stack_id,
+        plant_id, plan, rig, camera, pose_prior_sigmas..."""
+        path = Path(path)
+        if path.exists() and any(path.iterdir()):
+            raise StackError(f"{path}: already exists and is not empty (use --resume to continue a stack)")
+        (path / IMAGES).mkdir(parents=True, exist_ok=True)
+        now = utc_now()
+        manifest = {
+            "format": FORMAT,
+            "version": VERSION,
+            **header,
+            "created_utc": now,
+            "updated_utc": now,
+            "status": "in_progress",
+            "incomplete_reason": None,
+            "images": [],
+        }
+        writer = cls(path, manifest, image_format, jpeg_quality)
+        writer._write_manifest()
+        return writer
+
+    @classmethod
+    def resume(cls, path: str | Path, image_format: str = "png", jpeg_quality: int = 95) -> "StackWriter":
+        stack = read_stack(path)
+        if stack.complete:
+            raise StackError(f"{path}: stack is already complete ({len(stack.images)} images)")
+        missing = [im.file for im in stack.images if not (stack.path / im.file).is_file()]
+        if missing:
+            raise StackError(f"{path}: manifest lists images that are missing on disk: {', '.join(missing[:5])}")
+        manifest = dict(stack.manifest)
+        manifest["status"] = "in_progress"
+        manifest["incomplete_reason"] = None
+        return cls(stack.path, manifest, image_format, jpeg_quality)
+
+    @property
+    def done_indices(self) -> set[int]:
+        return {int(rec["index"]) for rec in self.manifest["images"]}
+
+    def _write_manifest(self) -> None:
+        self.manifest["updated_utc"] = utc_now()
+        atomic_write_bytes(self.path / MANIFEST, json.dumps(self.manifest, indent=1).encode())
+
+    def add_image(self, index: int, image_bgr: np.ndarray, record: dict) -> str:
+        """Write image `index` then its manifest entry. Re-adding an index is refused."""
+        if index in self.done_indices:
+            raise StackError(f"{self.path}: shot {index} is already in the stack")
+        name = f"{IMAGES}/{index:04d}.{self.image_format}"
+        params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality] if self.image_format == "jpg" else []
+        ok, buf = cv2.imencode(f".{self.image_format}", image_bgr, params)
+        if not ok:
+            raise StackError(f"{self.path}: could not encode shot {index} as {self.image_format}")
+        atomic_write_bytes(self.path / name, buf.tobytes())
+        self.manifest["images"].append({"index": index, "file": name, "timestamp_utc": utc_now(), **record})
+        self.manifest["images"].sort(key=lambda r: r["index"])
+        self._write_manifest()
+        return name
+
+    def mark_incomplete(self, reason: str) -> None:
+        self.manifest["status"] = "incomplete"
+        self.manifest["incomplete_reason"] = reason
+        self._write_manifest()
+        logger.warning("stack %s left incomplete: %s", self.path, reason)
+
+    def mark_complete(self) -> None:
+        planned = len(self.manifest["plan"]["shots"])
+        have = len(self.manifest["images"])
+        if have != planned:
+            raise StackError(f"{self.path}: {have} of {planned} shots present, cannot mark complete")
+        self.manifest["status"] = "complete"
+        self.manifest["incomplete_reason"] = None
+        self._write_manifest()
+        atomic_write_bytes(self.path / COMPLETE, f"{utc_now()}\n".encode())

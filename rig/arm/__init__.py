@@ -1,0 +1,1 @@
+"""Serial-chain servo arm carried by the cable robot's base."""

@@ -1,0 +1,66 @@
+# The simulated rig: a 2.0 m x 1.2 m hydroponic bed under a four-winch cable robot, a pan-tilt
+# Dynamixel arm hanging from the base, a 640x480 RGB camera. Every backend is `sim`: the simulated
+# devices speak the real protocols on ptys, so the real drivers run against them.
+# Copy this file, set `backend: {kind: real, port: ...}` per device, and `rig config check` it.
+name: sim-bed-1
+
+cable:
+  # Pulley exit points (world frame, metres; z up), winch order X, Y, Z, A.
+  anchors_m:
+    - [0.0, 0.0, 1.5]
+    - [2.0, 0.0, 1.5]
+    - [2.0, 1.2, 1.5]
+    - [0.0, 1.2, 1.5]
+  # Cable attachment points on the base (base frame, metres).
+  attachments_m:
+    - [-0.08, -0.08, 0.0]
+    - [0.08, -0.08, 0.0]
+    - [0.08, 0.08, 0.0]
+    - [-0.08, 0.08, 0.0]
+  drum_radius_m: 0.02
+  counts_per_m: 80000
+  base_mass_kg: 2.0
+  min_tension_n: 2.0
+  max_tension_n: 150.0
+  margin_m: 0.05
+  max_speed_m_s: 0.10
+  max_accel_m_s2: 0.20
+  segment_m: 0.02
+  home_xyz_m: [1.0, 0.6, 0.6]
+  backend: {kind: sim, baudrate: 115200, timeout_s: 1.0}
+
+arm:
+  joints:
+    - {name: pan, id: 1, axis: [0, 0, 1], origin_xyz_m: [0, 0, -0.10], limits_deg: [-180, 180]}
+    - {name: tilt, id: 2, axis: [0, 1, 0], origin_xyz_m: [0, 0, -0.05], limits_deg: [-30, 100]}
+  camera_xyz_m: [0.06, 0.0, 0.0]
+  camera_rpy_deg: [0.0, 0.0, 0.0]
+  profile_velocity_deg_s: 90.0
+  profile_acceleration_deg_s2: 360.0
+  backend: {kind: sim, baudrate: 1000000, timeout_s: 0.1}
+
+camera:
+  width_px: 640
+  height_px: 480
+  K:
+    - [560.0, 0.0, 319.5]
+    - [0.0, 560.0, 239.5]
+    - [0.0, 0.0, 1.0]
+  dist: [-0.08, 0.02, 0.0, 0.0, 0.0]
+  backend: {kind: sim}
+
+plants:
+  - {id: plant1, xyz_m: [1.0, 0.6, 0.0]}
+  - {id: plant2, xyz_m: [0.55, 0.6, 0.0]}
+  - {id: plant3, xyz_m: [1.45, 0.6, 0.0]}
+
+capture:
+  settle_s: 0.2
+  image_format: png
+
+sim:
+  seed: 0
+  time_scale: 20.0
+  cable_encoder_noise_mm: 0.0
+  servo_encoder_noise_counts: 0.0
+  image_noise_sigma: 2.0
