@@ -1,5 +1,6 @@
 # The same coverage as circle15deg, ordered as the first paper recommends: stacks taken alternately
 # bottom-to-top and top-to-bottom, so consecutive shots are always neighbours (no sudden large
+# pose changes).
 name: zigzag
 description: circle15deg coverage, stacks alternately bottom-up and top-down (no large pose jumps)
 pattern: zigzag
