@@ -57,7 +57,7 @@ class CableConfig:
     max_speed_m_s: float = 0.10
     max_accel_m_s2: float = 0.20
     segment_m: float = 0.02  # straight-line moves are split into segments of at most this length
-    home_xyz_m: Vec3 = (1.0, 0.6, 0.6)  # base position at which homing zeroes the axes
+    home_xyz_m: Vec3 = (1.2, 0.7, 0.6)  # base position at which homing zeroes the axes
     move_timeout_s: float = 60.0
     backend: Backend = field(default_factory=Backend)
 

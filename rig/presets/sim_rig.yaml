@@ -1,4 +1,4 @@
-# The simulated rig: a 2.0 m x 1.2 m hydroponic bed under a four-winch cable robot, a pan-tilt
+# The simulated rig: a 2.4 m x 1.4 m hydroponic bed under a four-winch cable robot, a pan-tilt
 # Dynamixel arm hanging from the base, a 640x480 RGB camera. Every backend is `sim`: the simulated
 # devices speak the real protocols on ptys, so the real drivers run against them.
 # Copy this file, set `backend: {kind: real, port: ...}` per device, and `rig config check` it.
@@ -8,9 +8,9 @@ cable:
   # Pulley exit points (world frame, metres; z up), winch order X, Y, Z, A.
   anchors_m:
     - [0.0, 0.0, 1.5]
-    - [2.0, 0.0, 1.5]
-    - [2.0, 1.2, 1.5]
-    - [0.0, 1.2, 1.5]
+    - [2.4, 0.0, 1.5]
+    - [2.4, 1.4, 1.5]
+    - [0.0, 1.4, 1.5]
   # Cable attachment points on the base (base frame, metres).
   attachments_m:
     - [-0.08, -0.08, 0.0]
@@ -26,7 +26,7 @@ cable:
   max_speed_m_s: 0.10
   max_accel_m_s2: 0.20
   segment_m: 0.02
-  home_xyz_m: [1.0, 0.6, 0.6]
+  home_xyz_m: [1.2, 0.7, 0.6]
   backend: {kind: sim, baudrate: 115200, timeout_s: 1.0}
 
 arm:
@@ -50,9 +50,9 @@ camera:
   backend: {kind: sim}
 
 plants:
-  - {id: plant1, xyz_m: [1.0, 0.6, 0.0]}
-  - {id: plant2, xyz_m: [0.55, 0.6, 0.0]}
-  - {id: plant3, xyz_m: [1.45, 0.6, 0.0]}
+  - {id: plant1, xyz_m: [1.2, 0.7, 0.0]}
+  - {id: plant2, xyz_m: [0.75, 0.7, 0.0]}
+  - {id: plant3, xyz_m: [1.65, 0.7, 0.0]}
 
 capture:
   settle_s: 0.2

@@ -1,0 +1,134 @@
+"""Dry run of a plan without hardware: reachability of every shot, path length, duration
+estimate, and a PNG of the viewpoints (`rig plan show`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from capture.plans import Plan, Shot
+from rig.errors import LimitError
+from rig.model import RigModel, ShotSolution
+
+
+@dataclass(frozen=True, slots=True)
+class ShotCheck:
+    shot: Shot
+    solution: ShotSolution | None
+    reason: str | None  # None when reachable
+
+    @property
+    def reachable(self) -> bool:
+        return self.reason is None
+
+
+@dataclass(frozen=True, slots=True)
+class PlanSummary:
+    plan: Plan
+    checks: tuple[ShotCheck, ...]
+    base_path_m: float  # base travel from home through every reachable shot and back home
+    camera_path_m: float
+    largest_camera_step_m: float
+    duration_s: float  # estimate: moves (trapezoidal profiles) + settle + capture
+
+    @property
+    def n_reachable(self) -> int:
+        return sum(c.reachable for c in self.checks)
+
+
+def move_time_s(distance: float, v_max: float, a_max: float) -> float:
+    """Time of a rest-to-rest trapezoidal (or triangular) move."""
+    if distance <= 0:
+        return 0.0
+    if distance >= v_max * v_max / a_max:
+        return distance / v_max + v_max / a_max
+    return 2.0 * math.sqrt(distance / a_max)
+
+
+def dry_run(
+    plan: Plan,
+    model: RigModel,
+    max_speed_m_s: float,
+    max_accel_m_s2: float,
+    joint_speed_rad_s: float,
+    joint_accel_rad_s2: float,
+    settle_s: float,
+    capture_s: float = 0.1,
+) -> PlanSummary:
+    checks = []
+    for shot in plan.shots:
+        try:
+            checks.append(ShotCheck(shot, model.solve_viewpoint(shot.camera_centre_m, shot.target_m), None))
+        except LimitError as exc:
+            checks.append(ShotCheck(shot, None, str(exc)))
+    sols = [c.solution for c in checks if c.solution is not None]
+    base_pts = [model.home_xyz_m] + [s.base_xyz_m for s in sols] + [model.home_xyz_m]
+    base_steps = [float(np.linalg.norm(b - a)) for a, b in zip(base_pts, base_pts[1:])]
+    cams = [s.world_T_cam[:3, 3] for s in sols]
+    cam_steps = [float(np.linalg.norm(b - a)) for a, b in zip(cams, cams[1:])]
+    duration = 0.0
+    prev_q = np.zeros(len(model.arm.joints))
+    for k, step in enumerate(base_steps):
+        q = sols[k].joints_rad if k < len(sols) else np.zeros_like(prev_q)
+        arm_t = move_time_s(float(np.max(np.abs(q - prev_q))) if q.size else 0.0, joint_speed_rad_s, joint_accel_rad_s2)
+        duration += max(move_time_s(step, max_speed_m_s, max_accel_m_s2), arm_t)
+        prev_q = q
+    duration += len(sols) * (settle_s + capture_s)
+    return PlanSummary(
+        plan,
+        tuple(checks),
+        float(sum(base_steps)),
+        float(sum(cam_steps)),
+        max(cam_steps, default=0.0),
+        duration,
+    )
+
+
+def format_summary(summary: PlanSummary) -> str:
+    p = summary.plan
+    lines = [
+        f"plan {p.params.name} ({p.params.pattern}) for {p.plant_id}: {len(p.shots)} shots in "
+        f"{len({s.stack for s in p.shots})} stacks every {p.params.sector_deg:g} deg, radius {p.params.radius_m:g} m",
+        f"reachable: {summary.n_reachable}/{len(p.shots)}",
+        f"base path: {summary.base_path_m:.2f} m (from home and back); camera path {summary.camera_path_m:.2f} m; "
+        f"largest step between shots {summary.largest_camera_step_m * 100:.1f} cm",
+        f"estimated duration: {summary.duration_s / 60:.1f} min ({summary.duration_s:.0f} s)",
+    ]
+    for c in summary.checks:
+        if not c.reachable:
+            lines.append(f"  UNREACHABLE shot {c.shot.index}: {c.reason}")
+    return "\n".join(lines)
+
+
+def write_viewpoints_png(summaries: list[PlanSummary], path: str | Path) -> Path:
+    """3D plot of every viewpoint (camera centres with optical axes; unreachable shots in red)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(8, 6))
+    ax = fig.add_subplot(projection="3d")
+    for summary in summaries:
+        for c in summary.checks:
+            centre, target = c.shot.camera_centre_m, c.shot.target_m
+            colour = "tab:blue" if c.reachable else "tab:red"
+            axis = (target - centre) / np.linalg.norm(target - centre) * 0.04
+            ax.scatter(*centre, color=colour, s=6)
+            ax.plot(*zip(centre, centre + axis), color=colour, linewidth=0.6)
+        plant = summary.plan.shots[0].target_m.copy()
+        plant[2] = 0
+        ax.scatter(*plant, color="tab:green", marker="*", s=80)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    names = ", ".join(sorted({s.plan.params.name for s in summaries}))
+    ax.set_title(f"viewpoints of {names} (blue reachable, red unreachable)")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

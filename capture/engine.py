@@ -1,0 +1,183 @@
+"""The capture engine: executes a plan on a rig and writes the stack.
+
+States and transitions (anything else is a bug and raises CaptureError):
+
+    idle -> checking -> homing -> running -> done
+    checking -> faulted (a shot is unreachable: refused before any motion)
+    homing | running -> faulted (any device fault, e-stop, lost port, unreachable pose)
+
+On a fault the engine stops every motion (`hardware.safe_stop()`), marks the stack incomplete with
+the reason and the shot, and re-raises as `CaptureFault`. `run()` on a resumed writer continues
+with the first shot not yet in the stack: no shot is taken twice, none is lost.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from capture.errors import CaptureError
+from capture.plans import Plan, Shot
+from capture.stack import StackWriter
+from rig.errors import LimitError, RigError
+from rig.model import MeasuredPose, ShotSolution
+
+logger = logging.getLogger(__name__)
+
+
+class State(enum.Enum):
+    IDLE = "idle"
+    CHECKING = "checking"
+    HOMING = "homing"
+    RUNNING = "running"
+    DONE = "done"
+    FAULTED = "faulted"
+
+
+_TRANSITIONS = {
+    State.IDLE: {State.CHECKING},
+    State.CHECKING: {State.HOMING, State.FAULTED},
+    State.HOMING: {State.RUNNING, State.FAULTED},
+    State.RUNNING: {State.DONE, State.FAULTED},
+    State.DONE: set(),
+    State.FAULTED: set(),
+}
+
+
+class CaptureFault(CaptureError):
+    """The capture stopped on a fault; the stack is marked incomplete. `shot_index` is the shot
+    that was being taken (None when the fault happened before the first shot); `cause` the
+    device error."""
+
+    def __init__(self, message: str, shot_index: int | None, cause: BaseException):
+        super().__init__(message)
+        self.shot_index = shot_index
+        self.cause = cause
+
+
+class Hardware(Protocol):
+    """What the engine needs from a rig (see rig.hardware.RigHardware)."""
+
+    def solve_shot(self, shot: Shot) -> ShotSolution: ...
+    def home(self) -> None: ...
+    def move_to(self, solution: ShotSolution) -> None: ...
+    def measure_pose(self) -> MeasuredPose: ...
+    def capture(self) -> np.ndarray: ...
+    def safe_stop(self) -> None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureResult:
+    stack_path: str
+    shots_taken: int
+    shots_total: int
+
+
+class CaptureEngine:
+    def __init__(
+        self,
+        hardware: Hardware,
+        settle_s: float = 0.2,
+        progress: Callable[[int, int], None] | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
+        self.hardware = hardware
+        self.settle_s = settle_s
+        self.progress = progress
+        self._sleep = sleep
+        self.state = State.IDLE
+
+    def _to(self, new: State) -> None:
+        if new not in _TRANSITIONS[self.state]:
+            raise CaptureError(f"capture engine: illegal transition {self.state.value} -> {new.value}")
+        logger.debug("capture engine: %s -> %s", self.state.value, new.value)
+        self.state = new
+
+    def check_plan(self, plan: Plan) -> list[ShotSolution]:
+        """Solve every shot; the first unreachable one raises LimitError naming the shot."""
+        solutions = []
+        for shot in plan.shots:
+            try:
+                solutions.append(self.hardware.solve_shot(shot))
+            except LimitError as exc:
+                raise LimitError(
+                    f"shot {shot.index} (stack {shot.stack} at {shot.sector_deg:.0f} deg, shot {shot.shot_in_stack}) "
+                    f"of plan {plan.params.name!r} for {plan.plant_id}: {exc}"
+                ) from None
+        return solutions
+
+    def run(self, plan: Plan, writer: StackWriter) -> CaptureResult:
+        done = writer.done_indices
+        todo = [s for s in plan.shots if s.index not in done]
+        total = len(plan.shots)
+        current: Shot | None = None
+        self._to(State.CHECKING)
+        try:
+            solutions = self.check_plan(plan)
+        except LimitError as exc:
+            self._to(State.FAULTED)
+            writer.mark_incomplete(f"plan refused before any motion: {exc}")
+            raise CaptureFault(f"plan refused before any motion: {exc}", None, exc) from exc
+        try:
+            self._to(State.HOMING)
+            self.hardware.home()
+            self._to(State.RUNNING)
+            if self.progress:
+                self.progress(len(done), total)
+            for shot in todo:
+                current = shot
+                sol = solutions[shot.index]
+                self.hardware.move_to(sol)
+                if self.settle_s > 0:
+                    self._sleep(self.settle_s)
+                image = self.hardware.capture()
+                measured = self.hardware.measure_pose()
+                writer.add_image(shot.index, image, _record(shot, sol, measured))
+                logger.debug("shot %d/%d written", shot.index + 1, total)
+                if self.progress:
+                    self.progress(len(writer.done_indices), total)
+        except (RigError, OSError) as exc:
+            where = "before the first shot" if current is None else (
+                f"at shot {current.index} (stack {current.stack}, {current.sector_deg:.0f} deg, shot {current.shot_in_stack})"
+            )
+            reason = f"{type(exc).__name__} {where}: {exc}"
+            self._safe_stop()
+            self._to(State.FAULTED)
+            writer.mark_incomplete(reason)
+            raise CaptureFault(reason, None if current is None else current.index, exc) from exc
+        except BaseException:
+            # KeyboardInterrupt or a bug: still stop the motors and keep what was captured.
+            self._safe_stop()
+            self.state = State.FAULTED
+            writer.mark_incomplete("interrupted")
+            raise
+        writer.mark_complete()
+        self._to(State.DONE)
+        return CaptureResult(str(writer.path), len(writer.done_indices), total)
+
+    def _safe_stop(self) -> None:
+        try:
+            self.hardware.safe_stop()
+        except Exception as exc:  # noqa: BLE001 - the stop must not mask the original fault
+            logger.error("safe stop incomplete: %s", exc)
+
+
+def _record(shot: Shot, sol: ShotSolution, measured: MeasuredPose) -> dict:
+    return {
+        "stack": shot.stack,
+        "sector_deg": shot.sector_deg,
+        "shot_in_stack": shot.shot_in_stack,
+        "world_T_cam": measured.world_T_cam.tolist(),
+        "world_T_cam_source": "encoders",
+        "world_T_cam_commanded": sol.world_T_cam.tolist(),
+        "base_xyz_m": measured.base_xyz_m.tolist(),
+        "joints_rad": measured.joints_rad.tolist(),
+        "cable_lengths_m": measured.cable_lengths_m.tolist(),
+        "base_xyz_m_commanded": sol.base_xyz_m.tolist(),
+        "joints_rad_commanded": sol.joints_rad.tolist(),
+    }

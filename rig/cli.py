@@ -1,0 +1,250 @@
+"""The `rig` console script.
+
+Commands: capture, plan show, config check, calibrate, reconstruct, stack import, frames.
+Errors of the rig's packages end the command with one clear line (exit status 2); logging goes to
+stderr in a journald-friendly format (no timestamps when run under systemd).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+
+import click
+
+logger = logging.getLogger("rig.cli")
+
+
+def _setup_logging(verbose: int) -> None:
+    level = logging.WARNING - 10 * min(verbose, 2) if verbose else logging.INFO
+    under_systemd = "INVOCATION_ID" in os.environ or "JOURNAL_STREAM" in os.environ
+    fmt = "%(levelname)s %(name)s: %(message)s" if under_systemd else "%(asctime)s %(levelname)s %(name)s: %(message)s"
+    logging.basicConfig(level=level, format=fmt, stream=sys.stderr, force=True)
+
+
+def _load_config(path: str | None):
+    from rig.config import default_rig_config, load_rig_config
+
+    return load_rig_config(path) if path else default_rig_config()
+
+
+class _Group(click.Group):
+    """Turns the project's own exceptions into one line on stderr and exit status 2."""
+
+    def invoke(self, ctx):
+        from capture.errors import CaptureError
+        from reconstruct.errors import ReconstructError
+        from rig.errors import RigError
+
+        roots: tuple[type[BaseException], ...] = (RigError, CaptureError, ReconstructError)
+        try:
+            from missions.errors import MissionError
+
+            roots += (MissionError,)
+        except ImportError:
+            pass
+        try:
+            return super().invoke(ctx)
+        except roots as exc:
+            click.echo(f"rig: error: {exc}", err=True)
+            ctx.exit(2)
+
+
+@click.group(cls=_Group)
+@click.option("-v", "--verbose", count=True, help="More logging (-v info, -vv debug with wire traffic).")
+@click.version_option(package_name="rig")
+def main(verbose: int) -> None:
+    """Capture-and-process controller for plant-monitoring robots."""
+    _setup_logging(verbose)
+
+
+# ----------------------------------------------------------------------------- config
+
+
+@main.group("config")
+def config_group() -> None:
+    """Rig configuration files."""
+
+
+@config_group.command("check")
+@click.argument("file", type=click.Path(dir_okay=False))
+def config_check(file: str) -> None:
+    """Validate a rig file: types, keys, kinematics, intrinsics file and plant reachability."""
+    from rig.model import RigModel
+
+    cfg = _load_config(file)
+    model = RigModel.from_config(cfg)
+    intr = cfg.camera_intrinsics()
+    from capture.plans import load_plan_params, make_plan
+    from capture.dryrun import dry_run
+
+    click.echo(f"{file}: OK: rig {cfg.name!r}, {len(cfg.arm.joints)} joints, camera {intr.width_px}x{intr.height_px}, "
+               f"{len(cfg.plants)} plants")
+    params = load_plan_params("circle15deg")
+    for plant in cfg.plants:
+        s = dry_run(make_plan(params, plant.id, plant.xyz_m), model, cfg.cable.max_speed_m_s, cfg.cable.max_accel_m_s2,
+                    1.0, 4.0, cfg.capture.settle_s)
+        click.echo(f"  plant {plant.id} at {list(plant.xyz_m)} m: circle15deg {s.n_reachable}/{len(s.checks)} shots reachable")
+
+
+# ----------------------------------------------------------------------------- plans
+
+
+@main.group("plan")
+def plan_group() -> None:
+    """Capture plans."""
+
+
+def _plants(cfg, plant: str | None):
+    if plant is None:
+        return [cfg.plants[0]]
+    if plant == "all":
+        return list(cfg.plants)
+    return [cfg.plant(plant)]
+
+
+def _summaries(cfg, name: str, plant: str | None):
+    import math
+
+    from capture.dryrun import dry_run
+    from capture.plans import load_plan_params, make_plan
+    from rig.model import RigModel
+
+    params = load_plan_params(name)
+    model = RigModel.from_config(cfg)
+    return [
+        dry_run(
+            make_plan(params, p.id, p.xyz_m),
+            model,
+            cfg.cable.max_speed_m_s,
+            cfg.cable.max_accel_m_s2,
+            math.radians(cfg.arm.profile_velocity_deg_s),
+            math.radians(cfg.arm.profile_acceleration_deg_s2),
+            cfg.capture.settle_s,
+        )
+        for p in _plants(cfg, plant)
+    ]
+
+
+@plan_group.command("show")
+@click.argument("name")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False), help="Rig file (default: the simulated rig).")
+@click.option("--plant", help="Plant id, or 'all' (default: the bed's first plant).")
+@click.option("--png", "png_path", type=click.Path(dir_okay=False), help="Where to write the viewpoint plot (default NAME-viewpoints.png).")
+def plan_show(name: str, config_file: str | None, plant: str | None, png_path: str | None) -> None:
+    """Shot count, path length, duration and reachability of every shot; PNG of the viewpoints."""
+    from capture.dryrun import format_summary, write_viewpoints_png
+
+    cfg = _load_config(config_file)
+    summaries = _summaries(cfg, name, plant)
+    for s in summaries:
+        click.echo(format_summary(s))
+    if len(summaries) > 1:
+        click.echo(f"bed total: {sum(len(s.checks) for s in summaries)} shots, "
+                   f"{sum(s.duration_s for s in summaries) / 60:.1f} min")
+    out = write_viewpoints_png(summaries, png_path or f"{Path(name).stem}-viewpoints.png")
+    click.echo(f"viewpoints: {out}")
+
+
+# ----------------------------------------------------------------------------- capture
+
+
+class _progress_bar:
+    """Context manager giving a (done, total) callback that drives a tqdm bar (or nothing)."""
+
+    def __init__(self, disabled: bool, label: str):
+        self.disabled = disabled
+        self.label = label
+        self.bar = None
+
+    def __enter__(self):
+        if self.disabled:
+            return None
+        return self._update
+
+    def _update(self, done: int, total: int) -> None:
+        from tqdm import tqdm
+
+        if self.bar is None:
+            self.bar = tqdm(total=total, initial=done, desc=f"capture {self.label}", unit="shot", file=sys.stderr)
+        else:
+            self.bar.update(done - self.bar.n)
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.close()
+        return False
+
+
+@main.command("capture")
+@click.option("--plan", "plan_name", help="Plan preset name (circle15deg, zigzag) or plan YAML file.")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False), help="Rig file (default: the simulated rig).")
+@click.option("--plant", help="Plant id, or 'all' for one stack per plant (default: the bed's first plant).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Stack directory (default: under the data directory).")
+@click.option("--resume", "resume_dir", type=click.Path(file_okay=False, exists=True), help="Continue an incomplete stack.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def capture_cmd(plan_name, config_file, plant, out_dir, resume_dir, no_progress) -> None:
+    """Drive the rig through a plan and write pose-tagged image stacks."""
+    from capture.run import resume_capture, run_capture
+
+    if resume_dir:
+        if plan_name or plant or out_dir:
+            raise click.UsageError("--resume takes the plan, plant and directory from the stack; drop --plan/--plant/--out")
+        with _progress_bar(no_progress, "resume") as bar:
+            result = resume_capture(Path(resume_dir), config_file, progress=bar)
+        click.echo(f"stack complete: {result.stack_path} ({result.shots_taken}/{result.shots_total} images)")
+        return
+    if not plan_name:
+        raise click.UsageError("give --plan NAME (or --resume DIR)")
+    cfg = _load_config(config_file)
+    plants = _plants(cfg, plant)
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    for p in plants:
+        if out_dir and len(plants) == 1:
+            target = Path(out_dir)
+        else:
+            base = Path(out_dir) if out_dir else cfg.data_root() / "stacks"
+            target = base / f"{stamp}-{p.id}-{Path(plan_name).stem}"
+        with _progress_bar(no_progress, p.id) as bar:
+            result = run_capture(cfg, plan_name, p.id, target, progress=bar)
+        click.echo(f"stack complete: {result.stack_path} ({result.shots_taken}/{result.shots_total} images)")
+
+
+# ----------------------------------------------------------------------------- calibrate
+
+
+@main.command("calibrate")
+@click.argument("images", nargs=-1, required=True, type=click.Path(exists=True))
+@click.option("--board", required=True, help="Inner corners COLSxROWS, e.g. 9x6.")
+@click.option("--square-mm", required=True, type=float, help="Side of one board square in mm.")
+@click.option("--out", "out_file", default="intrinsics.yaml", show_default=True, type=click.Path(dir_okay=False),
+              help="Intrinsics file to write (point the rig file's camera.intrinsics_file at it).")
+def calibrate_cmd(images, board, square_mm, out_file) -> None:
+    """Estimate camera intrinsics and distortion from checkerboard photos (files or folders)."""
+    from rig.camera.calibrate import calibrate, write_intrinsics_file
+
+    try:
+        cols, rows = (int(v) for v in board.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected COLSxROWS such as 9x6, got {board!r}", param_hint="--board") from None
+    paths: list[Path] = []
+    for item in images:
+        p = Path(item)
+        if p.is_dir():
+            paths += sorted(q for q in p.iterdir() if q.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"))
+        else:
+            paths.append(p)
+    result = calibrate([str(p) for p in paths], cols, rows, square_mm)
+    write_intrinsics_file(result, out_file)
+    K = result.intrinsics.K
+    click.echo(f"fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px, "
+               f"dist {[round(float(d), 5) for d in result.intrinsics.dist]}, RMS {result.rms_reprojection_px:.3f} px "
+               f"from {len(result.used)} of {len(paths)} images")
+    click.echo(f"wrote {out_file}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
