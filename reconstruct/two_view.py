@@ -1,0 +1,388 @@
+"""Relative pose of an image pair by the first paper's two-set RANSAC (section 4.1.2).
+
+The ratio test splits nearest-neighbour matches into a *hypothesis* set (passes) and a
+*validation* set (fails; on repeated texture most matches land here, many of them still correct).
+Modified RANSAC:
+- minimal samples of 5 matches are drawn ONLY from the hypothesis set; each gives up to 10
+  essential-matrix candidates (Nister's 5-point solver, `cv2.findEssentialMat(method=0)` on
+  normalised coordinates) and every candidate is scored;
+- score = inliers(hypothesis) + w * inliers(validation) ("ransac"), or the MSAC truncated cost
+  sum(min(e^2, T^2)) over the hypothesis set plus w times that over the validation set ("msac"),
+  where e is the Sampson distance in pixels of the candidate's fundamental matrix K2^-T E K1^-1;
+- the iteration count adapts to the hypothesis inlier ratio (confidence `confidence`); when the
+  hypothesis set is so small that all C(M, 5) samples fit in the budget, every sample is tried;
+- the winner is refitted (5-point least squares over all inliers, and Gauss-Newton on the Sampson
+  error with scipy, kept when the truncated cost drops), R and t are recovered with the cheirality check (`cv2.recoverPose`), and a
+  median rotation-compensated parallax below `min_parallax_deg` is reported as degenerate.
+
+Expected failures (too few hypothesis matches, no consensus, no point in front of both cameras,
+pure rotation) are returned as `TwoViewReport.reason`, never raised. All randomness comes from
+`numpy.random.default_rng(config.seed)`.
+
+Pixel coordinates are assumed undistorted (undistort first when `Intrinsics.dist` is non-zero).
+`plain_ransac` is the textbook baseline (ratio test + `cv2.findEssentialMat` RANSAC on the
+hypothesis set only) for comparisons.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from itertools import combinations
+from typing import Literal
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from reconstruct.types import PairMatches, TwoViewReport, TwoViewResult
+
+logger = logging.getLogger(__name__)
+
+MIN_SAMPLE = 5
+
+
+@dataclass(frozen=True, slots=True)
+class TwoSetRansacConfig:
+    """Two-set RANSAC settings.
+
+    validation_weight: w in score = inliers(hypothesis) + w * inliers(validation); 0 gives plain
+        RANSAC restricted to the hypothesis set. Default 0.5: a validation match is worth half a
+        hypothesis match (it is less trustworthy but there are many of them).
+    threshold_px: Sampson-distance inlier threshold in pixels (of image 2 / image 1).
+    max_iters: upper bound on sampled minimal sets. min_iters: lower bound (unless every
+        sample has been tried).
+    confidence: probability of drawing at least one all-inlier hypothesis sample.
+    scoring: "ransac" (inlier counting) or "msac" (truncated quadratic cost).
+    min_inliers: fewer verified inliers (both sets, after cheirality) is a failure.
+    min_parallax_deg: median rotation-compensated ray angle of the inliers below this is reported
+        as degenerate (pure rotation / tiny baseline).
+    refit: refit E on all inliers after RANSAC.
+    seed: seed of the numpy Generator that draws the samples.
+    """
+
+    validation_weight: float = 0.5
+    threshold_px: float = 2.0
+    max_iters: int = 2000
+    min_iters: int = 50
+    confidence: float = 0.999
+    scoring: Literal["ransac", "msac"] = "ransac"
+    min_inliers: int = 8
+    min_parallax_deg: float = 0.5
+    refit: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.validation_weight < 0:
+            raise ValueError(f"TwoSetRansacConfig.validation_weight must be >= 0, got {self.validation_weight}")
+        if not self.threshold_px > 0:
+            raise ValueError(f"TwoSetRansacConfig.threshold_px must be > 0, got {self.threshold_px}")
+        if self.max_iters < 1 or not 0 <= self.min_iters <= self.max_iters:
+            raise ValueError("TwoSetRansacConfig needs 0 <= min_iters <= max_iters and max_iters >= 1, "
+                             f"got min_iters={self.min_iters}, max_iters={self.max_iters}")
+        if not 0 < self.confidence < 1:
+            raise ValueError(f"TwoSetRansacConfig.confidence must be in (0, 1), got {self.confidence}")
+        if self.scoring not in ("ransac", "msac"):
+            raise ValueError(f"TwoSetRansacConfig.scoring must be 'ransac' or 'msac', got {self.scoring!r}")
+        if self.min_inliers < MIN_SAMPLE:
+            raise ValueError(f"TwoSetRansacConfig.min_inliers must be >= {MIN_SAMPLE}, got {self.min_inliers}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Epipolar helpers (shared with aerial.py)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """(3, 3) cross-product matrix [v]x of a (3,) vector."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def to_normalised(points_px: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(N, 2) pixel positions -> (N, 2) normalised image coordinates K^-1 [x, y, 1]."""
+    pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+    h = np.column_stack([pts, np.ones(len(pts))]) @ np.linalg.inv(K).T
+    return h[:, :2] / h[:, 2:3]
+
+
+def fundamental_from_essential(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) -> np.ndarray:
+    """F = K2^-T E K1^-1 (pixel-to-pixel epipolar constraint x2^T F x1 = 0). Accepts (..., 3, 3)."""
+    return np.linalg.inv(K2).T @ E @ np.linalg.inv(K1)
+
+
+def sampson_sq(F: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    """Squared Sampson distances of (N, 2) correspondences under (3, 3) or stacked (C, 3, 3) F.
+
+    Units are those of p1/p2 squared (px^2 for pixel coordinates). Returns (N,) or (C, N).
+    """
+    x1 = np.column_stack([p1, np.ones(len(p1))])
+    x2 = np.column_stack([p2, np.ones(len(p2))])
+    Fx1 = np.einsum("...ij,nj->...ni", F, x1)
+    Ftx2 = np.einsum("...ji,nj->...ni", F, x2)
+    num = np.einsum("ni,...ni->...n", x2, Fx1) ** 2
+    den = Fx1[..., 0] ** 2 + Fx1[..., 1] ** 2 + Ftx2[..., 0] ** 2 + Ftx2[..., 1] ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = num / den
+    return np.where(den > 0, out, np.inf)
+
+
+def adaptive_iterations(inlier_ratio: float, sample_size: int, confidence: float, cap: int) -> int:
+    """RANSAC iterations needed to draw one all-inlier sample with probability `confidence`."""
+    if inlier_ratio <= 0:
+        return cap
+    p_good = inlier_ratio ** sample_size
+    if p_good >= 1:
+        return 1
+    n = math.log(1 - confidence) / math.log(1 - p_good)
+    return int(min(cap, math.ceil(n)))
+
+
+def rotation_error_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Angle in degrees of the rotation R_a R_b^T (0 when the rotations agree)."""
+    c = (np.trace(R_a @ R_b.T) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def median_parallax_deg(R: np.ndarray, x1n: np.ndarray, x2n: np.ndarray) -> float:
+    """Median angle (degrees) between the rays of image 2 and the rotated rays of image 1."""
+    if len(x1n) == 0:
+        return 0.0
+    r1 = np.column_stack([x1n, np.ones(len(x1n))]) @ R.T
+    r2 = np.column_stack([x2n, np.ones(len(x2n))])
+    r1 /= np.linalg.norm(r1, axis=1, keepdims=True)
+    r2 /= np.linalg.norm(r2, axis=1, keepdims=True)
+    return float(np.degrees(np.median(np.arccos(np.clip((r1 * r2).sum(axis=1), -1.0, 1.0)))))
+
+
+def five_point_candidates(x1n: np.ndarray, x2n: np.ndarray) -> np.ndarray:
+    """(C, 3, 3) essential-matrix candidates of >= 5 normalised correspondences (C may be 0).
+
+    cv2.findEssentialMat without RANSAC (method=0) returns the up to 10 real solutions of the
+    5-point problem stacked as a (3C, 3) array; with more than five points it solves the
+    least-squares null space of all of them.
+    """
+    try:
+        E, _ = cv2.findEssentialMat(x1n, x2n, np.eye(3), method=0)
+    except cv2.error:
+        return np.zeros((0, 3, 3))
+    if E is None or E.size == 0 or E.shape[0] % 3:
+        return np.zeros((0, 3, 3))
+    Es = E.reshape(-1, 3, 3).astype(np.float64)
+    return Es[np.all(np.isfinite(Es), axis=(1, 2))]
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class _Sets:
+    """Pixel and normalised coordinates of the hypothesis (h) and validation (v) matches."""
+
+    h1: np.ndarray
+    h2: np.ndarray
+    v1: np.ndarray
+    v2: np.ndarray
+    h1n: np.ndarray
+    h2n: np.ndarray
+    v1n: np.ndarray
+    v2n: np.ndarray
+
+
+def _gather(points1_px, points2_px, K1, K2, matches: PairMatches) -> _Sets:
+    p1 = np.asarray(points1_px, dtype=np.float64).reshape(-1, 2)
+    p2 = np.asarray(points2_px, dtype=np.float64).reshape(-1, 2)
+    for name, idx, n in (("hypothesis[:, 0]", matches.hypothesis[:, 0], len(p1)),
+                         ("hypothesis[:, 1]", matches.hypothesis[:, 1], len(p2)),
+                         ("validation[:, 0]", matches.validation[:, 0], len(p1)),
+                         ("validation[:, 1]", matches.validation[:, 1], len(p2))):
+        if idx.size and (idx.min() < 0 or idx.max() >= n):
+            raise ValueError(f"pair ({matches.i1}, {matches.i2}): {name} indices out of range "
+                             f"[0, {n}) (min {idx.min()}, max {idx.max()})")
+    h1, h2 = p1[matches.hypothesis[:, 0]], p2[matches.hypothesis[:, 1]]
+    v1, v2 = p1[matches.validation[:, 0]], p2[matches.validation[:, 1]]
+    return _Sets(h1, h2, v1, v2, to_normalised(h1, K1), to_normalised(h2, K2),
+                 to_normalised(v1, K1), to_normalised(v2, K2))
+
+
+class _Scorer:
+    """Scores stacked essential candidates on both sets (higher is better)."""
+
+    def __init__(self, sets: _Sets, K1, K2, config: TwoSetRansacConfig):
+        self.sets, self.K1, self.K2, self.config = sets, K1, K2, config
+        self.t2 = config.threshold_px ** 2
+
+    def errors(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        F = fundamental_from_essential(Es, self.K1, self.K2)
+        return sampson_sq(F, self.sets.h1, self.sets.h2), sampson_sq(F, self.sets.v1, self.sets.v2)
+
+    def truncated_cost(self, Es: np.ndarray) -> np.ndarray:
+        """(C,) MSAC cost sum(min(e^2, T^2)) over both sets (validation weighted), in px^2."""
+        eh, ev = self.errors(Es)
+        w = self.config.validation_weight
+        return np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
+
+    def score(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(C,) scores and (C, M), (C, K) inlier masks."""
+        eh, ev = self.errors(Es)
+        ih, iv = eh < self.t2, ev < self.t2
+        w = self.config.validation_weight
+        if self.config.scoring == "msac":
+            cost = np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
+            return -cost / self.t2, ih, iv
+        return ih.sum(axis=-1) + w * iv.sum(axis=-1), ih, iv
+
+
+def _sample_stream(m: int, config: TwoSetRansacConfig, rng: np.random.Generator):
+    """Yield index samples of size 5: every combination when few enough, else random draws."""
+    total = math.comb(m, MIN_SAMPLE)
+    if total <= config.max_iters:
+        for combo in combinations(range(m), MIN_SAMPLE):
+            yield np.array(combo)
+        return
+    while True:
+        yield rng.choice(m, MIN_SAMPLE, replace=False)
+
+
+def _refine_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1, K2) -> np.ndarray:
+    """Gauss-Newton (scipy least_squares) on the pixel Sampson distances of inliers; E = [t]x R."""
+    # E ~ +-[t]x R1 for either rotation of the decomposition; the sign does not affect Sampson.
+    R0, _, t0 = cv2.decomposeEssentialMat(E)
+    t0 = t0.ravel()
+    K1i, K2i = np.linalg.inv(K1), np.linalg.inv(K2)
+
+    def residual(x):
+        R = Rotation.from_rotvec(x[:3]).as_matrix() @ R0
+        t = x[3:] / max(np.linalg.norm(x[3:]), 1e-12)
+        F = K2i.T @ skew(t) @ R @ K1i
+        return np.sqrt(np.minimum(sampson_sq(F, p1, p2), 1e12))
+
+    x0 = np.concatenate([np.zeros(3), t0])
+    sol = least_squares(residual, x0, method="trf", max_nfev=200, x_scale="jac")
+    R = Rotation.from_rotvec(sol.x[:3]).as_matrix() @ R0
+    t = sol.x[3:] / np.linalg.norm(sol.x[3:])
+    return skew(t) @ R
+
+
+def _failure(matches: PairMatches, reason: str, iterations: int = 0, ih: int = 0, iv: int = 0) -> TwoViewResult:
+    logger.info("pair (%d, %d): two-view estimation failed: %s", matches.i1, matches.i2, reason)
+    report = TwoViewReport(len(matches.hypothesis), len(matches.validation), ih, iv, iterations, reason)
+    return TwoViewResult(matches.i1, matches.i2, None, None, np.zeros((0, 2), np.int64), report)
+
+
+def _finish(E: np.ndarray, in_h: np.ndarray, in_v: np.ndarray, sets: _Sets, matches: PairMatches,
+            iterations: int, min_inliers: int, min_parallax_deg: float) -> TwoViewResult:
+    """Cheirality (cv2.recoverPose) and parallax checks of a chosen E with its inlier masks."""
+    x1 = np.vstack([sets.h1n[in_h], sets.v1n[in_v]])
+    x2 = np.vstack([sets.h2n[in_h], sets.v2n[in_v]])
+    pairs = np.vstack([matches.hypothesis[in_h], matches.validation[in_v]]).astype(np.int64)
+    nh = int(in_h.sum())
+    if len(x1) < min_inliers:
+        return _failure(matches, f"no consensus: {len(x1)} inliers < min_inliers {min_inliers}",
+                        iterations, nh, int(in_v.sum()))
+    # Degeneracy first: under a pure rotation E is arbitrary, but one of its two rotations
+    # explains the motion and leaves no parallax. (The twisted-pair rotation of a genuine motion is
+    # 180 degrees off and never passes.)
+    R_a, R_b, _ = cv2.decomposeEssentialMat(E)
+    parallax = min(median_parallax_deg(R_a, x1, x2), median_parallax_deg(R_b, x1, x2))
+    if parallax < min_parallax_deg:
+        return _failure(matches, f"degenerate: median parallax {parallax:.3f} deg < {min_parallax_deg} deg "
+                        "(pure rotation or tiny baseline)", iterations, nh, int(in_v.sum()))
+    _, R, t, mask = cv2.recoverPose(E, x1, x2, np.eye(3))
+    front = mask.ravel() > 0
+    front_h, front_v = front[:nh], front[nh:]
+    if front.sum() < min_inliers:
+        return _failure(matches, f"cheirality: only {int(front.sum())} of {len(x1)} inliers in front of "
+                        f"both cameras (< {min_inliers})", iterations, int(front_h.sum()), int(front_v.sum()))
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64).ravel()
+    t /= np.linalg.norm(t)
+    report = TwoViewReport(len(matches.hypothesis), len(matches.validation), int(front_h.sum()),
+                           int(front_v.sum()), iterations)
+    return TwoViewResult(matches.i1, matches.i2, R, t, pairs[front], report)
+
+
+def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: np.ndarray, K2: np.ndarray,
+                            matches: PairMatches, config: TwoSetRansacConfig = TwoSetRansacConfig()) -> TwoViewResult:
+    """Relative pose i2_T_i1 (R, unit t) of a pair from its hypothesis and validation matches.
+
+    points1_px: (N1, 2) float64 undistorted feature positions of image i1 (pixels);
+    points2_px: (N2, 2) of image i2; K1, K2: (3, 3) camera matrices; matches index into them.
+    Returns TwoViewResult whose inliers are drawn from both sets; failures are report reasons.
+    """
+    sets = _gather(points1_px, points2_px, K1, K2, matches)
+    m = len(sets.h1)
+    if m < MIN_SAMPLE:
+        return _failure(matches, f"too few hypothesis matches: {m} < {MIN_SAMPLE}")
+    rng = np.random.default_rng(config.seed)
+    scorer = _Scorer(sets, K1, K2, config)
+    best_score, best_E, best_h = -np.inf, None, None
+    needed, iterations = config.max_iters, 0
+    exhaustive = math.comb(m, MIN_SAMPLE) <= config.max_iters
+    for sample in _sample_stream(m, config, rng):
+        if iterations >= config.max_iters or (not exhaustive and iterations >= max(needed, config.min_iters)):
+            break
+        iterations += 1
+        Es = five_point_candidates(sets.h1n[sample], sets.h2n[sample])
+        if len(Es) == 0:
+            continue
+        scores, ih, _ = scorer.score(Es)
+        k = int(np.argmax(scores))
+        if scores[k] > best_score:
+            best_score, best_E, best_h = float(scores[k]), Es[k], ih[k]
+            needed = adaptive_iterations(best_h.sum() / m, MIN_SAMPLE, config.confidence, config.max_iters)
+    if best_E is None:
+        return _failure(matches, "no consensus: no sample gave an essential matrix", iterations)
+    if config.refit:
+        best_E, best_score = _refit(best_E, best_score, scorer)
+    _, in_h, in_v = scorer.score(best_E[None])
+    logger.debug("pair (%d, %d): %d iterations, score %.2f, %d + %d inliers", matches.i1, matches.i2,
+                 iterations, best_score, in_h.sum(), in_v.sum())
+    return _finish(best_E, in_h[0], in_v[0], sets, matches, iterations, config.min_inliers,
+                   config.min_parallax_deg)
+
+
+def _refit(E: np.ndarray, score: float, scorer: _Scorer, rounds: int = 3) -> tuple[np.ndarray, float]:
+    """Linear 5-point least squares and Sampson refinement on the current inliers, repeated while
+    the truncated cost improves (the inlier set is re-selected each round)."""
+    s = scorer.sets
+    for _ in range(rounds):
+        _, ih, iv = scorer.score(E[None])
+        ih, iv = ih[0], iv[0]
+        if ih.sum() + iv.sum() < MIN_SAMPLE:
+            break
+        x1n, x2n = np.vstack([s.h1n[ih], s.v1n[iv]]), np.vstack([s.h2n[ih], s.v2n[iv]])
+        p1, p2 = np.vstack([s.h1[ih], s.v1[iv]]), np.vstack([s.h2[ih], s.v2[iv]])
+        candidates = list(five_point_candidates(x1n, x2n))
+        candidates.append(_refine_sampson(E, p1, p2, scorer.K1, scorer.K2))
+        cand = np.stack(candidates + [E])
+        # judged by the truncated (MSAC) cost whatever the scoring: counting is blind to accuracy
+        k = int(np.argmin(scorer.truncated_cost(cand)))
+        if k == len(cand) - 1:
+            break
+        E = cand[k]
+    return E, float(scorer.score(E[None])[0][0])
+
+
+def plain_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: np.ndarray, K2: np.ndarray,
+                 matches: PairMatches, config: TwoSetRansacConfig = TwoSetRansacConfig()) -> TwoViewResult:
+    """Baseline: cv2.findEssentialMat (RANSAC) on the hypothesis set only, then cv2.recoverPose.
+
+    The pixel threshold is converted to normalised units with the mean focal length of both
+    cameras; cv2's RNG is seeded with `config.seed`. The validation set is ignored.
+    """
+    sets = _gather(points1_px, points2_px, K1, K2, matches)
+    m = len(sets.h1)
+    if m < MIN_SAMPLE:
+        return _failure(matches, f"too few hypothesis matches: {m} < {MIN_SAMPLE}")
+    focal = float(np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]]))
+    cv2.setRNGSeed(config.seed)
+    E, mask = cv2.findEssentialMat(sets.h1n, sets.h2n, np.eye(3), method=cv2.RANSAC,
+                                   prob=config.confidence, threshold=config.threshold_px / focal,
+                                   maxIters=config.max_iters)
+    if E is None or E.shape[0] < 3:
+        return _failure(matches, "no consensus: cv2.findEssentialMat found no model")
+    E = E[:3].astype(np.float64)
+    in_h = mask.ravel() > 0
+    in_v = np.zeros(len(sets.v1), bool)
+    return _finish(E, in_h, in_v, sets, matches, config.max_iters, config.min_inliers, config.min_parallax_deg)

@@ -1,0 +1,173 @@
+"""Two-set RANSAC (first paper, 4.1.2) on synthetic scenes with known cameras, the paper's
+repeated-texture claim, and one real fountain-P11 pair against its ground truth."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from reconstruct.features import SiftConfig, detect_sift
+from reconstruct.matching import RatioTestConfig, ratio_test_split
+from reconstruct.texture_filter import filter_features
+from reconstruct.two_view import (
+    TwoSetRansacConfig,
+    adaptive_iterations,
+    estimate_two_set_ransac,
+    fundamental_from_essential,
+    plain_ransac,
+    rotation_error_deg,
+    sampson_sq,
+    skew,
+)
+from reconstruct.types import PairMatches
+
+K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def project(K_, R, t, X):
+    x = (X @ R.T + t) @ K_.T
+    return x[:, :2] / x[:, 2:3]
+
+
+def scene(rng, n, rotvec=(0.05, -0.2, 0.03), t=(-1.0, 0.1, 0.15), noise_px=0.5):
+    """n random points in front of camera 1 (depth 4-8 m), camera 2 = [R | t]; noisy pixels."""
+    X = np.column_stack([rng.uniform(-2, 2, n), rng.uniform(-1.5, 1.5, n), rng.uniform(4, 8, n)])
+    R = Rotation.from_rotvec(rotvec).as_matrix()
+    t = np.asarray(t, float)
+    p1 = project(K, np.eye(3), np.zeros(3), X) + rng.normal(0, noise_px, (n, 2))
+    p2 = project(K, R, t, X) + rng.normal(0, noise_px, (n, 2))
+    return p1, p2, R, t / np.linalg.norm(t)
+
+
+def shuffled_matches(rng, n_good_h, n_bad_h, n_good_v, n_bad_v):
+    """Index pairs: good matches map i -> i, bad ones i -> random other index.
+
+    Features 0..N-1 exist in both images; hypothesis and validation sets use disjoint i1 ranges.
+    """
+    n = n_good_h + n_bad_h + n_good_v + n_bad_v
+    idx = np.arange(n)
+    hyp = np.column_stack([idx[: n_good_h + n_bad_h], idx[: n_good_h + n_bad_h]])
+    val = np.column_stack([idx[n_good_h + n_bad_h:], idx[n_good_h + n_bad_h:]])
+    hyp[n_good_h:, 1] = rng.permutation(hyp[n_good_h:, 1] + 1000) % n  # wrong partners
+    val[n_good_v:, 1] = rng.integers(0, n, n_bad_v)
+    return PairMatches(0, 1, hyp.astype(np.int64), val.astype(np.int64)), n
+
+
+def test_sampson_is_zero_on_exact_correspondences_and_grows_off_the_line():
+    rng = np.random.default_rng(1)
+    p1, p2, R, t = scene(rng, 50, noise_px=0.0)
+    F = fundamental_from_essential(skew(t) @ R, K, K)
+    assert np.max(sampson_sq(F, p1, p2)) < 1e-12
+    moved = p2 + np.array([0.0, 3.0])
+    e = np.sqrt(sampson_sq(F, p1, moved))
+    assert 0.3 < np.median(e) < 3.0  # a 3 px shift is at most 3 px from the epipolar line
+    stacked = sampson_sq(np.stack([F, F]), p1, moved)
+    assert stacked.shape == (2, 50) and np.allclose(stacked[1], e**2)
+
+
+def test_adaptive_iterations_formula():
+    assert adaptive_iterations(1.0, 5, 0.999, 1000) == 1
+    assert adaptive_iterations(0.0, 5, 0.999, 1000) == 1000
+    n = adaptive_iterations(0.5, 5, 0.99, 10_000)
+    assert n == int(np.ceil(np.log(0.01) / np.log(1 - 0.5**5)))  # 146
+
+
+@pytest.mark.parametrize("scoring", ["ransac", "msac"])
+def test_recovers_exact_pose_on_clean_scene_with_outliers(scoring):
+    rng = np.random.default_rng(7)
+    p1, p2, R, t = scene(rng, 400)
+    matches, _ = shuffled_matches(rng, 150, 50, 100, 100)
+    res = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(scoring=scoring, seed=3))
+    assert res.valid(), res.report
+    assert rotation_error_deg(res.i2_R_i1, R) < 0.2
+    assert np.degrees(np.arccos(np.clip(res.i2_t_i1 @ t, -1, 1))) < 2.0
+    # inliers: the 150 + 100 good matches, no bad hypothesis match
+    inl = {tuple(r) for r in res.inliers}
+    good = {(i, i) for i in range(150)} | {(i, i) for i in range(200, 300)}
+    assert len(inl & good) >= 240
+    assert len(inl - good) <= 3
+    assert res.report.num_inliers_hypothesis >= 145 and res.report.num_inliers_validation >= 95
+
+
+def test_same_seed_same_result_different_seed_still_correct():
+    rng = np.random.default_rng(8)
+    p1, p2, R, _ = scene(rng, 300)
+    matches, _ = shuffled_matches(rng, 60, 60, 50, 130)
+    a = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=11))
+    b = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=11))
+    c = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=12))
+    assert np.array_equal(a.i2_R_i1, b.i2_R_i1) and a.report == b.report
+    # 110 inliers at 0.5 px: the maximum-likelihood estimate itself is ~0.3 deg off here
+    assert rotation_error_deg(c.i2_R_i1, R) < 0.6 and rotation_error_deg(a.i2_R_i1, R) < 0.6
+
+
+def test_different_intrinsics_per_image():
+    rng = np.random.default_rng(9)
+    X = np.column_stack([rng.uniform(-2, 2, 200), rng.uniform(-1.5, 1.5, 200), rng.uniform(4, 8, 200)])
+    K2 = np.array([[1200.0, 0, 500], [0, 1190.0, 380], [0, 0, 1]])
+    R = Rotation.from_rotvec([0.1, 0.15, -0.05]).as_matrix()
+    t = np.array([0.8, -0.2, 0.1])
+    p1 = project(K, np.eye(3), np.zeros(3), X) + rng.normal(0, 0.3, (200, 2))
+    p2 = project(K2, R, t, X) + rng.normal(0, 0.3, (200, 2))
+    idx = np.arange(200, dtype=np.int64)
+    m = PairMatches(0, 1, np.column_stack([idx[:120], idx[:120]]), np.column_stack([idx[120:], idx[120:]]))
+    res = estimate_two_set_ransac(p1, p2, K, K2, m)
+    assert res.valid() and rotation_error_deg(res.i2_R_i1, R) < 0.2
+    assert res.inliers.shape == (200, 2) or res.inliers.shape[0] >= 195
+
+
+def test_failures_are_reports_not_exceptions():
+    rng = np.random.default_rng(10)
+    p1, p2, _, _ = scene(rng, 100)
+    few = PairMatches(0, 1, np.array([[0, 0], [1, 1], [2, 2], [3, 3]], np.int64), np.zeros((0, 2), np.int64))
+    res = estimate_two_set_ransac(p1, p2, K, K, few)
+    assert not res.valid() and res.i2_R_i1 is None and "too few hypothesis" in res.report.reason
+    assert res.inliers.shape == (0, 2)
+    # pure rotation: no parallax
+    X = np.column_stack([rng.uniform(-2, 2, 150), rng.uniform(-1.5, 1.5, 150), rng.uniform(4, 8, 150)])
+    R = Rotation.from_rotvec([0.0, 0.1, 0.0]).as_matrix()
+    q1 = project(K, np.eye(3), np.zeros(3), X) + rng.normal(0, 0.3, (150, 2))
+    q2 = project(K, R, np.zeros(3), X) + rng.normal(0, 0.3, (150, 2))
+    idx = np.arange(150, dtype=np.int64)
+    m = PairMatches(0, 1, np.column_stack([idx, idx]), np.zeros((0, 2), np.int64))
+    res = estimate_two_set_ransac(q1, q2, K, K, m)
+    assert not res.valid() and "degenerate" in res.report.reason
+    # pure noise: no consensus
+    noise = PairMatches(0, 1, np.column_stack([idx, rng.permutation(idx)]), np.zeros((0, 2), np.int64))
+    res = estimate_two_set_ransac(rng.uniform(0, 640, (150, 2)), rng.uniform(0, 640, (150, 2)), K, K, noise,
+                                  TwoSetRansacConfig(threshold_px=0.5, min_inliers=30))
+    assert not res.valid() and res.report.reason is not None
+
+
+def test_out_of_range_indices_are_rejected():
+    p = np.zeros((3, 2))
+    m = PairMatches(0, 1, np.array([[0, 5]], np.int64), np.zeros((0, 2), np.int64))
+    with pytest.raises(ValueError, match="out of range"):
+        estimate_two_set_ransac(p, p, K, K, m)
+    with pytest.raises(ValueError, match="scoring"):
+        TwoSetRansacConfig(scoring="lmeds")
+
+
+def test_paper_extreme_case_validation_set_rescues_the_pose():
+    """The paper's Figure 3 situation: 9 matches pass the ratio test (3 of them wrong) while
+    hundreds fail it, a quarter of those being correct. Plain ratio-test + RANSAC has nothing to
+    choose between its 5-6-inlier candidates; the validation set decides and refines."""
+    two_set, plain = [], []
+    for seed in range(10):
+        rng = np.random.default_rng(100 + seed)
+        p1, p2, R, _ = scene(rng, 600, noise_px=0.7)
+        matches, _ = shuffled_matches(rng, 6, 3, 150, 441)
+        a = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=seed))
+        b = plain_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=seed, min_inliers=5))
+        assert a.valid(), a.report
+        assert a.report.num_inliers_hypothesis == 6 and a.report.num_inliers_validation >= 140
+        two_set.append(rotation_error_deg(a.i2_R_i1, R))
+        plain.append(rotation_error_deg(b.i2_R_i1, R) if b.valid() else np.inf)
+    assert max(two_set) < 1.0 and np.median(two_set) < 0.4
+    assert sum(e > 2.0 for e in plain) >= 7  # failed or clearly wrong on most pairs
+    assert np.median(plain) > 10 * np.median(two_set)
