@@ -1,0 +1,237 @@
+"""Multi-view triangulation of tracks with known camera poses, and landmark filtering.
+
+Each track is triangulated by the linear DLT over all its observations in posed cameras, in
+undistorted normalised image coordinates and a world frame recentred and rescaled on the camera
+centres (Hartley-style conditioning). A landmark is then tested, in this order:
+
+1. `too_few_measurements`: fewer than `min_measurements` observations in posed cameras;
+2. `cheirality`: non-positive depth in some observing camera;
+3. `reprojection`: some observation reprojects further than `max_reprojection_error_px`
+   (undistorted pixels);
+4. `small_angle`: the largest angle between its viewing rays is below
+   `min_triangulation_angle_deg`.
+
+Tests 2 and 3 first try to save the track: the worst observation (negative depth counts as the
+worst) is removed and the point re-triangulated while more than `min_measurements` remain
+(`drop_bad_observations`); the removed observations are counted.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from reconstruct.errors import InputError
+from reconstruct.geometry import invert_transform, normalized_points
+from reconstruct.types import Features, Intrinsics, Landmarks, Track
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class TriangulationConfig:
+    """Landmark filters (defaults follow the first paper's back end: minimum measurements and
+    cheirality, plus the usual reprojection and parallax checks)."""
+
+    min_measurements: int = 2
+    max_reprojection_error_px: float = 2.0
+    min_triangulation_angle_deg: float = 1.0
+    drop_bad_observations: bool = True
+
+    def __post_init__(self) -> None:
+        if self.min_measurements < 2:
+            raise InputError(f"min_measurements must be >= 2, got {self.min_measurements}")
+        if self.max_reprojection_error_px <= 0:
+            raise InputError(f"max_reprojection_error_px must be > 0, got {self.max_reprojection_error_px}")
+        if self.min_triangulation_angle_deg < 0:
+            raise InputError(f"min_triangulation_angle_deg must be >= 0, got {self.min_triangulation_angle_deg}")
+
+
+@dataclass(frozen=True, slots=True)
+class TriangulationReport:
+    """Counts per outcome. `track_index`: (P,) int64, the input track of each landmark."""
+
+    num_tracks: int
+    num_landmarks: int
+    too_few_measurements: int
+    cheirality: int
+    reprojection: int
+    small_angle: int
+    observations_removed: int
+    track_index: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class _Cameras:
+    """Posed cameras prepared for triangulation (P' = cam_T_world @ conditioning)."""
+
+    proj: list[np.ndarray | None]  # (3, 4) in the conditioned world frame
+    centers: list[np.ndarray | None]  # (3,) conditioned
+    focal_px: list[np.ndarray | None]  # (2,) fx, fy
+    norm_xy: list[np.ndarray | None]  # (N_i, 2) normalised feature coordinates
+    origin: np.ndarray
+    scale: float
+
+
+def _prepare(features, intrinsics, world_T_cams) -> _Cameras:
+    if not (len(features) == len(intrinsics) == len(world_T_cams)):
+        raise InputError(f"features ({len(features)}), intrinsics ({len(intrinsics)}) and world_T_cams "
+                         f"({len(world_T_cams)}) must have one entry per image")
+    centers = np.array([T[:3, 3] for T in world_T_cams if T is not None]).reshape(-1, 3)
+    if centers.shape[0] < 2:
+        raise InputError(f"triangulation needs at least 2 posed cameras, got {centers.shape[0]}")
+    origin = centers.mean(axis=0)
+    scale = float(np.sqrt(((centers - origin) ** 2).sum(axis=1).mean())) or 1.0
+    cond = np.eye(4)
+    cond[:3, :3] *= scale
+    cond[:3, 3] = origin
+    proj, cs, foc, xy = [], [], [], []
+    for i, (T, K, f) in enumerate(zip(world_T_cams, intrinsics, features)):
+        if T is None:
+            proj.append(None), cs.append(None), foc.append(None), xy.append(None)
+            continue
+        if T.shape != (4, 4):
+            raise InputError(f"world_T_cams[{i}] must be (4, 4), got {T.shape}")
+        proj.append((invert_transform(T) @ cond)[:3])
+        cs.append((T[:3, 3] - origin) / scale)
+        foc.append(np.array([K.K[0, 0], K.K[1, 1]]))
+        xy.append(normalized_points(f.points_px, K.K, K.dist))
+    return _Cameras(proj, cs, foc, xy, origin, scale)
+
+
+def _dlt(P: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Batched DLT. P: (B, T, 3, 4), xy: (B, T, 2) -> (B, 4) homogeneous points."""
+    rows_x = xy[..., 0:1] * P[..., 2, :] - P[..., 0, :]
+    rows_y = xy[..., 1:2] * P[..., 2, :] - P[..., 1, :]
+    A = np.concatenate([rows_x, rows_y], axis=1)  # (B, 2T, 4)
+    _, _, Vt = np.linalg.svd(A)
+    return Vt[:, -1, :]
+
+
+def _residuals(P: np.ndarray, xy: np.ndarray, f: np.ndarray, X_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per observation (B, T): pixel error and depth sign-corrected depth."""
+    proj = np.einsum("btij,bj->bti", P, X_h)
+    w = X_h[:, 3:4]
+    depth = proj[..., 2] * np.sign(w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = proj[..., :2] / proj[..., 2:3]
+    err = np.linalg.norm((uv - xy) * f, axis=-1)
+    err = np.where(np.isfinite(err), err, np.inf)
+    return err, depth
+
+
+def _max_angle_deg(centers: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """(B, T, 3) centres, (B, 3) points -> (B,) largest ray angle in degrees."""
+    rays = X[:, None, :] - centers
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    cos = np.clip(np.einsum("bti,bsi->bts", rays, rays), -1.0, 1.0)
+    return np.degrees(np.arccos(cos.min(axis=(1, 2))))
+
+
+def triangulate_tracks(
+    tracks: Sequence[Track],
+    features: Sequence[Features],
+    intrinsics: Sequence[Intrinsics],
+    world_T_cams: Sequence[np.ndarray | None],
+    config: TriangulationConfig = TriangulationConfig(),
+) -> tuple[Landmarks, TriangulationReport]:
+    """Triangulate and filter tracks (see the module docstring for the tests, in order).
+
+    features, intrinsics, world_T_cams: one entry per image; `None` poses mark unposed images,
+    whose observations are ignored. Returns Landmarks (points in the world frame, colour = mean
+    of the kept observations' feature colours, tracks holding only the kept observations) and a
+    TriangulationReport.
+    """
+    cams = _prepare(features, intrinsics, world_T_cams)
+    counts = dict(too_few=0, cheirality=0, reprojection=0, small_angle=0, removed=0)
+    obs_kept: list[np.ndarray] = [np.zeros((0, 2), np.int64)] * len(tracks)
+    by_length: dict[int, list[int]] = {}
+    for t, track in enumerate(tracks):
+        ob = track.observations
+        if ob.size and (ob[:, 0].max() >= len(features) or ob[:, 0].min() < 0):
+            raise InputError(f"track {t} observes image {int(ob[:, 0].max())}, only {len(features)} images given")
+        posed = np.array([cams.proj[i] is not None for i in ob[:, 0]], dtype=bool)
+        ob = ob[posed]
+        if ob.shape[0] < config.min_measurements:
+            counts["too_few"] += 1
+            continue
+        obs_kept[t] = ob
+        by_length.setdefault(ob.shape[0], []).append(t)
+
+    points = np.full((len(tracks), 3), np.nan)
+    ok = np.zeros(len(tracks), dtype=bool)
+    for length, idx in sorted(by_length.items()):
+        P, xy, f, C = _gather(cams, [obs_kept[t] for t in idx])
+        X_h = _dlt(P, xy)
+        err, depth = _residuals(P, xy, f, X_h)
+        good = (depth > 0).all(axis=1) & (err <= config.max_reprojection_error_px).all(axis=1)
+        for b, t in enumerate(idx):
+            if good[b]:
+                points[t] = X_h[b, :3] / X_h[b, 3]
+                ok[t] = True
+                continue
+            ob, X = _repair(cams, obs_kept[t], err[b], depth[b], config, counts)
+            obs_kept[t] = ob
+            if X is not None:
+                points[t] = X
+                ok[t] = True
+    # parallax test on the survivors
+    keep_idx = np.flatnonzero(ok)
+    if keep_idx.size and config.min_triangulation_angle_deg > 0:
+        for length in np.unique([obs_kept[t].shape[0] for t in keep_idx]):
+            sel = [t for t in keep_idx if obs_kept[t].shape[0] == length]
+            C = np.array([[cams.centers[i] for i in obs_kept[t][:, 0]] for t in sel])
+            ang = _max_angle_deg(C, points[sel])
+            for t, a in zip(sel, ang):
+                if a < config.min_triangulation_angle_deg:
+                    ok[t] = False
+                    counts["small_angle"] += 1
+    keep_idx = np.flatnonzero(ok)
+    pts_world = points[keep_idx] * cams.scale + cams.origin if keep_idx.size else np.zeros((0, 3))
+    colors = np.zeros((keep_idx.size, 3), dtype=np.uint8)
+    out_tracks = []
+    for k, t in enumerate(keep_idx):
+        ob = obs_kept[t]
+        cols = np.array([features[i].colors_rgb[j] for i, j in ob], dtype=np.float64)
+        colors[k] = np.clip(np.rint(cols.mean(axis=0)), 0, 255).astype(np.uint8)
+        out_tracks.append(Track(ob.copy()))
+    landmarks = Landmarks(np.ascontiguousarray(pts_world, dtype=np.float64), colors, tuple(out_tracks))
+    report = TriangulationReport(
+        num_tracks=len(tracks), num_landmarks=int(keep_idx.size), too_few_measurements=counts["too_few"],
+        cheirality=counts["cheirality"], reprojection=counts["reprojection"], small_angle=counts["small_angle"],
+        observations_removed=counts["removed"], track_index=keep_idx.astype(np.int64))
+    logger.info("triangulation: %d of %d tracks kept (too few %d, cheirality %d, reprojection %d, angle %d; "
+                "%d observations removed)", report.num_landmarks, len(tracks), report.too_few_measurements,
+                report.cheirality, report.reprojection, report.small_angle, report.observations_removed)
+    return landmarks, report
+
+
+def _gather(cams: _Cameras, obs: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+    """Stack projection matrices (B, T, 3, 4), coordinates (B, T, 2), focal (B, T, 2), centres."""
+    P = np.array([[cams.proj[i] for i in ob[:, 0]] for ob in obs])
+    xy = np.array([[cams.norm_xy[i][j] for i, j in ob] for ob in obs])
+    f = np.array([[cams.focal_px[i] for i in ob[:, 0]] for ob in obs])
+    C = np.array([[cams.centers[i] for i in ob[:, 0]] for ob in obs])
+    return P, xy, f, C
+
+
+def _repair(cams, ob, err, depth, config, counts) -> tuple[np.ndarray, np.ndarray | None]:
+    """Drop worst observations of a failing track until it passes or is too short."""
+    while True:
+        bad_depth = bool((depth <= 0).any())
+        if not config.drop_bad_observations or ob.shape[0] <= config.min_measurements:
+            counts["cheirality" if bad_depth else "reprojection"] += 1
+            return ob, None
+        score = np.where(depth <= 0, np.inf, err)
+        worst = int(np.argmax(score))
+        ob = np.delete(ob, worst, axis=0)
+        counts["removed"] += 1
+        P, xy, f, _ = _gather(cams, [ob])
+        X_h = _dlt(P, xy)
+        e, d = _residuals(P, xy, f, X_h)
+        err, depth = e[0], d[0]
+        if (depth > 0).all() and (err <= config.max_reprojection_error_px).all():
+            return ob, X_h[0, :3] / X_h[0, 3]
