@@ -173,8 +173,8 @@ class PacketParser:
             start = buf.find(HEADER)
             if start < 0:
                 # keep a possible partial header at the end
-                keep = next((k for k in (3, 2, 1) if HEADER.startswith(bytes(buf[-k:]))), 0) \
-                    if buf else 0
+                keep = next((k for k in range(min(3, len(buf)), 0, -1)
+                             if HEADER.startswith(bytes(buf[-k:]))), 0)
                 self._drop(len(buf) - keep)
                 return None
             if start:
