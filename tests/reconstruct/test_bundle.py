@@ -1,0 +1,215 @@
+"""GTSAM bundle adjustment on a seeded 24-camera circle around a ~0.2 m object (f = 500 px,
+640x480, 0.5 px pixel noise).
+
+Absolute accuracy with pose tags is bounded by the tags: the reconstruction's 7-DoF placement
+is the average of 24 tags, so with every tag 10 mm / 1 deg off the median camera-centre error
+cannot fall much below 10 mm / sqrt(24) ~ 2 mm (about 1.5-4.5 mm over seeds). The tests
+therefore check the absolute error against that bound, and the shape (after a similarity
+alignment) at sub-millimetre level.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gtsam
+import numpy as np
+import pytest
+from sfm_scene import K_TRUE, make_scene, perturb_pose, verified_pairs
+
+from reconstruct.bundle import (
+    BundleConfig,
+    BundleProblem,
+    _tag_error,
+    bundle_adjust,
+    landmarks_after_bundle,
+    problem_from_landmarks,
+)
+from reconstruct.errors import InputError
+from reconstruct.geometry import (
+    apply_similarity,
+    invert_transform,
+    make_transform,
+    rotation_angle_deg,
+    rotation_from_rotvec,
+    umeyama_similarity,
+)
+from reconstruct.tracks import build_tracks
+from reconstruct.triangulate import TriangulationConfig, triangulate_tracks
+from reconstruct.types import Intrinsics
+
+# tags 1 cm off give ~15 px initial errors: triangulate generously, BA re-filters tightly
+LOOSE = TriangulationConfig(max_reprojection_error_px=40.0)
+TAG_CFG = BundleConfig(prior_position_sigma_m=0.01, prior_rotation_sigma_deg=1.0)
+
+
+def _centres(poses):
+    return np.array([T[:3, 3] for T in poses])
+
+
+def _truth_points(scene, landmarks):
+    return scene.points_world[[scene.feature_point[i][f] for i, f in (t.observations[0] for t in landmarks.tracks)]]
+
+
+def _setup(scene, tags, intrinsics=None, tri=LOOSE):
+    n = len(scene.features)
+    intr = [intrinsics or scene.intrinsics] * n
+    lm, _ = triangulate_tracks(build_tracks(verified_pairs(scene)), scene.features, intr, tags, tri)
+    return lm, problem_from_landmarks(lm, scene.features, intr, tags, tags)
+
+
+@pytest.fixture(scope="module")
+def circle():
+    return make_scene(0, num_points=400)
+
+
+@pytest.fixture(scope="module")
+def tags(circle):
+    rng = np.random.default_rng(1)
+    return [perturb_pose(rng, T, 0.01, 1.0) for T in circle.world_T_cams]
+
+
+def test_pose_priors_recover_cameras_and_landmarks(circle, tags):
+    lm, problem = _setup(circle, tags)
+    res = bundle_adjust(problem, TAG_CFG)
+    rep = res.report
+    truth_c = _centres(circle.world_T_cams)
+    err_c = np.linalg.norm(_centres(res.world_T_cams) - truth_c, axis=1)
+    err_tag = np.linalg.norm(_centres(tags) - truth_c, axis=1)
+    assert np.median(err_c) < 2.5e-3 < np.median(err_tag) / 3
+    out = landmarks_after_bundle(lm, problem, res)
+    err_p = np.linalg.norm(out.points_world - _truth_points(circle, out), axis=1)
+    assert np.median(err_p) < 2.5e-3
+    # shape: after removing the tag-limited similarity, sub-millimetre
+    s, R, t = umeyama_similarity(_centres(res.world_T_cams), truth_c)
+    assert np.median(np.linalg.norm(apply_similarity(s, R, t, _centres(res.world_T_cams)) - truth_c, axis=1)) < 3e-4
+    rot = [rotation_angle_deg(a[:3, :3], b[:3, :3]) for a, b in zip(res.world_T_cams, circle.world_T_cams)]
+    assert np.median(rot) < 0.3
+    assert rep.initial_rmse_px > 5.0 and rep.final_rmse_px < 1.0
+    assert 0.5 < rep.final_rmse_px  # ~0.5 * sqrt(2): the noise, not overfitting
+    assert rep.num_priors == 24 and rep.gauge == "tags" and rep.iterations >= 1
+    assert set(rep.lap_times_s) == {"build", "optimize", "filter"}
+    assert len(out.tracks) == len(lm.tracks) and out.colors_rgb.shape == (len(lm.tracks), 3)
+
+
+@pytest.mark.parametrize("loss", ["huber", "cauchy"])
+def test_robust_loss_survives_gross_outliers(circle, tags, loss):
+    _, problem = _setup(circle, tags)
+    rng = np.random.default_rng(5)
+    bad = rng.random(problem.obs_px.shape[0]) < 0.10
+    px = problem.obs_px.copy()
+    px[bad] = rng.uniform([0, 0], [639, 479], (int(bad.sum()), 2))
+    corrupted = dataclasses.replace(problem, obs_px=px)
+    res = bundle_adjust(corrupted, dataclasses.replace(TAG_CFG, robust_loss=loss))
+    err_c = np.linalg.norm(_centres(res.world_T_cams) - _centres(circle.world_T_cams), axis=1)
+    assert np.median(err_c) < 3e-3
+    assert (~res.observation_inlier[bad]).mean() > 0.97
+    assert res.observation_inlier[~bad].mean() > 0.99
+    assert res.report.final_rmse_px < 1.0
+    # the same data without a robust loss is dragged off by the outliers
+    plain = bundle_adjust(corrupted, dataclasses.replace(TAG_CFG, robust_loss="none"))
+    assert np.median(np.linalg.norm(_centres(plain.world_T_cams) - _centres(circle.world_T_cams), axis=1)) > 5e-3
+
+
+def test_calibration_in_graph_recovers_focal_and_k1():
+    scene = make_scene(1, num_points=400, dist=np.array([-0.05, 0.0, 0.0, 0.0, 0.0]))
+    rng = np.random.default_rng(4)
+    tags = [perturb_pose(rng, T, 0.005, 0.5) for T in scene.world_T_cams]
+    K0 = K_TRUE.copy()
+    K0[0, 0] = K0[1, 1] = 550.0  # 10 % off
+    _, problem = _setup(scene, tags, Intrinsics(K0, np.zeros(5), 640, 480))
+    res = bundle_adjust(problem, BundleConfig(calibrate=True))
+    assert res.report.focal_px == pytest.approx(500.0, rel=0.01)
+    assert res.report.k1 == pytest.approx(-0.05, abs=0.005)
+    assert res.intrinsics[0].K[0, 0] == res.report.focal_px and res.intrinsics[0].dist[0] == res.report.k1
+    assert res.report.final_rmse_px < 1.0
+    err_c = np.linalg.norm(_centres(res.world_T_cams) - _centres(scene.world_T_cams), axis=1)
+    assert np.median(err_c) < 2e-3
+
+
+def test_calibration_needs_one_shared_camera(circle, tags):
+    _, problem = _setup(circle, tags)
+    other = Intrinsics(K_TRUE * np.array([[1.1], [1.1], [1.0]]), np.zeros(5), 640, 480)
+    mixed = dataclasses.replace(problem, intrinsics=(other,) + problem.intrinsics[1:])
+    with pytest.raises(InputError, match="camera 0"):
+        bundle_adjust(mixed, BundleConfig(calibrate=True))
+
+
+def test_hand_eye_recovers_mount_offset():
+    # varied elevations and roll: rotations about non-parallel axes make the mount observable
+    scene = make_scene(2, num_points=400, elevations_deg=(20.0, 40.0, 60.0), roll_deg=15.0)
+    mount = make_transform(rotation_from_rotvec(np.radians(2.0) * np.array([0.6, 0.8, 0.0])),
+                           np.array([0.012, -0.016, 0.0]))  # 2 cm, 2 deg
+    rng = np.random.default_rng(5)
+    tags = [perturb_pose(rng, T @ invert_transform(mount), 0.002, 0.2) for T in scene.world_T_cams]
+    _, problem = _setup(scene, tags, tri=TriangulationConfig(max_reprojection_error_px=100.0))
+    cfg = BundleConfig(hand_eye=True, prior_position_sigma_m=0.002, prior_rotation_sigma_deg=0.2)
+    res = bundle_adjust(problem, cfg)
+    assert np.linalg.norm(res.tag_T_cam[:3, 3] - mount[:3, 3]) < 2e-3
+    assert rotation_angle_deg(res.tag_T_cam[:3, :3], mount[:3, :3]) < 0.2
+    assert res.report.hand_eye_translation_mm == pytest.approx(20.0, abs=2.0)
+    assert res.report.hand_eye_rotation_deg == pytest.approx(2.0, abs=0.2)
+    err_c = np.linalg.norm(_centres(res.world_T_cams) - _centres(scene.world_T_cams), axis=1)
+    assert np.median(err_c) < 3e-3
+    # without hand-eye the cameras stay near the (offset) tags
+    plain = bundle_adjust(problem, dataclasses.replace(cfg, hand_eye=False))
+    assert np.median(np.linalg.norm(_centres(plain.world_T_cams) - _centres(scene.world_T_cams), axis=1)) > 1e-2
+
+
+def test_hand_eye_factor_jacobians_match_numerical():
+    rng = np.random.default_rng(6)
+
+    def pose(scale):
+        return gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, scale, 3)), rng.normal(0, 1, 3))
+
+    tag, cam, mount = pose(1.0), pose(1.0), pose(0.3)
+    noise = gtsam.noiseModel.Unit.Create(6)
+    factor = gtsam.CustomFactor(noise, [0, 1], lambda f, v, H: _tag_error(tag.inverse(), f, v, H))
+    values = gtsam.Values()
+    values.insert(0, cam)
+    values.insert(1, mount)
+    lin = factor.linearize(values)
+    A, b = lin.jacobian()
+    eps = 1e-6
+    for k, key in enumerate((0, 1)):
+        for d in range(6):
+            delta = np.zeros(6)
+            delta[d] = eps
+            v2 = gtsam.Values(values)
+            v2.update(key, values.atPose3(key).retract(delta))
+            e_plus = factor.unwhitenedError(v2)
+            delta[d] = -eps
+            v2.update(key, values.atPose3(key).retract(delta))
+            e_minus = factor.unwhitenedError(v2)
+            np.testing.assert_allclose(A[:, 6 * k + d], (e_plus - e_minus) / (2 * eps), atol=1e-5)
+
+
+def test_gauge_without_priors_fixes_first_camera_and_scale(circle):
+    """No tags: camera 0 stays put, the 0-1 distance is kept, the shape converges to truth."""
+    rng = np.random.default_rng(7)
+    n = len(circle.features)
+    start = [circle.world_T_cams[0]] + [perturb_pose(rng, T, 0.003, 0.3) for T in circle.world_T_cams[1:]]
+    start[1] = circle.world_T_cams[1]
+    lm, _ = triangulate_tracks(build_tracks(verified_pairs(circle)), circle.features, [circle.intrinsics] * n,
+                               start, LOOSE)
+    problem = problem_from_landmarks(lm, circle.features, [circle.intrinsics] * n, start, None)
+    res = bundle_adjust(problem)
+    np.testing.assert_allclose(res.world_T_cams[0], circle.world_T_cams[0], atol=1e-5)
+    d = np.linalg.norm(res.world_T_cams[1][:3, 3] - res.world_T_cams[0][:3, 3])
+    assert d == pytest.approx(np.linalg.norm(start[1][:3, 3] - start[0][:3, 3]), rel=1e-4)
+    err_c = np.linalg.norm(_centres(res.world_T_cams) - _centres(circle.world_T_cams), axis=1)
+    assert np.median(err_c) < 1e-3
+    assert res.report.num_priors == 0 and "camera 0 fixed" in res.report.gauge
+
+
+def test_problem_validation_names_the_field(circle, tags):
+    _, problem = _setup(circle, tags)
+    with pytest.raises(InputError, match="obs_point"):
+        dataclasses.replace(problem, obs_point=problem.obs_point + 10_000)
+    with pytest.raises(InputError, match="obs_px"):
+        dataclasses.replace(problem, obs_px=problem.obs_px.astype(np.float32))
+    with pytest.raises(InputError, match="robust_loss"):
+        BundleConfig(robust_loss="tukey")
+    with pytest.raises(InputError, match="hand-eye"):
+        bundle_adjust(dataclasses.replace(problem, prior_world_T_cams=(None,) * 24), BundleConfig(hand_eye=True))
+    assert isinstance(problem, BundleProblem)
