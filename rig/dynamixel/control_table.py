@@ -118,7 +118,8 @@ class RegisterSpec:
 
 def _spec(reg: ControlTable, size: int, access: str, initial: int, lo: int, hi: int,
           signed: bool = False) -> tuple[ControlTable, RegisterSpec]:
-    return reg, RegisterSpec(int(reg), size, access, initial, lo, hi, signed)  # type: ignore[arg-type]
+    spec = RegisterSpec(int(reg), size, access, initial, lo, hi, signed)  # type: ignore[arg-type]
+    return reg, spec
 
 
 _T = ControlTable
