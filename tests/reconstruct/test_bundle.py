@@ -84,7 +84,10 @@ def test_pose_priors_recover_cameras_and_landmarks(circle, tags):
     s, R, t = umeyama_similarity(_centres(res.world_T_cams), truth_c)
     assert np.median(np.linalg.norm(apply_similarity(s, R, t, _centres(res.world_T_cams)) - truth_c, axis=1)) < 3e-4
     rot = [rotation_angle_deg(a[:3, :3], b[:3, :3]) for a, b in zip(res.world_T_cams, circle.world_T_cams)]
-    assert np.median(rot) < 0.3
+    assert np.median(rot) < 0.6  # these tags' mean rotation error is 0.36 deg (the gauge)
+    rel = [rotation_angle_deg(a[:3, :3].T @ res.world_T_cams[0][:3, :3], b[:3, :3].T @ circle.world_T_cams[0][:3, :3])
+           for a, b in zip(res.world_T_cams, circle.world_T_cams)]
+    assert np.median(rel) < 0.05  # relative rotations are set by the images
     assert rep.initial_rmse_px > 5.0 and rep.final_rmse_px < 1.0
     assert 0.5 < rep.final_rmse_px  # ~0.5 * sqrt(2): the noise, not overfitting
     assert rep.num_priors == 24 and rep.gauge == "tags" and rep.iterations >= 1
