@@ -127,7 +127,7 @@ class Transport(ABC):
         chunk = self._read(4096, max(remaining, 0.0)) if remaining > 0 else b""
         if not chunk:
             partial = f" (partial input {bytes(self._rx)!r})" if self._rx else ""
-            raise DeviceTimeout(f"{self._name}: no {what} within {timeout_s:.3f} s{partial}")
+            raise DeviceTimeout(f"{self._name}: timed out after {timeout_s:.3f} s waiting for {what}{partial}")
         self._rx.extend(chunk)
 
     # -- subclass interface --------------------------------------------------------------------

@@ -447,7 +447,7 @@ class GrblController:
         try:
             raw = self._transport.readline(max(remaining, 0.0))
         except DeviceTimeout:
-            raise DeviceTimeout(f"{self.name}: no {what} within the timeout") from None
+            raise DeviceTimeout(f"{self.name}: timed out waiting for {what}") from None
         try:
             return raw.decode("ascii").strip()
         except UnicodeDecodeError:

@@ -1,0 +1,82 @@
+"""Shared test helpers for the cable robot tests: the test geometry (a 2.0 m x 1.2 m bed under
+anchors 1.5 m high, a 2 kg base) and a scripted fake serial port."""
+
+from __future__ import annotations
+
+import numpy as np
+import serial
+
+from rig.cable.kinematics import CableRobotGeometry
+
+ANCHORS_M = np.array([[0.0, 0.0, 1.5], [2.0, 0.0, 1.5], [2.0, 1.2, 1.5], [0.0, 1.2, 1.5]])
+ATTACHMENTS_M = np.array([[-0.08, -0.08, 0.0], [0.08, -0.08, 0.0], [0.08, 0.08, 0.0], [-0.08, 0.08, 0.0]])
+HOME_XYZ_M = np.array([1.0, 0.6, 0.6])
+
+
+def bed_geometry(**overrides) -> CableRobotGeometry:
+    params = dict(
+        anchors_m=ANCHORS_M,
+        attachments_m=ATTACHMENTS_M,
+        base_mass_kg=2.0,
+        min_tension_n=2.0,
+        max_tension_n=150.0,
+        margin_m=0.05,
+    )
+    params.update(overrides)
+    return CableRobotGeometry(**params)
+
+
+class ScriptedSerial(serial.SerialBase):
+    """A fake pyserial port: each write must equal the next expected bytes of `script`
+    [(expected_write, reply), ...]; the reply is then queued for reading. `fail` makes every
+    read/write raise SerialException (a vanished port)."""
+
+    def __init__(self, script: list[tuple[bytes, bytes]], port: str = "/dev/fake0") -> None:
+        super().__init__()
+        self.port = port
+        self.script = list(script)
+        self.written: list[bytes] = []
+        self.rx = bytearray()
+        self.fail = False
+        self.mismatch: str | None = None
+
+    def open(self) -> None:
+        self.is_open = True
+
+    def close(self) -> None:
+        self.is_open = False
+
+    def _reconfigure_port(self, force_update: bool = False) -> None:
+        pass
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.rx)
+
+    def feed(self, data: bytes) -> None:
+        self.rx.extend(data)
+
+    def write(self, data: bytes) -> int:
+        if self.fail:
+            raise serial.SerialException("write failed: [Errno 5] Input/output error")
+        data = bytes(data)
+        self.written.append(data)
+        if not self.script:
+            self.mismatch = f"unexpected write {data!r}"
+            raise AssertionError(self.mismatch)
+        expected, reply = self.script.pop(0)
+        if data != expected:
+            self.mismatch = f"wrote {data!r}, expected {expected!r}"
+            raise AssertionError(self.mismatch)
+        self.rx.extend(reply)
+        return len(data)
+
+    def flush(self) -> None:
+        pass
+
+    def read(self, size: int = 1) -> bytes:
+        if self.fail:
+            raise serial.SerialException("device reports readiness to read but returned no data")
+        out = bytes(self.rx[:size])
+        del self.rx[:size]
+        return out
