@@ -1,0 +1,70 @@
+"""Incremental reconstruction without priors on a seeded synthetic scene (known K)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sfm_scene import make_scene, pair_inliers, verified_pairs
+
+from reconstruct.geometry import apply_similarity, umeyama_similarity
+from reconstruct.incremental import IncrementalConfig, incremental_reconstruct
+from reconstruct.types import Features
+
+
+def _aligned_error(result, scene, images):
+    est = np.array([result.world_T_cams[i][:3, 3] for i in images])
+    truth = np.array([scene.world_T_cams[i][:3, 3] for i in images])
+    s, R, t = umeyama_similarity(est, truth)
+    return np.linalg.norm(apply_similarity(s, R, t, est) - truth, axis=1), (s, R, t)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene(20, num_cameras=12, num_points=400, elevations_deg=(30.0, 45.0))
+
+
+def test_registers_all_cameras_and_matches_truth_after_alignment(scene):
+    n = len(scene.features)
+    # unordered-photo style: only pairs up to 3 steps apart were verified
+    pairs = verified_pairs(scene, max_gap=3)
+    # a hopeless extra image: features, but no verified matches at all
+    rng = np.random.default_rng(0)
+    junk = Features(rng.uniform(0, 600, (50, 2)), rng.normal(size=(50, 8)).astype(np.float32),
+                    np.zeros((50, 3), np.uint8))
+    feats = list(scene.features) + [junk]
+    names = [f"img{i:02d}.jpg" for i in range(n + 1)]
+    result = incremental_reconstruct(feats, pairs, [scene.intrinsics] * (n + 1), IncrementalConfig(), names=names)
+    regs = result.registrations
+    assert [r.registered for r in regs] == [True] * n + [False]
+    assert regs[n].name == "img12.jpg" and "correspondences" in regs[n].reason
+    assert result.world_T_cams[n] is None
+    assert sorted(r.order for r in regs[:n]) == list(range(n))
+    i1, i2 = result.initial_pair
+    np.testing.assert_allclose(result.world_T_cams[i1], np.eye(4), atol=1e-6)
+    assert np.linalg.norm(result.world_T_cams[i2][:3, 3]) == pytest.approx(1.0, rel=1e-4)
+    err, (s, R, t) = _aligned_error(result, scene, range(n))
+    scene_size = 0.6  # camera circle diameter, metres
+    assert np.median(err) < 0.01 * scene_size
+    pts = result.landmarks.points_world
+    pid = [scene.feature_point[i][f] for i, f in (tr.observations[0] for tr in result.landmarks.tracks)]
+    perr = np.linalg.norm(apply_similarity(s, R, t, pts) - scene.points_world[pid], axis=1)
+    assert len(pid) > 350 and np.median(perr) < 0.005 * scene_size
+    assert result.bundle_reports and result.bundle_reports[-1].final_rmse_px < 1.0
+
+
+def test_plain_inlier_tuples_use_the_essential_matrix(scene):
+    """(i1, i2, inliers) input carries no pose: the initial pair comes from E."""
+    n = 6
+    pairs = [(a, b, pair_inliers(scene, a, b)) for a in range(n) for b in range(a + 1, n)]
+    result = incremental_reconstruct(scene.features[:n], pairs, [scene.intrinsics] * n)
+    assert all(r.registered for r in result.registrations)
+    err, _ = _aligned_error(result, scene, range(n))
+    assert np.median(err) < 0.006
+
+
+def test_no_usable_pair_is_reported_not_raised(scene):
+    pairs = [(0, 1, pair_inliers(scene, 0, 1)[:10])]
+    result = incremental_reconstruct(scene.features[:3], pairs, [scene.intrinsics] * 3)
+    assert result.initial_pair is None
+    assert all(not r.registered and "initial pair" in r.reason for r in result.registrations)
+    assert len(result.landmarks.tracks) == 0
