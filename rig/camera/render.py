@@ -96,7 +96,7 @@ class _Target:
     def __init__(self, width: int, height: int, background_bgr) -> None:
         self.image = np.empty((height, width, 3), np.uint8)
         self.image[:] = np.asarray(background_bgr, np.uint8)
-        self.inv_depth = np.zeros((height, width), np.float64)
+        self.inv_depth = np.zeros((height, width), np.float32)
         self.labels = np.full((height, width), -1, np.int32)
 
 
@@ -110,12 +110,12 @@ def _sample(texture: Texture, s: np.ndarray, t: np.ndarray, lod: np.ndarray, rep
     for level in range(lo, hi + 1):
         img = texture.levels[level]
         h, w = img.shape[:2]
-        mx = (s * (repeat[0] * w) - 0.5).astype(np.float32)
-        my = (t * (repeat[1] * h) - 0.5).astype(np.float32)
+        mx = s * np.float32(repeat[0] * w) - np.float32(0.5)
+        my = t * np.float32(repeat[1] * h) - np.float32(0.5)
         sample = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=border)
         if lo == hi:
             return sample
-        weight = np.clip(1.0 - np.abs(lod - level), 0.0, 1.0).astype(np.float32)[..., None]
+        weight = np.clip(np.float32(1.0) - np.abs(lod - np.float32(level)), 0.0, 1.0)[..., None]
         acc = weight * sample if acc is None else acc + weight * sample
     return np.clip(np.rint(acc), 0, 255).astype(np.uint8)
 
@@ -141,28 +141,32 @@ def _draw_patch(target: _Target, index: int, patch: Patch, texture: Texture, cam
     if abs(np.linalg.det(H / scale)) < 1e-12:
         return  # seen exactly edge-on
     Hinv = np.linalg.inv(H)
-    xs = np.arange(x0, x1 + 1, dtype=np.float64)[None, :]
-    ys = np.arange(y0, y1 + 1, dtype=np.float64)[:, None]
-    a0 = Hinv[0, 0] * xs + Hinv[0, 1] * ys + Hinv[0, 2]
-    a1 = Hinv[1, 0] * xs + Hinv[1, 1] * ys + Hinv[1, 2]
-    inv_z = Hinv[2, 0] * xs + Hinv[2, 1] * ys + Hinv[2, 2]
+    # float32 per-pixel maths (relative error ~1e-7, far below a texel or the 0.5 mm depth gaps)
+    xs = np.arange(x0, x1 + 1, dtype=np.float32)[None, :]
+    ys = np.arange(y0, y1 + 1, dtype=np.float32)[:, None]
+    h = Hinv.astype(np.float32)
+    a0 = h[0, 0] * xs + (h[0, 1] * ys + h[0, 2])
+    a1 = h[1, 0] * xs + (h[1, 1] * ys + h[1, 2])
+    inv_z = h[2, 0] * xs + (h[2, 1] * ys + h[2, 2])
     zbuf = target.inv_depth[y0:y1 + 1, x0:x1 + 1]
-    front = (inv_z > 0) & (inv_z <= 1.0 / near_m) & (inv_z > zbuf)
-    safe_w = np.where(front, inv_z, 1.0)
-    s = np.where(front, a0 / safe_w, -1.0)
-    t = np.where(front, a1 / safe_w, -1.0)
+    front = (inv_z > 0) & (inv_z <= np.float32(1.0 / near_m)) & (inv_z > zbuf)
+    safe_w = np.where(front, inv_z, np.float32(1.0))
+    s = np.where(front, a0 / safe_w, np.float32(-1.0))
+    t = np.where(front, a1 / safe_w, np.float32(-1.0))
     valid = front & (s >= 0) & (s <= 1) & (t >= 0) & (t <= 1)
     if patch.shape == "ellipse":
         valid &= (2 * s - 1) ** 2 + (2 * t - 1) ** 2 <= 1.0
     if not np.any(valid):
         return
-    s = np.where(valid, s, 0.0)
-    t = np.where(valid, t, 0.0)
+    s = np.where(valid, s, np.float32(0.0))
+    t = np.where(valid, t, np.float32(0.0))
     tw, th = texture.size_px
     rep = patch.texture_repeat
     # Texels (level 0) per pixel: |det d(s,t)/d(x,y)| = |det Hinv| / |1/z|^3, times texels per unit.
-    area = abs(np.linalg.det(Hinv)) / np.where(valid, safe_w, 1.0) ** 3 * (rep[0] * tw) * (rep[1] * th)
-    lod = np.clip(0.5 * np.log2(np.maximum(area, 1e-30)), 0.0, len(texture.levels) - 1)
+    # log2 of the texel area, in float64 to keep the tiny/huge intermediate values finite
+    log_area = (np.log2(abs(np.linalg.det(Hinv)) * (rep[0] * tw) * (rep[1] * th))
+                - 3.0 * np.log2(np.where(valid, safe_w, np.float32(1.0)).astype(np.float64)))
+    lod = np.clip(0.5 * log_area, 0.0, len(texture.levels) - 1).astype(np.float32)
     colour = _sample(texture, s, t, lod, rep, valid)
     if patch.gain != 1.0:
         colour = cv2.convertScaleAbs(colour, alpha=patch.gain)
@@ -199,6 +203,9 @@ def render(scene: Scene, intrinsics: Intrinsics, world_T_cam: np.ndarray, rng: n
             labels = cv2.remap(labels.astype(np.float32), dmap.map_x, dmap.map_y, cv2.INTER_NEAREST,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0).astype(np.int32)
     if noise_sigma > 0:
-        noisy = image.astype(np.float32) + rng.standard_normal(image.shape, dtype=np.float32) * np.float32(noise_sigma)
-        image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        noisy = rng.standard_normal(image.shape, dtype=np.float32)
+        noisy *= np.float32(noise_sigma)
+        noisy += image
+        np.rint(noisy, out=noisy)
+        image = np.clip(noisy, 0, 255, out=noisy).astype(np.uint8)
     return (image, labels) if return_labels else image
