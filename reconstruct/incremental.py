@@ -37,7 +37,7 @@ from reconstruct.errors import InputError
 from reconstruct.geometry import invert_transform, make_transform, normalized_points, rotation_from_rotvec
 from reconstruct.tracks import PairInliers, build_tracks, track_lookup
 from reconstruct.triangulate import TriangulationConfig, TriangulationReport, triangulate_tracks
-from reconstruct.types import Features, Intrinsics, Landmarks, Track, TwoViewResult
+from reconstruct.types import Features, Intrinsics, Landmarks, TwoViewResult
 
 logger = logging.getLogger(__name__)
 

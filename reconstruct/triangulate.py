@@ -164,7 +164,7 @@ def triangulate_tracks(
     points = np.full((len(tracks), 3), np.nan)
     ok = np.zeros(len(tracks), dtype=bool)
     for length, idx in sorted(by_length.items()):
-        P, xy, f, C = _gather(cams, [obs_kept[t] for t in idx])
+        P, xy, f, _ = _gather(cams, [obs_kept[t] for t in idx])
         X_h = _dlt(P, xy)
         err, depth = _residuals(P, xy, f, X_h)
         good = (depth > 0).all(axis=1) & (err <= config.max_reprojection_error_px).all(axis=1)

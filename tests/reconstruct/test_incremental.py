@@ -68,3 +68,20 @@ def test_no_usable_pair_is_reported_not_raised(scene):
     assert result.initial_pair is None
     assert all(not r.registered and "initial pair" in r.reason for r in result.registrations)
     assert len(result.landmarks.tracks) == 0
+
+
+def test_image_with_wrong_geometry_fails_pnp_and_is_reported(scene):
+    """Image 5's keypoints are scrambled: its matches give many 2D-3D pairs but no pose."""
+    n = 8
+    rng = np.random.default_rng(1)
+    feats = list(scene.features[:n])
+    f5 = feats[5]
+    feats[5] = Features(f5.points_px[rng.permutation(len(f5))], f5.descriptors, f5.colors_rgb)
+    pairs = [(a, b, pair_inliers(scene, a, b)) for a in range(n) for b in range(a + 1, n)]
+    result = incremental_reconstruct(feats, pairs, [scene.intrinsics] * n)
+    reg5 = result.registrations[5]
+    assert not reg5.registered and reg5.reason.startswith("PnP found")
+    assert reg5.num_correspondences > 300 and reg5.num_inliers < 10
+    assert sum(r.registered for r in result.registrations) == n - 1
+    err, _ = _aligned_error(result, scene, [i for i in range(n) if i != 5])
+    assert np.median(err) < 0.006
