@@ -60,6 +60,9 @@ class TwoSetRansacConfig:
     min_parallax_deg: median rotation-compensated ray angle of the inliers below this is reported
         as degenerate (pure rotation / tiny baseline).
     refit: refit E on all inliers after RANSAC.
+    max_validation_scored: while sampling, score the validation set on a seeded random subset of
+        at most this many matches (weight scaled up to compensate); 0 = always all. The final
+        inliers, refit and report always use the whole set.
     seed: seed of the numpy Generator that draws the samples.
     """
 
@@ -72,6 +75,7 @@ class TwoSetRansacConfig:
     min_inliers: int = 8
     min_parallax_deg: float = 0.5
     refit: bool = True
+    max_validation_scored: int = 2000
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -86,6 +90,8 @@ class TwoSetRansacConfig:
             raise ValueError(f"TwoSetRansacConfig.confidence must be in (0, 1), got {self.confidence}")
         if self.scoring not in ("ransac", "msac"):
             raise ValueError(f"TwoSetRansacConfig.scoring must be 'ransac' or 'msac', got {self.scoring!r}")
+        if self.max_validation_scored < 0:
+            raise ValueError(f"TwoSetRansacConfig.max_validation_scored must be >= 0, got {self.max_validation_scored}")
         if self.min_inliers < MIN_SAMPLE:
             raise ValueError(f"TwoSetRansacConfig.min_inliers must be >= {MIN_SAMPLE}, got {self.min_inliers}")
 
@@ -111,20 +117,29 @@ def fundamental_from_essential(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) ->
     return np.linalg.inv(K2).T @ E @ np.linalg.inv(K1)
 
 
+def homogeneous_t(points: np.ndarray) -> np.ndarray:
+    """(N, 2) points -> (3, N) homogeneous columns (the layout `sampson_sq_h` wants)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    return np.vstack([pts.T, np.ones(len(pts))])
+
+
+def sampson_sq_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
+    """Squared Sampson distances for (3, N) homogeneous columns; F (3, 3) -> (N,), (C, 3, 3) -> (C, N)."""
+    Fx1 = F @ x1t                                   # (..., 3, N)
+    Ftx2 = np.swapaxes(F, -1, -2) @ x2t
+    num = (x2t * Fx1).sum(axis=-2) ** 2
+    den = Fx1[..., 0, :] ** 2 + Fx1[..., 1, :] ** 2 + Ftx2[..., 0, :] ** 2 + Ftx2[..., 1, :] ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = num / den
+    return np.where(den > 0, out, np.inf)
+
+
 def sampson_sq(F: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
     """Squared Sampson distances of (N, 2) correspondences under (3, 3) or stacked (C, 3, 3) F.
 
     Units are those of p1/p2 squared (px^2 for pixel coordinates). Returns (N,) or (C, N).
     """
-    x1 = np.column_stack([p1, np.ones(len(p1))])
-    x2 = np.column_stack([p2, np.ones(len(p2))])
-    Fx1 = np.einsum("...ij,nj->...ni", F, x1)
-    Ftx2 = np.einsum("...ji,nj->...ni", F, x2)
-    num = np.einsum("ni,...ni->...n", x2, Fx1) ** 2
-    den = Fx1[..., 0] ** 2 + Fx1[..., 1] ** 2 + Ftx2[..., 0] ** 2 + Ftx2[..., 1] ** 2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = num / den
-    return np.where(den > 0, out, np.inf)
+    return sampson_sq_h(F, homogeneous_t(p1), homogeneous_t(p2))
 
 
 def adaptive_iterations(inlier_ratio: float, sample_size: int, confidence: float, cap: int) -> int:
@@ -206,31 +221,54 @@ def _gather(points1_px, points2_px, K1, K2, matches: PairMatches) -> _Sets:
 
 
 class _Scorer:
-    """Scores stacked essential candidates on both sets (higher is better)."""
+    """Scores stacked essential candidates on both sets (higher is better).
 
-    def __init__(self, sets: _Sets, K1, K2, config: TwoSetRansacConfig):
+    During sampling (`score`) the validation set may be a seeded random subset of at most
+    `max_validation_scored` matches, its weight scaled by |V| / |subset| so the score estimates
+    the full one; `score_full` and `truncated_cost` always use every match.
+    """
+
+    def __init__(self, sets: _Sets, K1, K2, config: TwoSetRansacConfig, rng: np.random.Generator):
         self.sets, self.K1, self.K2, self.config = sets, K1, K2, config
+        self.K1i, self.K2iT = np.linalg.inv(K1), np.linalg.inv(K2).T
         self.t2 = config.threshold_px ** 2
+        self.h1t, self.h2t = homogeneous_t(sets.h1), homogeneous_t(sets.h2)
+        self.v1t, self.v2t = homogeneous_t(sets.v1), homogeneous_t(sets.v2)
+        nv, cap = len(sets.v1), config.max_validation_scored
+        sub = np.sort(rng.choice(nv, cap, replace=False)) if 0 < cap < nv else np.arange(nv)
+        self.s1t, self.s2t = self.v1t[:, sub], self.v2t[:, sub]
+        self.sub_weight = config.validation_weight * (nv / len(sub) if len(sub) else 0.0)
+
+    def _errors(self, Es, v1t, v2t):
+        F = self.K2iT @ Es @ self.K1i
+        return sampson_sq_h(F, self.h1t, self.h2t), sampson_sq_h(F, v1t, v2t)
 
     def errors(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        F = fundamental_from_essential(Es, self.K1, self.K2)
-        return sampson_sq(F, self.sets.h1, self.sets.h2), sampson_sq(F, self.sets.v1, self.sets.v2)
+        """Squared pixel Sampson errors on the hypothesis and the full validation set."""
+        return self._errors(Es, self.v1t, self.v2t)
 
-    def truncated_cost(self, Es: np.ndarray) -> np.ndarray:
-        """(C,) MSAC cost sum(min(e^2, T^2)) over both sets (validation weighted), in px^2."""
-        eh, ev = self.errors(Es)
-        w = self.config.validation_weight
-        return np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
-
-    def score(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(C,) scores and (C, M), (C, K) inlier masks."""
-        eh, ev = self.errors(Es)
+    def _combine(self, eh, ev, w):
         ih, iv = eh < self.t2, ev < self.t2
-        w = self.config.validation_weight
         if self.config.scoring == "msac":
             cost = np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
             return -cost / self.t2, ih, iv
         return ih.sum(axis=-1) + w * iv.sum(axis=-1), ih, iv
+
+    def score(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sampling-time (C,) scores and (C, M) hypothesis, (C, K') validation-subset inlier masks."""
+        eh, ev = self._errors(Es, self.s1t, self.s2t)
+        return self._combine(eh, ev, self.sub_weight)
+
+    def score_full(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(C,) scores and (C, M), (C, K) inlier masks on the full sets."""
+        eh, ev = self.errors(Es)
+        return self._combine(eh, ev, self.config.validation_weight)
+
+    def truncated_cost(self, Es: np.ndarray) -> np.ndarray:
+        """(C,) MSAC cost sum(min(e^2, T^2)) over both full sets (validation weighted), in px^2."""
+        eh, ev = self.errors(Es)
+        w = self.config.validation_weight
+        return np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
 
 
 def _sample_stream(m: int, config: TwoSetRansacConfig, rng: np.random.Generator):
@@ -315,7 +353,7 @@ def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: 
     if m < MIN_SAMPLE:
         return _failure(matches, f"too few hypothesis matches: {m} < {MIN_SAMPLE}")
     rng = np.random.default_rng(config.seed)
-    scorer = _Scorer(sets, K1, K2, config)
+    scorer = _Scorer(sets, K1, K2, config, rng)
     best_score, best_E, best_h = -np.inf, None, None
     needed, iterations = config.max_iters, 0
     exhaustive = math.comb(m, MIN_SAMPLE) <= config.max_iters
@@ -335,9 +373,9 @@ def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: 
         return _failure(matches, "no consensus: no sample gave an essential matrix", iterations)
     if config.refit:
         best_E, best_score = _refit(best_E, best_score, scorer)
-    _, in_h, in_v = scorer.score(best_E[None])
+    best_score, in_h, in_v = scorer.score_full(best_E[None])
     logger.debug("pair (%d, %d): %d iterations, score %.2f, %d + %d inliers", matches.i1, matches.i2,
-                 iterations, best_score, in_h.sum(), in_v.sum())
+                 iterations, float(best_score[0]), in_h.sum(), in_v.sum())
     return _finish(best_E, in_h[0], in_v[0], sets, matches, iterations, config.min_inliers,
                    config.min_parallax_deg)
 
@@ -347,7 +385,7 @@ def _refit(E: np.ndarray, score: float, scorer: _Scorer, rounds: int = 3) -> tup
     the truncated cost improves (the inlier set is re-selected each round)."""
     s = scorer.sets
     for _ in range(rounds):
-        _, ih, iv = scorer.score(E[None])
+        _, ih, iv = scorer.score_full(E[None])
         ih, iv = ih[0], iv[0]
         if ih.sum() + iv.sum() < MIN_SAMPLE:
             break
@@ -361,7 +399,7 @@ def _refit(E: np.ndarray, score: float, scorer: _Scorer, rounds: int = 3) -> tup
         if k == len(cand) - 1:
             break
         E = cand[k]
-    return E, float(scorer.score(E[None])[0][0])
+    return E, float(scorer.score_full(E[None])[0][0])
 
 
 def plain_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: np.ndarray, K2: np.ndarray,

@@ -171,3 +171,103 @@ def test_paper_extreme_case_validation_set_rescues_the_pose():
     assert max(two_set) < 1.0 and np.median(two_set) < 0.4
     assert sum(e > 2.0 for e in plain) >= 7  # failed or clearly wrong on most pairs
     assert np.median(plain) > 10 * np.median(two_set)
+
+
+# ---------------------------------------------------------------------------------------------
+# Rendered images (rig.camera's exact planar-patch renderer)
+
+
+def _repeated_texture_scene():
+    """A lettuce-like bed: ground and tilted leaves all showing ONE repeated leaf tile, plus three
+    small unique soil patches at different heights (the only unambiguous texture)."""
+    scene_mod = pytest.importorskip("rig.camera.scene")
+    rng = np.random.default_rng(0)
+    tile = scene_mod.make_texture(scene_mod.leaf_tile_image(rng, 128), "leaf", repeated=True, wrap=True)
+    soil = [scene_mod.make_texture(scene_mod.soil_image(rng, 256, 40), f"soil{i}") for i in range(3)]
+    Patch = scene_mod.Patch
+    patches = [Patch.from_centre((0, 0, 0), (1, 0, 0), (0, 1, 0), 2.0, 2.0, 0, texture_repeat=(16, 16))]
+    for c, n in [((-0.3, 0.2, 0.15), (0.3, 0, 1)), ((0.25, -0.2, 0.25), (-0.2, 0.3, 1)),
+                 ((0.0, 0.3, 0.1), (0, -0.4, 1)), ((-0.2, -0.25, 0.3), (0.1, 0.1, 1))]:
+        n = np.array(n, float) / np.linalg.norm(n)
+        u = np.cross(n, [0, 1, 0])
+        u /= np.linalg.norm(u)
+        patches.append(Patch.from_centre(c, u, np.cross(n, u), 0.35, 0.35, 0, texture_repeat=(3, 3)))
+    for i, c in enumerate([(0.1, 0.1, 0.2), (-0.35, -0.1, 0.05), (0.3, 0.25, 0.12)]):
+        patches.append(Patch.from_centre(c, (1, 0, 0), (0, 1, 0), 0.08, 0.08, 1 + i))
+    return scene_mod.Scene(tuple(patches), (tile, *soil))
+
+
+RENDER_K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
+
+
+def _render_pair(scene, centre1, centre2):
+    render_mod = pytest.importorskip("rig.camera.render")
+    model = pytest.importorskip("rig.camera.model")
+    from reconstruct.types import Intrinsics
+
+    intr = Intrinsics(RENDER_K, np.zeros(5), 640, 480)
+    T1 = model.look_at(centre1, (0, 0, 0.1), (0, 1, 0))
+    T2 = model.look_at(centre2, (0.02, 0, 0.1), (0, 1, 0))
+    R_gt = (model.invert_transform(T2) @ T1)[:3, :3]
+    return render_mod.render(scene, intr, T1), render_mod.render(scene, intr, T2), R_gt
+
+
+@pytest.mark.parametrize("centres", [
+    ((-0.12, 0.0, 1.1), (0.12, 0.04, 1.1)),
+    ((0.0, -0.1, 1.0), (0.05, 0.15, 1.05)),
+    ((-0.2, 0.1, 1.2), (0.05, 0.1, 1.1)),
+])
+def test_repeated_texture_pair_two_set_beats_plain_ransac(centres):
+    """On a bed of one repeated leaf tile, ratio-test + RANSAC locks onto a tile-shifted false
+    motion; scoring candidates on the ratio-test failures as well recovers the true rotation."""
+    scene = _repeated_texture_scene()
+    im1, im2, R_gt = _render_pair(scene, *centres)
+    f1, f2 = detect_sift(im1), detect_sift(im2)
+    matches = ratio_test_split(f1, f2, 0, 1, RatioTestConfig(ratio=0.8))
+    assert len(matches.validation) > 2 * len(matches.hypothesis)  # most matches fail the ratio test
+    two = estimate_two_set_ransac(f1.points_px, f2.points_px, RENDER_K, RENDER_K, matches)
+    plain = plain_ransac(f1.points_px, f2.points_px, RENDER_K, RENDER_K, matches)
+    assert two.valid(), two.report
+    assert rotation_error_deg(two.i2_R_i1, R_gt) < 1.0
+    assert two.report.num_inliers_validation > 100
+    plain_err = rotation_error_deg(plain.i2_R_i1, R_gt) if plain.valid() else np.inf
+    assert plain_err > 3.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Real data: Strecha fountain-P11 (exact ground-truth cameras)
+
+
+def _shared_data() -> Path:
+    return Path(os.environ.get("RIG_SHARED_DATA", Path(__file__).parents[2].parent / "shared" / "data"))
+
+
+def _fountain_camera(folder: Path, index: int):
+    """(R camera->world, centre) of gt_dense_cameras/NNNN.jpg.camera (see the folder's SOURCE.txt)."""
+    rows = [list(map(float, line.split()))
+            for line in (folder / "gt_dense_cameras" / f"{index:04d}.jpg.camera").read_text().splitlines() if line.strip()]
+    return np.array(rows[4:7]), np.array(rows[7])
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("pair", [(4, 5), (2, 3)])
+def test_fountain_pair_rotation_matches_ground_truth(pair):
+    folder = _shared_data() / "strecha_fountain_p11"
+    if not (folder / "images" / "K.txt").is_file():
+        pytest.skip(f"real data set absent: {folder} (set RIG_SHARED_DATA to the shared data folder)")
+    from reconstruct.types import Intrinsics
+
+    scale = 0.25  # 3072x2048 -> 768x512
+    intr = Intrinsics(np.loadtxt(folder / "images" / "K.txt"), np.zeros(5), 3072, 2048).scaled(scale)
+    images = [cv2.resize(cv2.imread(str(folder / "images" / f"{i:04d}.jpg")), None, fx=scale, fy=scale,
+                         interpolation=cv2.INTER_AREA) for i in pair]
+    f1, f2 = detect_sift(images[0]), detect_sift(images[1])
+    matches = ratio_test_split(f1, f2, *pair)
+    res = estimate_two_set_ransac(f1.points_px, f2.points_px, intr.K, intr.K, matches)
+    assert res.valid(), res.report
+    (R1, C1), (R2, C2) = _fountain_camera(folder, pair[0]), _fountain_camera(folder, pair[1])
+    R_gt = R2.T @ R1                       # camera 1 -> camera 2
+    t_gt = R2.T @ (C1 - C2)
+    assert rotation_error_deg(res.i2_R_i1, R_gt) < 1.0
+    assert np.degrees(np.arccos(np.clip(res.i2_t_i1 @ (t_gt / np.linalg.norm(t_gt)), -1, 1))) < 3.0
+    assert res.report.num_inliers_hypothesis > 0.8 * len(matches.hypothesis)
