@@ -16,7 +16,18 @@ import numpy as np
 from rig.arm.kinematics import ArmModel, Joint, solve_aim
 from rig.cable.kinematics import CableRobotGeometry, base_position_from_lengths, cable_lengths_m, require_reachable
 from rig.config import RigConfig
+from rig.dynamixel.control_table import COUNTS_PER_REV, counts_to_rad
 from rig.errors import LimitError
+
+
+_SERVO_MIN_RAD = counts_to_rad(0)
+_SERVO_MAX_RAD = counts_to_rad(COUNTS_PER_REV - 1)
+
+
+def servo_range(limits_rad: tuple[float, float]) -> tuple[float, float]:
+    """Joint limits intersected with the servo's position-mode range (0..4095 counts): a
+    full-turn joint such as [-180, 180] deg ends one count short of +180 deg."""
+    return max(limits_rad[0], _SERVO_MIN_RAD), min(limits_rad[1], _SERVO_MAX_RAD)
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,7 +61,7 @@ class RigModel:
     @classmethod
     def from_config(cls, cfg: RigConfig) -> "RigModel":
         joints = tuple(
-            Joint(j.name, j.id, j.axis, j.origin_xyz_m, (math.radians(j.limits_deg[0]), math.radians(j.limits_deg[1])))
+            Joint(j.name, j.id, j.axis, j.origin_xyz_m, servo_range((math.radians(j.limits_deg[0]), math.radians(j.limits_deg[1]))))
             for j in cfg.arm.joints
         )
         arm = ArmModel(joints, cfg.arm.camera_xyz_m, cfg.arm.camera_rpy_deg)
