@@ -1,0 +1,332 @@
+"""What the engine reconstructs from: a rig stack directory or a folder of images.
+
+`load_dataset(path, intrinsics_file=None, no_priors=False)` returns a `Dataset`: one `ViewInput`
+per image (name, path, intrinsics, optional `world_T_cam` pose prior) plus where the intrinsics
+came from and the pose-prior sigmas.
+
+Intrinsics, first that applies:
+1. `intrinsics_file`: a plain-text 3x3 matrix (e.g. Strecha's K.txt; no distortion, the image
+   size is read from each image) or the YAML written by `rig calibrate` (width_px, height_px, K,
+   dist);
+2. a stack's `camera` section (K, dist, width_px, height_px);
+3. EXIF: FocalLength with FocalPlaneXResolution/Unit, else FocalLengthIn35mmFilm;
+4. a guess f = 1.2 * max(w, h), principal point at the centre, flagged
+   `Dataset.intrinsics_estimated` so the bundle adjustment calibrates.
+
+EXIF is read with Pillow (already installed as a dependency of matplotlib; listed in
+pyproject.toml because it is imported here): a hand-written TIFF/IFD parser would duplicate it.
+
+`load_image(view, max_image_px)` never raises on a bad file: it returns a `LoadedImage` whose
+`image` is None and `reason` says why ("cannot decode", "missing"), so the pipeline reports the
+image and continues. Downscaling adjusts the intrinsics with `Intrinsics.scaled`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from reconstruct.errors import InputError
+from reconstruct.types import Intrinsics, ViewInput
+
+logger = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
+FOCAL_GUESS_FACTOR = 1.2
+_EXIF_IFD = 0x8769
+_TAG_FOCAL_LENGTH = 0x920A
+_TAG_FOCAL_35MM = 0xA405
+_TAG_FOCAL_PLANE_XRES = 0xA20E
+_TAG_FOCAL_PLANE_UNIT = 0xA210
+_TAG_EXIF_WIDTH = 0xA002
+_UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}  # EXIF ResolutionUnit: inch, cm, mm, um
+
+
+@dataclass(frozen=True, slots=True)
+class Dataset:
+    """Images to reconstruct.
+
+    views: one ViewInput per image, in order (index = image index everywhere downstream).
+    source: the stack directory or image folder. kind: "stack" or "folder".
+    intrinsics_source: "file:PATH", "stack", "exif", "guess" (or a mix joined by "+").
+    intrinsics_estimated: True when some view's intrinsics are a guess (calibrate in the BA).
+    prior_position_sigma_m / prior_rotation_deg: sigmas of the pose priors (None: no priors).
+    skipped: (name, reason) of files listed but unusable before loading (e.g. missing on disk).
+    """
+
+    views: tuple[ViewInput, ...]
+    source: str
+    kind: str
+    intrinsics_source: str
+    intrinsics_estimated: bool
+    prior_position_sigma_m: float | None = None
+    prior_rotation_sigma_deg: float | None = None
+    skipped: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def has_priors(self) -> bool:
+        return any(v.prior_world_T_cam is not None for v in self.views)
+
+
+@dataclass(frozen=True, slots=True)
+class LoadedImage:
+    """Result of `load_image`. image: (H, W, 3) uint8 BGR after downscaling, or None with a
+    `reason`. intrinsics: the view's intrinsics scaled to the loaded image (None if unknown).
+    scale: loaded size / file size."""
+
+    image: np.ndarray | None
+    intrinsics: Intrinsics | None
+    scale: float
+    reason: str | None = None
+
+
+# ----------------------------------------------------------------------------------------------
+# Intrinsics
+
+
+def centred_intrinsics(focal_px: float, width_px: int, height_px: int) -> Intrinsics:
+    """fx = fy = focal_px, principal point at the image centre, no distortion."""
+    f = float(focal_px)
+    K = np.array([[f, 0.0, (width_px - 1) / 2.0], [0.0, f, (height_px - 1) / 2.0], [0.0, 0.0, 1.0]])
+    return Intrinsics(K, np.zeros(5), int(width_px), int(height_px))
+
+
+def guess_intrinsics(width_px: int, height_px: int) -> Intrinsics:
+    """f = 1.2 * max(w, h), principal point at the image centre, no distortion."""
+    return centred_intrinsics(FOCAL_GUESS_FACTOR * max(width_px, height_px), width_px, height_px)
+
+
+def _check_K(K: np.ndarray, where: str) -> np.ndarray:
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise InputError(f"{where}: expected a finite 3x3 camera matrix, got shape {K.shape}")
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]):
+        raise InputError(f"{where}: camera matrix needs fx, fy > 0 and last row [0, 0, 1], got {K.tolist()}")
+    return K
+
+
+def read_intrinsics_file(path: str | Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
+    """(K (3, 3), dist (5,), (width_px, height_px) or None) from a text 3x3 matrix or a YAML file
+    written by `rig calibrate`. Raises InputError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"intrinsics file {path}: cannot read: {exc}") from None
+    try:
+        values = np.array(text.split(), dtype=np.float64)
+    except ValueError:
+        values = None
+    if values is not None:
+        if values.size != 9:
+            raise InputError(f"intrinsics file {path}: expected 9 numbers (a 3x3 matrix), got {values.size}")
+        return _check_K(values.reshape(3, 3), f"intrinsics file {path}"), np.zeros(5), None
+    from rig.camera.calibrate import read_intrinsics_file as read_yaml  # YAML with key/line errors
+    from rig.errors import ConfigError
+
+    try:
+        intr = read_yaml(path)
+    except ConfigError as exc:
+        raise InputError(f"intrinsics file {path}: not a 3x3 matrix and not a calibration YAML: {exc}") from None
+    return intr.K.copy(), intr.dist.copy(), (intr.width_px, intr.height_px)
+
+
+def _rational(value) -> float | None:
+    try:
+        out = float(value)
+    except (TypeError, ValueError, ZeroDivisionError):
+        return None
+    return out if np.isfinite(out) and out > 0 else None
+
+
+def exif_focal_px(path: str | Path, width_px: int, height_px: int) -> float | None:
+    """Focal length in pixels from EXIF, or None when the file has no usable focal tags.
+
+    FocalLength (mm) * FocalPlaneXResolution (px per unit) / unit, rescaled from ExifImageWidth
+    to `width_px`; else FocalLengthIn35mmFilm * max(w, h) / 36 mm."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            exif = im.getexif()
+    except (OSError, UnidentifiedImageError, ValueError):
+        return None
+    sub = exif.get_ifd(_EXIF_IFD) if exif else {}
+    tags = {**dict(exif), **dict(sub)}
+    focal_mm = _rational(tags.get(_TAG_FOCAL_LENGTH))
+    xres = _rational(tags.get(_TAG_FOCAL_PLANE_XRES))
+    unit_mm = _UNIT_MM.get(int(_rational(tags.get(_TAG_FOCAL_PLANE_UNIT)) or 2))
+    if focal_mm and xres and unit_mm:
+        exif_w = _rational(tags.get(_TAG_EXIF_WIDTH)) or width_px
+        return focal_mm * xres / unit_mm * (width_px / exif_w)
+    f35 = _rational(tags.get(_TAG_FOCAL_35MM))
+    if f35:
+        return f35 * max(width_px, height_px) / 36.0
+    return None
+
+
+def image_size(path: str | Path) -> tuple[int, int] | None:
+    """(width_px, height_px) from the file header, or None when the file cannot be identified."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            return int(im.size[0]), int(im.size[1])
+    except (OSError, UnidentifiedImageError, ValueError):
+        return None
+
+
+def _intrinsics_for(path: Path, size: tuple[int, int] | None, K: np.ndarray | None, dist: np.ndarray | None,
+                    file_size: tuple[int, int] | None) -> tuple[Intrinsics | None, str]:
+    """Intrinsics of one image and their source ("file", "stack", "exif", "guess", "unknown")."""
+    if K is not None:
+        wh = file_size or size
+        if wh is None:
+            return None, "unknown"
+        if size is not None and file_size is not None and tuple(size) != tuple(file_size):
+            raise InputError(f"{path}: image is {size[0]}x{size[1]} px but the intrinsics are for "
+                             f"{file_size[0]}x{file_size[1]} px")
+        return Intrinsics(K.copy(), dist.copy(), int(wh[0]), int(wh[1])), "given"
+    if size is None:
+        return None, "unknown"
+    f = exif_focal_px(path, *size)
+    if f is not None:
+        return centred_intrinsics(f, *size), "exif"
+    return guess_intrinsics(*size), "guess"
+
+
+def _sources(sources: list[str], given: str) -> tuple[str, bool]:
+    names = [given if s == "given" else s for s in sources if s != "unknown"]
+    counts = Counter(names)
+    return "+".join(sorted(counts)) or "unknown", "guess" in counts
+
+
+# ----------------------------------------------------------------------------------------------
+# Folders and stacks
+
+
+def list_images(folder: str | Path) -> list[Path]:
+    """Image files of a folder (by suffix, case-insensitive), sorted by name."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: not a directory")
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def dataset_from_folder(folder: str | Path, intrinsics_file: str | Path | None = None) -> Dataset:
+    """Dataset from a folder of images (no pose priors)."""
+    paths = list_images(folder)
+    if not paths:
+        raise InputError(f"{folder}: no image files ({', '.join(IMAGE_SUFFIXES)})")
+    K = dist = file_size = None
+    given = "unknown"
+    if intrinsics_file is not None:
+        K, dist, file_size = read_intrinsics_file(intrinsics_file)
+        given = f"file:{intrinsics_file}"
+    views, sources = [], []
+    for p in paths:
+        intr, src = _intrinsics_for(p, image_size(p), K, dist, file_size)
+        views.append(ViewInput(p.name, str(p), intr))
+        sources.append(src)
+    source, estimated = _sources(sources, given)
+    logger.info("folder %s: %d images, intrinsics from %s", folder, len(views), source)
+    return Dataset(tuple(views), str(folder), "folder", source, estimated)
+
+
+def dataset_from_stack(stack_dir: str | Path, intrinsics_file: str | Path | None = None,
+                       no_priors: bool = False) -> Dataset:
+    """Dataset from a rig stack: manifest intrinsics (unless `intrinsics_file`), `world_T_cam` pose
+    priors (ignored with `no_priors`), `pose_prior_sigmas`. A stack without a `camera` section
+    falls back to EXIF or the focal guess (reported through `intrinsics_source`)."""
+    from capture.errors import StackError
+    from capture.stack import read_stack
+
+    try:
+        stack = read_stack(stack_dir)
+    except StackError as exc:
+        raise InputError(f"stack {stack_dir}: {exc}") from None
+    cam = stack.manifest.get("camera")
+    K = dist = file_size = None
+    given = "unknown"
+    if intrinsics_file is not None:
+        K, dist, file_size = read_intrinsics_file(intrinsics_file)
+        given = f"file:{intrinsics_file}"
+    elif cam is not None:
+        K = _check_K(np.array(cam["K"], dtype=np.float64), f"{stack.path}/manifest.json camera.K")
+        dist = np.array(cam["dist"], dtype=np.float64)
+        file_size = (int(cam["width_px"]), int(cam["height_px"])) if "width_px" in cam and "height_px" in cam else None
+        given = "stack"
+    else:
+        logger.warning("stack %s has no camera section: intrinsics from EXIF or estimated", stack.path)
+    sigmas = stack.manifest.get("pose_prior_sigmas") or {}
+    views, sources, skipped = [], [], []
+    for im in stack.images:
+        p = stack.image_path(im)
+        name = Path(im.file).name
+        if not p.is_file():
+            skipped.append((name, f"missing: {p} is listed in the manifest but not on disk"))
+            continue
+        intr, src = _intrinsics_for(p, image_size(p), K, dist, file_size)
+        prior = None if no_priors else np.ascontiguousarray(im.world_T_cam, dtype=np.float64)
+        views.append(ViewInput(name, str(p), intr, prior))
+        sources.append(src)
+    if not views:
+        raise InputError(f"stack {stack.path}: no image on disk ({len(stack.images)} listed)")
+    source, estimated = _sources(sources, given)
+    has_priors = not no_priors
+    logger.info("stack %s: %d images, intrinsics from %s, priors %s", stack.path, len(views), source,
+                "ignored" if no_priors else "used")
+    return Dataset(tuple(views), str(stack.path), "stack", source, estimated,
+                   float(sigmas.get("position_m", 0.005)) if has_priors else None,
+                   float(sigmas.get("rotation_deg", 0.5)) if has_priors else None, tuple(skipped))
+
+
+def load_dataset(path: str | Path, intrinsics_file: str | Path | None = None, no_priors: bool = False) -> Dataset:
+    """A stack directory (has manifest.json) or a folder of images."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or directory")
+    if (path / "manifest.json").is_file():
+        return dataset_from_stack(path, intrinsics_file, no_priors)
+    return dataset_from_folder(path, intrinsics_file)
+
+
+# ----------------------------------------------------------------------------------------------
+# Images
+
+
+def downscale_factor(width_px: int, height_px: int, max_image_px: int | None) -> float:
+    """Scale that brings max(w, h) down to `max_image_px` (1.0 when already small enough)."""
+    if max_image_px is None or max(width_px, height_px) <= max_image_px:
+        return 1.0
+    if max_image_px < 16:
+        raise InputError(f"max_image_px must be >= 16, got {max_image_px}")
+    return max_image_px / max(width_px, height_px)
+
+
+def load_image(view: ViewInput, max_image_px: int | None = None) -> LoadedImage:
+    """Decode a view's image (BGR, EXIF orientation ignored so pixels match the intrinsics) and
+    downscale it. Never raises for a missing or corrupt file: `reason` says what went wrong."""
+    try:
+        data = np.fromfile(view.path, dtype=np.uint8)
+    except OSError as exc:
+        return LoadedImage(None, view.intrinsics, 1.0, f"image {view.name}: cannot read {view.path}: {exc}")
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION) if data.size else None
+    if image is None:
+        return LoadedImage(None, view.intrinsics, 1.0, f"image {view.name}: cannot decode {view.path}")
+    h, w = image.shape[:2]
+    intr = view.intrinsics
+    if intr is None:
+        intr = guess_intrinsics(w, h)
+    elif (intr.width_px, intr.height_px) != (w, h):
+        return LoadedImage(None, intr, 1.0, f"image {view.name}: decoded size {w}x{h} px differs from the "
+                           f"intrinsics' {intr.width_px}x{intr.height_px} px")
+    scale = downscale_factor(w, h, max_image_px)
+    if scale != 1.0:
+        intr = intr.scaled(scale)
+        image = cv2.resize(image, (intr.width_px, intr.height_px), interpolation=cv2.INTER_AREA)
+    return LoadedImage(image, intr, scale)

@@ -1,0 +1,30 @@
+"""Shared fixtures of the reconstruction tests: where the real data sets live.
+
+The data directory is `../shared/data` next to the repository, or `$RIG_SHARED_DATA`. Tests that
+need a data set skip with a message naming the missing folder.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+
+def shared_data_dir() -> Path:
+    env = os.environ.get("RIG_SHARED_DATA")
+    return Path(env) if env else Path(__file__).parents[2].parent / "shared" / "data"
+
+
+@pytest.fixture
+def shared_data():
+    """Return a function name -> Path of a real data set; skips when it is absent."""
+
+    def get(name: str) -> Path:
+        path = shared_data_dir() / name
+        if not path.is_dir():
+            pytest.skip(f"real data set {name!r} not found at {path} (set RIG_SHARED_DATA)")
+        return path
+
+    return get
