@@ -22,7 +22,13 @@ import numpy as np
 
 from reconstruct.features import sample_colors_rgb, to_gray
 from reconstruct.optimal_triangulation import triangulate_optimal
-from reconstruct.two_view import adaptive_iterations, fundamental_from_essential, sampson_sq, to_normalised
+from reconstruct.two_view import (
+    adaptive_iterations,
+    fundamental_from_essential,
+    sampson_sq,
+    to_normalised,
+    unstack_solutions,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -205,10 +211,7 @@ def _minimal_fundamentals(p1: np.ndarray, p2: np.ndarray, solver: str) -> np.nda
         F, _ = cv2.findFundamentalMat(p1, p2, method)
     except cv2.error:
         return np.zeros((0, 3, 3))
-    if F is None or F.size == 0 or F.shape[0] % 3:
-        return np.zeros((0, 3, 3))
-    Fs = F.reshape(-1, 3, 3).astype(np.float64)
-    return Fs[np.all(np.isfinite(Fs), axis=(1, 2))]
+    return unstack_solutions(F)
 
 
 def msac_cost(F: np.ndarray, p1: np.ndarray, p2: np.ndarray, threshold_px: float) -> tuple[np.ndarray, np.ndarray]:

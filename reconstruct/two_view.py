@@ -181,10 +181,15 @@ def five_point_candidates(x1n: np.ndarray, x2n: np.ndarray) -> np.ndarray:
         E, _ = cv2.findEssentialMat(x1n, x2n, np.eye(3), method=0)
     except cv2.error:
         return np.zeros((0, 3, 3))
-    if E is None or E.size == 0 or E.shape[0] % 3:
+    return unstack_solutions(E)
+
+
+def unstack_solutions(M: np.ndarray | None) -> np.ndarray:
+    """OpenCV's (3C, 3) stacked solver output -> (C, 3, 3) float64 finite matrices (C may be 0)."""
+    if M is None or M.size == 0 or M.shape[0] % 3:
         return np.zeros((0, 3, 3))
-    Es = E.reshape(-1, 3, 3).astype(np.float64)
-    return Es[np.all(np.isfinite(Es), axis=(1, 2))]
+    Ms = M.reshape(-1, 3, 3).astype(np.float64)
+    return Ms[np.all(np.isfinite(Ms), axis=(1, 2))]
 
 
 # ---------------------------------------------------------------------------------------------
