@@ -1,0 +1,265 @@
+"""Writing a sparse reconstruction: PLY point cloud, COLMAP text model, cameras.json, camera plot.
+
+Pixel conventions: rig (OpenCV) puts pixel centres at integer coordinates, COLMAP at +0.5 (the
+top-left pixel's corner is (0, 0)); the COLMAP writer adds 0.5 to principal points and 2D points.
+COLMAP stores the world->camera pose: qvec (w, x, y, z) of R = cam_R_world and tvec = cam_t_world.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from plyfile import PlyData, PlyElement
+from scipy.spatial.transform import Rotation
+
+from reconstruct.errors import InputError
+from reconstruct.geometry import invert_transform
+from reconstruct.types import Intrinsics, Landmarks
+
+logger = logging.getLogger(__name__)
+
+COLMAP_PIXEL_OFFSET = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class SparseModel:
+    """What the exporters write.
+
+    image_names: N names. intrinsics: N Intrinsics (of the images as processed, after
+    downscaling), None for images that failed to load. world_T_cams: N refined (4, 4) poses,
+    None for unregistered images. features_px: N (F_i, 2) float64 keypoints (raw pixels), empty
+    for failed images. landmarks: P points with tracks of (image, feature) observations.
+    point_errors_px: (P,) float64 mean reprojection error per landmark.
+    initial_world_T_cams / initial_points_world: the state before optimisation (priors or the
+    incremental initialisation), for the before/after plot; (Q, 3) float64.
+    """
+
+    image_names: tuple[str, ...]
+    intrinsics: tuple[Intrinsics | None, ...]
+    world_T_cams: tuple[np.ndarray | None, ...]
+    features_px: tuple[np.ndarray, ...]
+    landmarks: Landmarks
+    point_errors_px: np.ndarray
+    initial_world_T_cams: tuple[np.ndarray | None, ...] = ()
+    initial_points_world: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.image_names)
+        if not (len(self.intrinsics) == len(self.world_T_cams) == len(self.features_px) == n):
+            raise InputError(f"SparseModel: {n} names, {len(self.intrinsics)} intrinsics, {len(self.world_T_cams)} "
+                             f"poses, {len(self.features_px)} feature sets: need one each per image")
+        if self.point_errors_px.shape != (self.landmarks.points_world.shape[0],):
+            raise InputError(f"SparseModel: point_errors_px shape {self.point_errors_px.shape} for "
+                             f"{self.landmarks.points_world.shape[0]} points")
+
+    @property
+    def registered(self) -> list[int]:
+        return [i for i, T in enumerate(self.world_T_cams) if T is not None]
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+# ----------------------------------------------------------------------------------------------
+# PLY
+
+
+def write_ply(path: str | Path, points_world: np.ndarray, colors_rgb: np.ndarray) -> Path:
+    """Binary little-endian PLY with vertex x, y, z (float32, metres) and red, green, blue (uint8)."""
+    path = Path(path)
+    n = points_world.shape[0]
+    if points_world.shape != (n, 3) or colors_rgb.shape != (n, 3):
+        raise InputError(f"write_ply: need (N, 3) points and colours, got {points_world.shape} and {colors_rgb.shape}")
+    vertex = np.empty(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
+                                ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    for k, name in enumerate("xyz"):
+        vertex[name] = points_world[:, k]
+    for k, name in enumerate(("red", "green", "blue")):
+        vertex[name] = colors_rgb[:, k]
+    tmp = path.with_name(f".{path.name}.tmp")
+    PlyData([PlyElement.describe(vertex, "vertex")], text=False, byte_order="<").write(str(tmp))
+    os.replace(tmp, path)
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# COLMAP text model
+
+
+def colmap_camera_params(intr: Intrinsics) -> tuple[str, list[float]]:
+    """COLMAP model name and parameters (principal point shifted by +0.5 px)."""
+    fx, fy = intr.K[0, 0], intr.K[1, 1]
+    cx, cy = intr.K[0, 2] + COLMAP_PIXEL_OFFSET, intr.K[1, 2] + COLMAP_PIXEL_OFFSET
+    k1, k2, p1, p2, k3 = (float(v) for v in intr.dist)
+    if not np.any(intr.dist):
+        return "PINHOLE", [fx, fy, cx, cy]
+    if k3 == 0.0:
+        return "OPENCV", [fx, fy, cx, cy, k1, k2, p1, p2]
+    return "FULL_OPENCV", [fx, fy, cx, cy, k1, k2, p1, p2, k3, 0.0, 0.0, 0.0]
+
+
+def _fmt(values) -> str:
+    return " ".join(repr(float(v)) for v in values)
+
+
+def write_colmap_text(model: SparseModel, sparse_dir: str | Path) -> Path:
+    """Write cameras.txt, images.txt, points3D.txt (COLMAP text format) into `sparse_dir`.
+
+    Cameras are shared between images with identical intrinsics. Image ids are image index + 1,
+    point ids landmark index + 1; each registered image lists all its features as 2D points with
+    their POINT3D_ID or -1. Only registered images are written."""
+    out = Path(sparse_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    reg = model.registered
+    cam_ids: dict[tuple, int] = {}
+    cam_lines = []
+    image_cam = {}
+    for i in reg:
+        intr = model.intrinsics[i]
+        if intr is None:
+            raise InputError(f"image {model.image_names[i]} is registered but has no intrinsics")
+        name, params = colmap_camera_params(intr)
+        key = (name, intr.width_px, intr.height_px, tuple(params))
+        if key not in cam_ids:
+            cam_ids[key] = len(cam_ids) + 1
+            cam_lines.append(f"{cam_ids[key]} {name} {intr.width_px} {intr.height_px} {_fmt(params)}")
+        image_cam[i] = cam_ids[key]
+    point3d_of = {i: np.full(model.features_px[i].shape[0], -1, np.int64) for i in reg}
+    track_lines = []
+    for p, track in enumerate(model.landmarks.tracks):
+        elems = []
+        for img, feat in track.observations:
+            if img in point3d_of:
+                point3d_of[img][feat] = p + 1
+                elems.append(f"{img + 1} {feat}")
+        X = model.landmarks.points_world[p]
+        c = model.landmarks.colors_rgb[p]
+        track_lines.append(f"{p + 1} {_fmt(X)} {c[0]} {c[1]} {c[2]} {float(model.point_errors_px[p])!r} {' '.join(elems)}")
+    img_lines = []
+    for i in reg:
+        cam_T_world = invert_transform(model.world_T_cams[i])
+        qx, qy, qz, qw = Rotation.from_matrix(cam_T_world[:3, :3]).as_quat()
+        img_lines.append(f"{i + 1} {_fmt([qw, qx, qy, qz])} {_fmt(cam_T_world[:3, 3])} {image_cam[i]} "
+                         f"{model.image_names[i]}")
+        xy = model.features_px[i] + COLMAP_PIXEL_OFFSET
+        img_lines.append(" ".join(f"{x!r} {y!r} {pid}" for (x, y), pid in zip(xy.tolist(), point3d_of[i].tolist())))
+    n_obs = sum(int((v >= 0).sum()) for v in point3d_of.values())
+    _atomic_text(out / "cameras.txt", "# Camera list with one line of data per camera:\n"
+                 "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
+                 f"# Number of cameras: {len(cam_lines)}\n" + "".join(f"{line}\n" for line in cam_lines))
+    _atomic_text(out / "images.txt", "# Image list with two lines of data per image:\n"
+                 "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n"
+                 "#   POINTS2D[] as (X, Y, POINT3D_ID)\n"
+                 f"# Number of images: {len(reg)}, mean observations per image: "
+                 f"{n_obs / max(len(reg), 1):.3f}\n" + "".join(f"{line}\n" for line in img_lines))
+    _atomic_text(out / "points3D.txt", "# 3D point list with one line of data per point:\n"
+                 "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n"
+                 f"# Number of points: {len(track_lines)}\n" + "".join(f"{line}\n" for line in track_lines))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# cameras.json
+
+
+def cameras_json(model: SparseModel, priors: tuple[np.ndarray | None, ...] = ()) -> list[dict]:
+    """Per image: name, registered, world_T_cam (refined), prior_world_T_cam, K, dist, size."""
+    out = []
+    for i, name in enumerate(model.image_names):
+        intr = model.intrinsics[i]
+        T = model.world_T_cams[i]
+        prior = priors[i] if i < len(priors) else None
+        out.append({
+            "index": i, "name": name, "registered": T is not None,
+            "world_T_cam": None if T is None else T.tolist(),
+            "prior_world_T_cam": None if prior is None else prior.tolist(),
+            "K": None if intr is None else intr.K.tolist(),
+            "dist": None if intr is None else intr.dist.tolist(),
+            "width_px": None if intr is None else intr.width_px,
+            "height_px": None if intr is None else intr.height_px,
+        })
+    return out
+
+
+def write_cameras_json(model: SparseModel, path: str | Path, priors: tuple[np.ndarray | None, ...] = ()) -> Path:
+    path = Path(path)
+    _atomic_text(path, json.dumps({"frame": "world_T_cam maps camera (OpenCV) to world coordinates, metres",
+                                   "cameras": cameras_json(model, priors)}, indent=1))
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# Plot
+
+
+def _draw(ax, poses: list[np.ndarray], points: np.ndarray, title: str, size_m: float) -> None:
+    if points.size:
+        ax.scatter(points[:, 0], points[:, 1], points[:, 2], s=0.5, c="0.4", depthshade=False)
+    for T in poses:
+        c = T[:3, 3]
+        for k, colour in enumerate(("r", "g", "b")):
+            e = c + size_m * T[:3, k]
+            ax.plot([c[0], e[0]], [c[1], e[1]], [c[2], e[2]], colour, linewidth=0.8)
+    ax.set_title(title)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+
+
+def plot_cameras(model: SparseModel, path: str | Path, max_points: int = 20000) -> Path:
+    """PNG with two 3D views: initial cameras and landmarks (top), optimised (bottom); camera axes
+    drawn red/green/blue for x/y/z (z = optical axis)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    path = Path(path)
+    after = [T for T in model.world_T_cams if T is not None]
+    before = [T for T in model.initial_world_T_cams if T is not None]
+    centres = np.array([T[:3, 3] for T in after + before]).reshape(-1, 3)
+    span = float(np.ptp(centres, axis=0).max()) if centres.shape[0] > 1 else 1.0
+    size_m = 0.08 * span if span > 0 else 0.05
+    rng = np.random.default_rng(0)
+
+    def subsample(p: np.ndarray | None) -> np.ndarray:
+        p = np.zeros((0, 3)) if p is None else p
+        return p[rng.choice(p.shape[0], max_points, replace=False)] if p.shape[0] > max_points else p
+
+    fig = plt.figure(figsize=(7, 11))
+    _draw(fig.add_subplot(2, 1, 1, projection="3d"), before, subsample(model.initial_points_world),
+          f"initial: {len(before)} cameras", size_m)
+    _draw(fig.add_subplot(2, 1, 2, projection="3d"), after, subsample(model.landmarks.points_world),
+          f"optimised: {len(after)} cameras, {model.landmarks.points_world.shape[0]} landmarks", size_m)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def export_model(model: SparseModel, out_dir: str | Path, priors: tuple[np.ndarray | None, ...] = (),
+                 plot: bool = True) -> dict[str, str]:
+    """Write points.ply, sparse/ (COLMAP text), cameras.json and cameras.png into `out_dir`;
+    returns {"ply": path, ...}."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {
+        "ply": str(write_ply(out / "points.ply", model.landmarks.points_world, model.landmarks.colors_rgb)),
+        "colmap": str(write_colmap_text(model, out / "sparse")),
+        "cameras_json": str(write_cameras_json(model, out / "cameras.json", priors)),
+    }
+    if plot:
+        files["plot"] = str(plot_cameras(model, out / "cameras.png"))
+    logger.info("exported %d points, %d registered images to %s", model.landmarks.points_world.shape[0],
+                len(model.registered), out)
+    return files

@@ -1,0 +1,100 @@
+"""Exports read back: PLY by plyfile, the COLMAP text model by pycolmap, cameras.json, the plot."""
+
+import json
+
+import numpy as np
+import pytest
+from plyfile import PlyData
+
+from reconstruct.export import SparseModel, colmap_camera_params, export_model, write_ply
+from reconstruct.geometry import invert_transform, project_points
+from reconstruct.types import Intrinsics, Landmarks, Track
+from tests.reconstruct.sfm_scene import make_scene
+
+
+def scene_model(seed=3, dist=None):
+    sc = make_scene(seed, num_cameras=6, num_points=60, dist=dist)
+    n = len(sc.world_T_cams)
+    # tracks: the true point of every feature
+    obs = {}
+    for i, fp in enumerate(sc.feature_point):
+        for f, p in enumerate(fp):
+            obs.setdefault(int(p), []).append((i, f))
+    pids = sorted(p for p, o in obs.items() if len(o) >= 2)
+    tracks = tuple(Track(np.array(obs[p], np.int64)) for p in pids)
+    lm = Landmarks(sc.points_world[pids].copy(), sc.colors_rgb[pids].copy(), tracks)
+    poses = list(sc.world_T_cams)
+    poses[5] = None  # one unregistered image
+    intr = [sc.intrinsics] * n
+    errors = np.linspace(0.1, 0.9, len(pids))
+    return SparseModel(tuple(f"im{i}.png" for i in range(n)), tuple(intr), tuple(poses),
+                       tuple(f.points_px for f in sc.features), lm, errors, tuple(sc.world_T_cams),
+                       sc.points_world), sc
+
+
+def test_ply_round_trip(tmp_path):
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(50, 3))
+    cols = rng.integers(0, 256, (50, 3), dtype=np.uint8)
+    write_ply(tmp_path / "p.ply", pts, cols)
+    ply = PlyData.read(str(tmp_path / "p.ply"))
+    assert not ply.text and ply.byte_order == "<"
+    v = ply["vertex"]
+    np.testing.assert_allclose(np.column_stack([v["x"], v["y"], v["z"]]), pts, rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(np.column_stack([v["red"], v["green"], v["blue"]]), cols)
+
+
+def test_camera_models():
+    K = np.array([[500.0, 0, 319.5], [0, 501.0, 239.5], [0, 0, 1]])
+    assert colmap_camera_params(Intrinsics(K, np.zeros(5), 640, 480)) == ("PINHOLE", [500.0, 501.0, 320.0, 240.0])
+    name, params = colmap_camera_params(Intrinsics(K, np.array([0.1, -0.02, 0.001, 0, 0]), 640, 480))
+    assert name == "OPENCV" and params[4:] == [0.1, -0.02, 0.001, 0.0]
+    assert colmap_camera_params(Intrinsics(K, np.array([0.1, 0, 0, 0, 0.01]), 640, 480))[0] == "FULL_OPENCV"
+
+
+def test_colmap_model_read_by_pycolmap(tmp_path):
+    pycolmap = pytest.importorskip("pycolmap")
+    model, sc = scene_model()
+    files = export_model(model, tmp_path / "out", priors=tuple(sc.world_T_cams))
+    rec = pycolmap.Reconstruction(files["colmap"])
+    assert rec.num_reg_images() == 5 and rec.num_cameras() == 1
+    assert rec.num_points3D() == model.landmarks.points_world.shape[0]
+    cam = rec.cameras[1]
+    assert cam.model.name == "PINHOLE"
+    np.testing.assert_allclose(cam.params, [500, 500, 320, 240])
+    for image_id, image in rec.images.items():
+        i = image_id - 1
+        assert image.name == f"im{i}.png"
+        cam_T_world = invert_transform(sc.world_T_cams[i])
+        np.testing.assert_allclose(image.cam_from_world().matrix(), cam_T_world[:3], atol=1e-12)
+        assert len(image.points2D) == len(sc.features[i])
+    # every observation reprojects (COLMAP's convention) to its 2D point: same numbers both ways
+    for pid, p in rec.points3D.items():
+        np.testing.assert_allclose(p.xyz, model.landmarks.points_world[pid - 1], atol=1e-12)
+        assert p.error == pytest.approx(model.point_errors_px[pid - 1])
+        np.testing.assert_array_equal(p.color, model.landmarks.colors_rgb[pid - 1])
+        for el in p.track.elements:
+            image = rec.images[el.image_id]
+            uv = cam.img_from_cam(image.cam_from_world() * p.xyz)
+            ours, _ = project_points(sc.intrinsics.K, invert_transform(sc.world_T_cams[el.image_id - 1]), p.xyz[None])
+            np.testing.assert_allclose(uv, ours[0] + 0.5, atol=1e-9)
+            assert np.linalg.norm(image.points2D[el.point2D_idx].xy - uv) < 3.0  # noise 0.5 px
+    # tracks in unregistered image 5 are not exported
+    assert all(el.image_id != 6 for p in rec.points3D.values() for el in p.track.elements)
+    cams = json.loads((tmp_path / "out" / "cameras.json").read_text())["cameras"]
+    assert [c["registered"] for c in cams] == [True] * 5 + [False]
+    np.testing.assert_allclose(cams[2]["world_T_cam"], sc.world_T_cams[2])
+    np.testing.assert_allclose(cams[5]["prior_world_T_cam"], sc.world_T_cams[5])
+    png = (tmp_path / "out" / "cameras.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10000
+
+
+def test_colmap_distortion_read_back(tmp_path):
+    pycolmap = pytest.importorskip("pycolmap")
+    model, _ = scene_model(dist=np.array([0.05, -0.01, 0.0, 0.0, 0.0]))
+    files = export_model(model, tmp_path / "o", plot=False)
+    rec = pycolmap.Reconstruction(files["colmap"])
+    cam = rec.cameras[1]
+    assert cam.model.name == "OPENCV"
+    np.testing.assert_allclose(cam.params, [500, 500, 320, 240, 0.05, -0.01, 0, 0])
+    assert "plot" not in files
