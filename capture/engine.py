@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import enum
 import logging
-import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -67,6 +66,7 @@ class Hardware(Protocol):
     def home(self) -> None: ...
     def move_to(self, solution: ShotSolution) -> None: ...
     def measure_pose(self) -> MeasuredPose: ...
+    def settle(self) -> None: ...
     def capture(self) -> np.ndarray: ...
     def safe_stop(self) -> None: ...
 
@@ -82,14 +82,10 @@ class CaptureEngine:
     def __init__(
         self,
         hardware: Hardware,
-        settle_s: float = 0.2,
         progress: Callable[[int, int], None] | None = None,
-        sleep: Callable[[float], None] = time.sleep,
     ):
         self.hardware = hardware
-        self.settle_s = settle_s
         self.progress = progress
-        self._sleep = sleep
         self.state = State.IDLE
 
     def _to(self, new: State) -> None:
@@ -133,8 +129,7 @@ class CaptureEngine:
                 current = shot
                 sol = solutions[shot.index]
                 self.hardware.move_to(sol)
-                if self.settle_s > 0:
-                    self._sleep(self.settle_s)
+                self.hardware.settle()
                 image = self.hardware.capture()
                 measured = self.hardware.measure_pose()
                 writer.add_image(shot.index, image, _record(shot, sol, measured))

@@ -46,7 +46,7 @@ def _execute(cfg: RigConfig, plan: Plan, writer: StackWriter, progress: Progress
     from rig.hardware import open_rig
 
     with open_rig(cfg) as hardware:
-        engine = CaptureEngine(hardware, settle_s=cfg.capture.settle_s, progress=progress)
+        engine = CaptureEngine(hardware, progress=progress)
         return engine.run(plan, writer)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import time
 from collections.abc import Iterator
 from typing import Protocol
 
@@ -37,8 +38,11 @@ class Camera(Protocol):
 class RigHardware:
     """Drives base, arm and camera for the capture engine (see capture.engine.Hardware)."""
 
-    def __init__(self, cfg: RigConfig, model: RigModel, robot: CableRobot, arm: DynamixelBus, camera: Camera):
+    def __init__(
+        self, cfg: RigConfig, model: RigModel, robot: CableRobot, arm: DynamixelBus, camera: Camera, time_scale: float = 1.0
+    ):
         self.cfg = cfg
+        self.time_scale = time_scale  # simulated seconds per wall second (1 on real hardware)
         self.model = model
         self.robot = robot
         self.arm = arm
@@ -83,6 +87,10 @@ class RigHardware:
         joints = np.array([present[i] for i in self._ids])
         return self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m)
 
+    def settle(self) -> None:
+        """Wait for vibrations to die down after a move (`capture.settle_s`)."""
+        time.sleep(self.cfg.capture.settle_s / self.time_scale)
+
     def capture(self) -> np.ndarray:
         return self.camera.capture()
 
@@ -110,7 +118,7 @@ def _winches(cfg: RigConfig) -> list[WinchSpec]:
     return [WinchSpec(cfg.cable.drum_radius_m, cfg.cable.counts_per_m)] * 4
 
 
-def build_hardware(cfg: RigConfig, cable_port: str, arm_port: str, camera: Camera) -> RigHardware:
+def build_hardware(cfg: RigConfig, cable_port: str, arm_port: str, camera: Camera, time_scale: float = 1.0) -> RigHardware:
     """Construct the real drivers on the given ports (devices are not opened here)."""
     model = RigModel.from_config(cfg)
     cb, ab = cfg.cable.backend, cfg.arm.backend
@@ -123,7 +131,7 @@ def build_hardware(cfg: RigConfig, cable_port: str, arm_port: str, camera: Camer
         segment_m=cfg.cable.segment_m,
     )
     arm = DynamixelBus(arm_port, ab.baudrate, tuple(j.servo_id for j in model.arm.joints), ab.timeout_s)
-    return RigHardware(cfg, model, robot, arm, camera)
+    return RigHardware(cfg, model, robot, arm, camera, time_scale)
 
 
 @contextlib.contextmanager

@@ -114,7 +114,7 @@ def open_sim_rig(cfg: RigConfig, scene: Scene | None = None) -> Iterator[tuple[R
             noise_sigma=s.image_noise_sigma,
             sim_mount_offset=mount,
         )
-        hw = build_hardware(cfg, grbl.port_name, bus.port_name, camera)
+        hw = build_hardware(cfg, grbl.port_name, bus.port_name, camera, s.time_scale)
         hw_holder.append(hw)
         with opened(hw):
             yield hw, SimDevices(grbl, bus, camera, scene)

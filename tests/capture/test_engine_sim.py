@@ -1,0 +1,144 @@
+"""The capture engine driving the real drivers against the simulated devices (pty emulators):
+pose tags against the true rendering pose, faults ending in a safe stop, and resume."""
+
+import math
+
+import numpy as np
+import pytest
+
+from capture.engine import CaptureEngine, CaptureFault, State
+from capture.plans import load_plan_params, make_plan
+from capture.run import resume_capture, stack_header
+from capture.stack import StackWriter, read_stack
+from rig.errors import ChecksumError, DeviceError, DeviceTimeout, HardwareFault, LimitError, PortLost
+from rig.sim import open_sim_rig
+from rig.transforms import rotation_angle_deg
+
+
+
+def run_with_sim(cfg, plan_name, out, inject=None, record_truth=None):
+    """Capture `plan_name` for plant1 on a fresh simulated rig; `inject(done, sims)` runs after
+    every written shot; `record_truth` collects the true rendering pose per shot index."""
+    plant = cfg.plant("plant1")
+    plan = make_plan(load_plan_params(plan_name), plant.id, plant.xyz_m)
+    writer = StackWriter.create(out, stack_header(cfg, plan, plant.xyz_m))
+    with open_sim_rig(cfg) as (hw, sims):
+        def progress(done, total):
+            if record_truth is not None and done > 0:
+                record_truth[max(writer.done_indices)] = sims.camera.last_world_T_cam.copy()
+            if inject is not None:
+                inject(done, sims)
+
+        engine = CaptureEngine(hw, progress=progress)
+        try:
+            return engine.run(plan, writer), engine
+        except CaptureFault as fault:
+            fault.engine = engine
+            raise
+
+
+def pose_errors(stack, truth):
+    pos, rot = [], []
+    for im in stack.images:
+        T = truth[im.index]
+        pos.append(np.linalg.norm(im.world_T_cam[:3, 3] - T[:3, 3]))
+        rot.append(rotation_angle_deg(im.world_T_cam[:3, :3], T[:3, :3]))
+    return np.array(pos), np.array(rot)
+
+
+def test_circle15deg_complete_with_exact_pose_tags(fast_sim, tmp_path):
+    cfg = fast_sim()
+    truth = {}
+    result, engine = run_with_sim(cfg, "circle15deg", tmp_path / "s", record_truth=truth)
+    assert engine.state is State.DONE and result.shots_taken == 120
+    stack = read_stack(tmp_path / "s")
+    assert stack.complete and len(stack.images) == 120 and len(truth) == 120
+    # 360 degrees in 15-degree sectors, every image tagged from the encoders
+    assert sorted({im.record["sector_deg"] for im in stack.images}) == pytest.approx([15.0 * k for k in range(24)])
+    assert {im.world_T_cam_source for im in stack.images} == {"encoders"}
+    pos, rot = pose_errors(stack, truth)
+    assert pos.max() < 1e-3 and rot.max() < 0.1
+    # the commanded pose is reached within the servo's 0.088 deg resolution
+    cmd = [rotation_angle_deg(im.world_T_cam[:3, :3], im.world_T_cam_commanded[:3, :3]) for im in stack.images]
+    assert max(cmd) < 0.1
+    # the camera really looks at the plant: its target projects near the image centre
+    K = np.array(stack.manifest["camera"]["K"])
+    for im in stack.images[::17]:
+        target = np.array(stack.manifest["plan"]["shots"][im.index]["target_m"])
+        p = np.linalg.inv(im.world_T_cam) @ np.r_[target, 1]
+        uv = (K @ p[:3])[:2] / p[2]
+        assert np.linalg.norm(uv - K[:2, 2]) < 3.0
+
+
+def test_pose_tags_within_configured_encoder_noise(fast_sim, small_plan_file, tmp_path):
+    cfg = fast_sim(cable_encoder_noise_mm=0.5, servo_encoder_noise_counts=1.0, seed=3)
+    truth = {}
+    run_with_sim(cfg, small_plan_file, tmp_path / "s", record_truth=truth)
+    pos, rot = pose_errors(read_stack(tmp_path / "s"), truth)
+    # noise is really applied ...
+    assert pos.max() > 1e-5 and rot.max() > 1e-3
+    # ... and the tags stay within it: 0.5 mm cable noise moves the base a few mm at most,
+    # 1 count = 0.088 deg per joint (plus the lever arm of the 0.15 m arm).
+    assert np.median(pos) < 2.5e-3 and pos.max() < 6e-3
+    assert rot.max() < 4 * math.degrees(2 * math.pi / 4096) * math.sqrt(2)
+
+
+FAULTS = [
+    ("corrupt CRC", lambda s: s.bus.sim_corrupt_next_replies(20), ChecksumError, "ChecksumError"),
+    ("missing replies", lambda s: s.bus.sim_drop_replies(2, 20), DeviceTimeout, "did not answer"),
+    ("hardware error", lambda s: s.bus.sim_set_hardware_error(2, 0x24), HardwareFault, "overheating, overload"),
+    ("servo port lost", lambda s: s.bus.sim_disconnect(), PortLost, "PortLost"),
+    ("winch port lost", lambda s: s.grbl.sim_disconnect(), PortLost, "PortLost"),
+    ("winch alarm", lambda s: s.grbl.sim_raise_alarm(1), HardwareFault, "ALARM:1"),
+    ("camera frame lost", lambda s: s.camera.sim_fail_next(1), DeviceError, "camera"),
+]
+
+
+@pytest.mark.parametrize("name,inject,exc_type,text", FAULTS, ids=[f[0] for f in FAULTS])
+def test_fault_safe_stop_then_resume_completes(name, inject, exc_type, text, fast_sim, small_plan_file, tmp_path):
+    cfg = fast_sim()
+    out = tmp_path / "s"
+
+    def at_shot_3(done, sims):
+        if done == 3:
+            inject(sims)
+
+    with pytest.raises(CaptureFault) as info:
+        run_with_sim(cfg, small_plan_file, out, inject=at_shot_3)
+    fault = info.value
+    assert isinstance(fault.cause, exc_type)
+    assert fault.engine.state is State.FAULTED
+    assert fault.shot_index == 3
+    stack = read_stack(out)
+    assert stack.status == "incomplete" and not stack.complete
+    assert text in stack.manifest["incomplete_reason"] and "shot 3" in stack.manifest["incomplete_reason"]
+    assert [im.index for im in stack.images] == [0, 1, 2]
+    before = {im.file: (out / im.file).read_bytes() for im in stack.images}
+
+    result = resume_capture(out)
+    stack = read_stack(out)
+    assert stack.complete and result.shots_taken == 8
+    assert [im.index for im in stack.images] == list(range(8))  # none lost, none duplicated
+    assert len({im.file for im in stack.images}) == 8
+    assert sorted(p.name for p in (out / "images").iterdir()) == [f"{i:04d}.png" for i in range(8)]
+    for f, data in before.items():
+        assert (out / f).read_bytes() == data  # shots taken before the fault are kept as they were
+
+
+def test_unreachable_plan_refused_before_any_motion(fast_sim, tmp_path):
+    cfg = fast_sim()
+    p = tmp_path / "far.yaml"
+    p.write_text("name: far\nsector_deg: 90\nradius_m: 0.9\n")
+    plant = cfg.plant("plant1")
+    plan = make_plan(load_plan_params(str(p)), plant.id, plant.xyz_m)
+    writer = StackWriter.create(tmp_path / "s", stack_header(cfg, plan, plant.xyz_m))
+    with open_sim_rig(cfg) as (hw, sims):
+        engine = CaptureEngine(hw)
+        with pytest.raises(CaptureFault) as info:
+            engine.run(plan, writer)
+        assert isinstance(info.value.cause, LimitError)
+        assert sims.grbl.sim_state() == "Alarm"  # never homed: no motion at all
+        np.testing.assert_array_equal(sims.grbl.sim_true_axes_mm(), np.zeros(4))
+    msg = str(info.value)
+    assert "shot 0" in msg and "needs the base at" in msg
+    assert read_stack(tmp_path / "s").manifest["incomplete_reason"].startswith("plan refused before any motion")
