@@ -242,7 +242,9 @@ def calibrate_cmd(images, board, square_mm, out_file) -> None:
     K = result.intrinsics.K
     click.echo(f"fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px, "
                f"dist {[round(float(d), 5) for d in result.intrinsics.dist]}, RMS {result.rms_reprojection_px:.3f} px "
-               f"from {len(result.used)} of {len(paths)} images")
+               f"from {len(result.used_images)} of {len(paths)} images")
+    for name, reason in result.rejected_images:
+        click.echo(f"  rejected {name}: {reason}")
     click.echo(f"wrote {out_file}")
 
 
