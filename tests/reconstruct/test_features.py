@@ -1,0 +1,66 @@
+"""SIFT detection: shapes, colours, limits, RootSIFT, masks, empty images."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from reconstruct.errors import InputError
+from reconstruct.features import SiftConfig, detect_sift, root_sift
+
+
+def blob_image(seed=0, shape=(240, 320)):
+    rng = np.random.default_rng(seed)
+    img = np.zeros((*shape, 3), np.uint8)
+    img[..., 0] = np.linspace(0, 255, shape[1])[None, :]          # blue ramps left -> right
+    img[..., 2] = np.linspace(0, 255, shape[0])[:, None]          # red ramps top -> bottom
+    for _ in range(60):
+        c = (int(rng.integers(10, shape[1] - 10)), int(rng.integers(10, shape[0] - 10)))
+        cv2.circle(img, c, int(rng.integers(3, 9)), tuple(int(v) for v in rng.integers(0, 256, 3)), -1)
+    return img
+
+
+def test_detect_shapes_dtypes_and_colours():
+    img = blob_image()
+    f = detect_sift(img)
+    assert len(f) > 50
+    assert f.points_px.dtype == np.float64 and f.descriptors.shape == (len(f), 128)
+    assert f.descriptors.dtype == np.float32 and f.colors_rgb.dtype == np.uint8
+    r = np.rint(f.points_px).astype(int)
+    np.testing.assert_array_equal(f.colors_rgb, img[r[:, 1], r[:, 0]][:, ::-1])  # BGR -> RGB
+    assert np.all((f.points_px >= -0.5) & (f.points_px <= np.array([319.5, 239.5])))
+
+
+def test_max_features_keeps_the_strongest():
+    img = blob_image(1)
+    all_f = detect_sift(img)
+    few = detect_sift(img, SiftConfig(max_features=20))
+    assert len(few) == 20 < len(all_f)
+
+
+def test_root_sift():
+    img = blob_image(2)
+    plain = detect_sift(img)
+    rs = detect_sift(img, SiftConfig(root_sift=True))
+    np.testing.assert_allclose(np.linalg.norm(rs.descriptors, axis=1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(rs.descriptors, root_sift(plain.descriptors), atol=1e-6)
+
+
+def test_mask_grey_and_empty():
+    img = blob_image(3)
+    mask = np.zeros(img.shape[:2], np.uint8)
+    mask[:, :160] = 1
+    f = detect_sift(img, mask=mask)
+    assert len(f) > 10 and np.all(f.points_px[:, 0] < 165)
+    grey = detect_sift(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+    assert len(grey) > 50 and np.all(grey.colors_rgb[:, 0] == grey.colors_rgb[:, 2])
+    empty = detect_sift(np.full((100, 100, 3), 128, np.uint8))
+    assert empty.points_px.shape == (0, 2) and empty.descriptors.shape == (0, 128)
+    assert empty.colors_rgb.shape == (0, 3)
+    with pytest.raises(InputError, match="mask shape"):
+        detect_sift(img, mask=np.ones((10, 10), np.uint8))
+    with pytest.raises(InputError, match="uint8"):
+        detect_sift(img.astype(np.float32))
+    with pytest.raises(ValueError):
+        SiftConfig(max_features=-1)

@@ -1,0 +1,74 @@
+"""Frame selection from a video by target overlap (KLT) or by rate."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from reconstruct.errors import InputError
+from reconstruct.video_frames import VideoFramesConfig, estimate_overlap, select_frames
+
+W, H, FPS = 320, 240, 20.0
+STEP_PX = 8  # camera pans 8 px per frame
+
+
+def pan_video(path, n_frames, seed=0, fourcc="FFV1"):
+    """A camera panning right over a large random texture at STEP_PX px per frame (lossless)."""
+    rng = np.random.default_rng(seed)
+    big = cv2.GaussianBlur(rng.uniform(0, 255, (H, W + STEP_PX * n_frames + 10)).astype(np.float32), (0, 0), 1.5)
+    big = cv2.normalize(big, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), FPS, (W, H))
+    if not writer.isOpened():
+        pytest.skip(f"OpenCV cannot write {fourcc} video here")
+    for i in range(n_frames):
+        writer.write(cv2.cvtColor(big[:, i * STEP_PX: i * STEP_PX + W], cv2.COLOR_GRAY2BGR))
+    writer.release()
+    return path
+
+
+def indices(paths):
+    return [int(p.stem.split("_")[1]) for p in paths]
+
+
+def test_estimate_overlap():
+    assert estimate_overlap(100, 100, np.array([0.0, 0.0]), W, H) == 1.0
+    assert np.isclose(estimate_overlap(100, 100, np.array([160.0, 0.0]), W, H), 0.5)
+    assert np.isclose(estimate_overlap(30, 100, np.array([16.0, 0.0]), W, H), 0.3)
+    assert estimate_overlap(0, 0, np.zeros(2), W, H) == 0.0
+
+
+def test_by_rate(tmp_path):
+    video = pan_video(tmp_path / "pan.avi", 40)
+    paths = select_frames(video, tmp_path / "out", rate_hz=5.0)
+    assert indices(paths) == [0, 4, 8, 12, 16, 20, 24, 28, 32, 36]
+    assert all(p.suffix == ".png" and p.is_file() for p in paths)
+    assert cv2.imread(str(paths[0])).shape == (H, W, 3)
+    jpgs = select_frames(video, tmp_path / "jpg", rate_hz=1.0, config=VideoFramesConfig(image_format="jpg"))
+    assert indices(jpgs) == [0, 20] and jpgs[0].suffix == ".jpg"
+
+
+def test_by_overlap_keeps_frames_at_the_target_overlap(tmp_path):
+    video = pan_video(tmp_path / "pan.avi", 60)
+    paths = select_frames(video, tmp_path / "out", overlap=0.75)
+    idx = indices(paths)
+    # 75 % overlap of a 320 px frame = 80 px = 10 frames of 8 px; kept frames still overlap >= 75 %
+    gaps = np.diff(idx)
+    assert idx[0] == 0 and len(idx) >= 5
+    assert np.all(gaps >= 8) and np.all(gaps <= 10), idx
+    fewer = indices(select_frames(video, tmp_path / "out50", overlap=0.5))
+    assert len(fewer) < len(idx) and np.all(np.diff(fewer) >= 16) and np.all(np.diff(fewer) <= 20)
+
+
+def test_errors(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        select_frames(tmp_path / "missing.avi", tmp_path / "out", rate_hz=1.0)
+    junk = tmp_path / "junk.avi"
+    junk.write_bytes(b"not a video at all")
+    with pytest.raises(InputError, match="cannot read"):
+        select_frames(junk, tmp_path / "out", rate_hz=1.0)
+    video = pan_video(tmp_path / "pan.avi", 5)
+    with pytest.raises(ValueError, match="exactly one"):
+        select_frames(video, tmp_path / "out", overlap=0.5, rate_hz=2.0)
+    with pytest.raises(ValueError, match="overlap"):
+        select_frames(video, tmp_path / "out", overlap=1.5)
