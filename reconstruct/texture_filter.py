@@ -6,10 +6,12 @@ are rejected; DBSCAN's outliers (label -1), i.e. features with a unique descript
 
 Distances are taken between L2-normalised descriptors (chordal distance of unit vectors, in
 [0, sqrt(2)]; SIFT and RootSIFT components are non-negative, so in practice in [0, ~1.2]).
-Default eps = 0.25: for SIFT, a correct match between two views of the same point typically has a
-normalised distance of 0.1-0.3 and unrelated features 0.5-0.9, so two features of one image
-closer than 0.25 are as alike as the same point seen twice - exactly the ambiguity the ratio test
-would later choke on. min_samples = 3 (a point plus two look-alikes) means a texture has to repeat
+Default eps = 0.25. Measured on fountain-P11 (pair 4-5 at half size): nearest-neighbour
+distances of matches passing the ratio test (mostly the same point seen twice) have 10/50/90th
+percentiles 0.11/0.18/0.35, matches failing it 0.33/0.53/0.66. Two features of ONE image closer
+than 0.25 are thus as alike as the same point seen twice - exactly the ambiguity the ratio test
+would later choke on. On that image eps = 0.25 rejects 3 % of the features; on a repeated leaf
+tile it rejects most of them (tests/reconstruct/test_texture_filter.py). min_samples = 3 (a point plus two look-alikes) means a texture has to repeat
 at least three times to be rejected, so a pair of coincidentally similar features survives.
 
 Speed: descriptors are reduced to float32 unit vectors and DBSCAN runs with the brute-force

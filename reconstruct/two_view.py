@@ -11,8 +11,8 @@ Modified RANSAC:
   where e is the Sampson distance in pixels of the candidate's fundamental matrix K2^-T E K1^-1;
 - the iteration count adapts to the hypothesis inlier ratio (confidence `confidence`); when the
   hypothesis set is so small that all C(M, 5) samples fit in the budget, every sample is tried;
-- the winner is refitted (5-point least squares over all inliers, and Gauss-Newton on the Sampson
-  error with scipy, kept when the truncated cost drops), R and t are recovered with the cheirality check (`cv2.recoverPose`), and a
+- the winner is refitted (5-point least squares over all inliers, and least squares on the pixel
+  Sampson error with scipy, kept when the truncated cost drops), R and t are recovered with the cheirality check (`cv2.recoverPose`), and a
   median rotation-compensated parallax below `min_parallax_deg` is reported as degenerate.
 
 Expected failures (too few hypothesis matches, no consensus, no point in front of both cameras,
@@ -288,7 +288,7 @@ def _sample_stream(m: int, config: TwoSetRansacConfig, rng: np.random.Generator)
 
 
 def _refine_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1, K2) -> np.ndarray:
-    """Gauss-Newton (scipy least_squares) on the pixel Sampson distances of inliers; E = [t]x R."""
+    """Least squares (scipy, trust-region) on the pixel Sampson distances of inliers; E = [t]x R."""
     # E ~ +-[t]x R1 for either rotation of the decomposition; the sign does not affect Sampson.
     R0, _, t0 = cv2.decomposeEssentialMat(E)
     t0 = t0.ravel()
@@ -412,7 +412,8 @@ def plain_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: np.ndarray,
     """Baseline: cv2.findEssentialMat (RANSAC) on the hypothesis set only, then cv2.recoverPose.
 
     The pixel threshold is converted to normalised units with the mean focal length of both
-    cameras; cv2's RNG is seeded with `config.seed`. The validation set is ignored.
+    cameras; cv2's RNG is seeded with `config.seed`. The validation set is ignored. cv2 does not
+    report its iteration count, so the report's `iterations` is the cap `max_iters`.
     """
     sets = _gather(points1_px, points2_px, K1, K2, matches)
     m = len(sets.h1)

@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from reconstruct.features import SiftConfig, detect_sift
+from reconstruct.features import detect_sift
 from reconstruct.matching import RatioTestConfig, ratio_test_split
-from reconstruct.texture_filter import filter_features
 from reconstruct.two_view import (
     TwoSetRansacConfig,
     adaptive_iterations,
@@ -118,7 +117,7 @@ def test_different_intrinsics_per_image():
     m = PairMatches(0, 1, np.column_stack([idx[:120], idx[:120]]), np.column_stack([idx[120:], idx[120:]]))
     res = estimate_two_set_ransac(p1, p2, K, K2, m)
     assert res.valid() and rotation_error_deg(res.i2_R_i1, R) < 0.2
-    assert res.inliers.shape == (200, 2) or res.inliers.shape[0] >= 195
+    assert res.inliers.shape[0] >= 195
 
 
 def test_failures_are_reports_not_exceptions():
