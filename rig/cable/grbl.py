@@ -21,6 +21,7 @@ import math
 import re
 import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
@@ -38,7 +39,9 @@ STATUS_QUERY = b"?"
 FEED_HOLD = b"!"
 CYCLE_START = b"~"
 JOG_CANCEL = b"\x85"
-MAX_LINE_CHARS = 80  # grbl's LINE_BUFFER_SIZE; longer lines are rejected with error:11
+MAX_LINE_CHARS = 80
+_READ_SLICE_S = 0.02  # a waiting sender releases the read lock this often
+_BUSY_STATES = ("Run", "Hold", "Jog", "Home", "Door")  # grbl's LINE_BUFFER_SIZE; longer lines are rejected with error:11
 
 ERROR_MESSAGES: dict[int, str] = {
     1: "expected command letter: G-code words consist of a letter and a value; letter not found",
@@ -213,6 +216,7 @@ class GrblController:
     axes: the grbl axis letters driven, in winch order (default "XYZA").
     timeout_s: reply timeout for ordinary lines and status queries.
     homing_timeout_s: how long `$H` may take before its `ok`.
+    busy_timeout_s: how long a line's `ok` may be withheld while the controller reports busy.
     """
 
     def __init__(
@@ -222,6 +226,7 @@ class GrblController:
         timeout_s: float = 1.0,
         *,
         homing_timeout_s: float = 120.0,
+        busy_timeout_s: float = 600.0,
         poll_interval_s: float = 0.02,
     ) -> None:
         axes = axes.upper()
@@ -234,6 +239,7 @@ class GrblController:
         self._axis_indices = [GRBL_AXES.index(a) for a in axes]
         self._timeout_s = float(timeout_s)
         self._homing_timeout_s = float(homing_timeout_s)
+        self._busy_timeout_s = float(busy_timeout_s)
         self._poll_s = float(poll_interval_s)
         self._lock = threading.RLock()  # one exchange (line or status) at a time
         self._write_lock = threading.Lock()  # realtime bytes may be written from other threads
@@ -241,6 +247,11 @@ class GrblController:
         self._alarm_code: int | None = None
         self._last_status: GrblStatus | None = None
         self._greeting: str | None = None
+        self._reset_expected = False  # an emergency stop reset was sent outside an exchange
+        self._reset_count = 0  # greetings seen: a send outstanding across a reset fails
+        self._send_lock = threading.Lock()  # send-response: one line outstanding at a time
+        self._replies: deque[str] = deque()  # replies read by other threads' exchanges
+        self._outstanding = False
 
     # -- properties ----------------------------------------------------------------------------
     @property
@@ -311,39 +322,107 @@ class GrblController:
             while True:
                 line = self._readline(deadline, "the greeting after a soft reset (0x18)")
                 if _GREETING.match(line):
-                    self._greeting = line
-                    self._wco_mm = None
-                    logger.info("%s: %s", self.name, line)
+                    self._reset_expected = False
+                    self._on_greeting(line)
                     return line
                 self._handle_async(line, raise_alarm=False)
+
+    def emergency_stop(self, settle_s: float = 1.0) -> None:
+        """Feed hold, let the winches decelerate (until Hold:0, at most `settle_s`), then soft
+        reset: motion stops with the position kept and the planner flushed.
+
+        Safe to call while another thread is in an exchange (e.g. streaming): if the line is
+        busy the hold and reset bytes are sent regardless, and that thread's exchange ends with
+        a `DeviceError` when it reads the greeting. If the reset still caught the winches
+        moving, grbl reports ALARM:3 (`alarm_code`) and needs homing.
+        """
+        self.feed_hold()
+        deadline = time.monotonic() + settle_s
+        if self._lock.acquire(timeout=settle_s):
+            try:
+                while time.monotonic() < deadline:
+                    status = self.status()
+                    if status.state in ("Idle", "Alarm") or (status.state == "Hold" and status.substate == 0):
+                        break
+                    time.sleep(self._poll_s / 4)
+                self.soft_reset()
+            finally:
+                self._lock.release()
+        else:
+            logger.warning("%s: line busy, sending the soft reset without waiting for the reply", self.name)
+            self._reset_expected = True
+            self._write(SOFT_RESET)
 
     # -- line exchanges ------------------------------------------------------------------------
     def send(self, line: str, timeout_s: float | None = None) -> tuple[str, ...]:
         """Send one line and wait for its `ok`; return the feedback lines received before it.
 
-        Raises `GrblError` on `error:N`, `GrblAlarm` on `ALARM:N`, `DeviceTimeout` without reply.
+        grbl withholds the `ok` of a motion line while its planner is full (and during a feed
+        hold), so when no reply comes within `timeout_s` the driver asks for a status report:
+        while the controller says it is busy (Run, Hold, Jog, Home, Door) it keeps waiting, up
+        to `busy_timeout_s` in all. Raises `GrblError` on `error:N`, `GrblAlarm` on `ALARM:N`,
+        `DeviceTimeout` when the reply is missing.
         """
         if "\n" in line or "\r" in line:
             raise ValueError(f"{self.name}: one line at a time, got {line!r}")
         timeout = self._timeout_s if timeout_s is None else timeout_s
-        with self._lock:
-            self._write(line.encode("ascii") + b"\n")
-            deadline = time.monotonic() + timeout
-            feedback: list[str] = []
-            while True:
-                reply = self._readline(deadline, f"a reply to {line!r}")
-                if reply == "ok":
-                    return tuple(feedback)
-                if reply.startswith("error:"):
-                    code = _code(reply, self.name)
-                    raise GrblError(
-                        f"{self.name} rejected {line!r}: error:{code} ({error_message(code)})", code
-                    )
-                if _GREETING.match(reply):
-                    self._greeting = reply
-                    raise DeviceError(f"{self.name} reset unexpectedly while waiting for a reply to {line!r}")
-                if not self._handle_async(reply, raise_alarm=True):
-                    feedback.append(reply)
+        with self._send_lock:
+            with self._lock:
+                self._replies.clear()
+                resets = self._reset_count
+                self._outstanding = True
+                self._write(line.encode("ascii") + b"\n")
+            try:
+                return self._await_reply(line, timeout, resets)
+            finally:
+                with self._lock:
+                    self._outstanding = False
+                    self._replies.clear()
+
+    def _await_reply(self, line: str, timeout: float, resets: int) -> tuple[str, ...]:
+        """Wait for the reply to `line`, holding the read lock only in short slices so other
+        threads can poll status meanwhile (their reads hand `ok`/`error` lines over here)."""
+        what = f"a reply to {line!r}"
+        started = time.monotonic()
+        deadline = started + timeout
+        feedback: list[str] = []
+        while True:
+            with self._lock:
+                if self._reset_count != resets:
+                    raise DeviceError(f"{self.name} was reset while waiting for {what}")
+                if self._replies:
+                    reply: str | None = self._replies.popleft()
+                else:
+                    try:
+                        reply = self._readline(min(deadline, time.monotonic() + _READ_SLICE_S), what)
+                    except DeviceTimeout:
+                        reply = None
+            if reply is None:
+                if time.monotonic() < deadline:
+                    continue
+                state = self._late_reply_state(what)
+                if self._replies:
+                    continue
+                if state in _BUSY_STATES and time.monotonic() - started < self._busy_timeout_s:
+                    deadline = time.monotonic() + timeout
+                    continue
+                raise DeviceTimeout(f"{self.name}: timed out waiting for {what} (controller {state})")
+            if reply == "ok":
+                return tuple(feedback)
+            if reply.startswith("error:"):
+                code = _code(reply, self.name)
+                raise GrblError(f"{self.name} rejected {line!r}: error:{code} ({error_message(code)})", code)
+            if _GREETING.match(reply):
+                self._raise_reset(reply, what)
+            if not self._handle_async(reply, raise_alarm=True):
+                feedback.append(reply)
+
+    def _late_reply_state(self, what: str) -> str:
+        """The controller state when a reply is late (grbl withholds `ok` while busy)."""
+        try:
+            return self.status().state
+        except DeviceTimeout:
+            raise DeviceTimeout(f"{self.name}: timed out waiting for {what} (no status report either)") from None
 
     def settings(self) -> dict[int, float]:
         """`$$`: the numeric settings ($N=value)."""
@@ -411,10 +490,16 @@ class GrblController:
                 if line.startswith("<"):
                     return self._parse_status(line)
                 if _GREETING.match(line):
-                    self._greeting = line
-                    raise DeviceError(f"{self.name} reset unexpectedly while waiting for a status report")
+                    if self._reset_expected:  # our emergency stop: the status reply follows
+                        self._reset_expected = False
+                        self._on_greeting(line)
+                        continue
+                    self._raise_reset(line, "a status report")
                 if line == "ok" or line.startswith("error:"):
-                    logger.warning("%s: stray reply %r while polling status", self.name, line)
+                    if self._outstanding:  # the reply to another thread's line: hand it over
+                        self._replies.append(line)
+                    else:
+                        logger.warning("%s: stray reply %r while polling status", self.name, line)
                     continue
                 self._handle_async(line, raise_alarm=True)
 
@@ -453,6 +538,19 @@ class GrblController:
         except UnicodeDecodeError:
             logger.warning("%s: undecodable line %r", self.name, raw)
             return ""
+
+    def _on_greeting(self, line: str) -> None:
+        self._reset_count += 1
+        self._greeting = line
+        self._wco_mm = None
+        logger.info("%s: %s", self.name, line)
+
+    def _raise_reset(self, line: str, what: str) -> None:
+        expected = self._reset_expected
+        self._reset_expected = False
+        self._on_greeting(line)
+        cause = "was reset (emergency stop)" if expected else "reset unexpectedly"
+        raise DeviceError(f"{self.name} {cause} while waiting for {what}")
 
     def _parse_status(self, line: str) -> GrblStatus:
         status, self._wco_mm = parse_status(line, self._axis_indices, self._wco_mm)

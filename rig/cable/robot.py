@@ -153,18 +153,7 @@ class CableRobot:
         reports ALARM:3 and must be homed again."""
         self._stop_event.set()
         self._known_xyz_m = None
-        self._ctrl.feed_hold()
-        deadline = time.monotonic() + self._stop_settle_s
-        while time.monotonic() < deadline:
-            try:
-                status = self._ctrl.status()
-            except RigError as exc:
-                logger.warning("stop: status during feed hold failed: %s", exc)
-                break
-            if status.state in ("Idle", "Alarm") or (status.state == "Hold" and status.substate == 0):
-                break
-            time.sleep(0.01)
-        self._ctrl.soft_reset()
+        self._ctrl.emergency_stop(self._stop_settle_s)
         if self._ctrl.alarm_code is not None:
             logger.warning("stop: winch controller in ALARM:%s after the reset; home again", self._ctrl.alarm_code)
 

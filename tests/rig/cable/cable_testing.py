@@ -80,3 +80,46 @@ class ScriptedSerial(serial.SerialBase):
         out = bytes(self.rx[:size])
         del self.rx[:size]
         return out
+
+
+class running_sim:
+    """Context manager: a started SimGrblController and a connected GrblController on its pty."""
+
+    def __init__(self, timeout_s: float = 1.0, **sim_kwargs) -> None:
+        from rig.cable.grbl import GrblController
+        from rig.cable.sim_grbl import SimGrblController
+        from rig.transport import SerialTransport
+
+        params = dict(steps_per_mm=(100.0,) * 4, time_scale=50.0, homing_time_s=1.0)
+        params.update(sim_kwargs)
+        self.sim = SimGrblController(**params)
+        self._make = lambda port: GrblController(SerialTransport(port), timeout_s=timeout_s)
+
+    def __enter__(self):
+        self.sim.start()
+        try:
+            self.ctrl = self._make(self.sim.port_name)
+            self.ctrl.connect()
+        except BaseException:
+            self.sim.close()
+            raise
+        return self.sim, self.ctrl
+
+    def __exit__(self, *exc) -> None:
+        self.ctrl.close()
+        self.sim.close()
+
+
+def wait_for_state(ctrl, states: tuple[str, ...], timeout_s: float = 2.0):
+    """Poll status until its state text (e.g. "Run", "Hold:0") is one of `states`."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        status = ctrl.status()
+        text = status.state if status.substate is None else f"{status.state}:{status.substate}"
+        if text in states or status.state in states:
+            return status
+        if time.monotonic() > deadline:
+            raise AssertionError(f"state {text}, wanted one of {states}")
+        time.sleep(0.002)

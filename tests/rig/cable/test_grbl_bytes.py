@@ -132,11 +132,24 @@ def test_wait_idle_polls_until_idle_and_raises_in_alarm() -> None:
 
 
 def test_missing_reply_is_device_timeout() -> None:
-    ctrl, _ = controller([(b"$X\n", b""), (b"?", b"")])
-    with pytest.raises(DeviceTimeout, match=r"winch controller on /dev/ttyFAKE: timed out waiting for a reply to '\$X'"):
+    ctrl, fake = controller([(b"$X\n", b""), (b"?", b"<Idle|MPos:0,0,0,0>\r\n"), (b"?", b"")])
+    with pytest.raises(DeviceTimeout, match=r"/dev/ttyFAKE: timed out waiting for a reply to '\$X' \(controller Idle\)"):
         ctrl.unlock()
     with pytest.raises(DeviceTimeout, match="timed out waiting for a status report"):
         ctrl.status()
+
+
+def test_withheld_ok_is_awaited_while_the_controller_is_busy() -> None:
+    ctrl, fake = controller(
+        [
+            (b"G1 X1.000 Y0.000 Z0.000 A0.000 F60.000\n", b""),  # planner full: ok withheld
+            (b"?", b"<Hold:0|MPos:0.5,0,0,0>\r\n"),
+            (b"?", b"ok\r\n<Run|MPos:0.6,0,0,0>\r\n"),  # the ok turns up with the report
+        ]
+    )
+    ctrl.move_linear([1.0, 0.0, 0.0, 0.0], 60.0)
+    assert fake.script == []
+    np.testing.assert_array_equal(ctrl.last_status.mpos_mm, [0.6, 0.0, 0.0, 0.0])
 
 
 def test_lost_port_is_port_lost() -> None:
