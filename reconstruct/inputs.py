@@ -330,3 +330,20 @@ def load_image(view: ViewInput, max_image_px: int | None = None) -> LoadedImage:
         intr = intr.scaled(scale)
         image = cv2.resize(image, (intr.width_px, intr.height_px), interpolation=cv2.INTER_AREA)
     return LoadedImage(image, intr, scale)
+
+
+def read_strecha_camera(path: str | Path) -> tuple[Intrinsics, np.ndarray]:
+    """(Intrinsics, world_T_cam (4, 4)) from a Strecha benchmark `.camera` file: K (3 lines),
+    radial distortion (1 line), R camera->world (3 lines), centre C in metres (1 line), "w h"."""
+    path = Path(path)
+    try:
+        v = np.array(path.read_text(encoding="utf-8").split(), dtype=np.float64)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: cannot read a Strecha camera file: {exc}") from None
+    if v.size != 26:
+        raise InputError(f"{path}: expected 26 numbers (K, dist, R, C, w h), got {v.size}")
+    K = _check_K(v[:9].reshape(3, 3), str(path))
+    T = np.eye(4)
+    T[:3, :3] = v[12:21].reshape(3, 3)
+    T[:3, 3] = v[21:24]
+    return Intrinsics(K, np.zeros(5), int(v[24]), int(v[25])), T

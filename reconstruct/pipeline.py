@@ -1,0 +1,536 @@
+"""The reconstruction pipeline: a Dataset in, a sparse model, report.json and exports out.
+
+Stages (each timed in the report):
+1. images: decode (optionally downscale), SIFT, DBSCAN repeated-texture filter - per image, in a
+   process pool (`workers`); a file that cannot be decoded is reported and skipped;
+2. pairs: from the pose priors (cameras whose optical axes are within `prior_pair_max_angle_deg`,
+   the `prior_pair_neighbours` nearest centres per image), else exhaustive (or sequential);
+3. matching: two-nearest-neighbour ratio-test split into hypothesis / validation sets per pair;
+4. self-calibration (estimated intrinsics only): one shared focal length from the pairs'
+   fundamental matrices (Mendonca-Cipolla: K^T F K has two equal singular values);
+5. verification: two-set RANSAC per pair (pool); failed pairs are reported with their reason;
+6. tracks (union-find);
+7. with priors: triangulation at the tag poses, bundle adjustment with pose priors (+ focal and
+   radial distortion when the intrinsics were estimated, + optional hand-eye), re-triangulation
+   with the refined cameras and a second adjustment; without priors: incremental reconstruction
+   (best pair + PnP) with a gauge, then a calibrating adjustment when the intrinsics were
+   estimated;
+8. outputs: PLY, COLMAP text model, cameras.json, camera plot, report.json.
+
+Expected failures are report data. Whatever could be reconstructed is kept and written.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from reconstruct.bundle import BundleConfig, BundleResult, bundle_adjust, landmarks_after_bundle, problem_from_landmarks
+from reconstruct.errors import InputError, ReconstructError
+from reconstruct.export import SparseModel, export_model
+from reconstruct.features import SiftConfig, detect_sift
+from reconstruct.geometry import invert_transform, undistorted_pixels
+from reconstruct.incremental import IncrementalConfig, incremental_reconstruct
+from reconstruct.inputs import Dataset, centred_intrinsics, load_dataset, load_image
+from reconstruct.matching import RatioTestConfig, ratio_test_split
+from reconstruct.report import LapTimer, images_section, pairs_section, registration_section, write_report
+from reconstruct.texture_filter import TextureFilterConfig, filter_features
+from reconstruct.tracks import build_tracks_with_report
+from reconstruct.triangulate import TriangulationConfig, triangulate_tracks
+from reconstruct.two_view import TwoSetRansacConfig, estimate_two_set_ransac
+from reconstruct.types import Features, Intrinsics, Landmarks, PairMatches, Track, TwoViewResult, ViewInput
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class PipelineConfig:
+    """Pipeline settings (stage configs are the stages' own).
+
+    max_image_px: downscale so that max(w, h) <= this (None: full size).
+    workers: processes for per-image and per-pair work (1 = serial, in this process).
+    texture_filter: None disables the DBSCAN pre-filter.
+    pairing: "auto" (priors when present, else exhaustive), "priors", "exhaustive", "sequential".
+    sequential_window: image i is paired with i+1 .. i+window ("sequential").
+    prior_pair_max_angle_deg / prior_pair_neighbours: prior-based pair selection.
+    calibrate: estimate focal and radial distortion in the BA; None = when intrinsics estimated.
+    self_calibrate_focal: estimate the focal length from fundamental matrices before RANSAC
+        when the intrinsics were estimated.
+    focal_search_range: (min, max) focal as multiples of max(w, h) for the self-calibration.
+    initial_triangulation_px: reprojection gate of the first triangulation at the tag poses
+        (tags and a guessed focal are approximate; the final one uses `triangulation`).
+    min_landmark_observations: an image observing fewer landmarks is reported unregistered.
+    """
+
+    max_image_px: int | None = 2000
+    workers: int = 2
+    sift: SiftConfig = SiftConfig(max_features=8000)
+    texture_filter: TextureFilterConfig | None = TextureFilterConfig()
+    ratio_test: RatioTestConfig = RatioTestConfig()
+    ransac: TwoSetRansacConfig = TwoSetRansacConfig()
+    pairing: Literal["auto", "priors", "exhaustive", "sequential"] = "auto"
+    sequential_window: int = 5
+    prior_pair_max_angle_deg: float = 60.0
+    prior_pair_neighbours: int = 8
+    triangulation: TriangulationConfig = TriangulationConfig()
+    initial_triangulation_px: float = 10.0
+    bundle: BundleConfig = BundleConfig()
+    incremental: IncrementalConfig = IncrementalConfig()
+    calibrate: bool | None = None
+    self_calibrate_focal: bool = True
+    focal_search_range: tuple[float, float] = (0.3, 3.0)
+    hand_eye: bool = False
+    min_landmark_observations: int = 6
+    write_outputs: bool = True
+    plot: bool = True
+
+    def __post_init__(self) -> None:
+        if self.workers < 1:
+            raise InputError(f"PipelineConfig.workers must be >= 1, got {self.workers}")
+        if self.pairing not in ("auto", "priors", "exhaustive", "sequential"):
+            raise InputError(f"PipelineConfig.pairing must be auto, priors, exhaustive or sequential, got {self.pairing!r}")
+        if self.sequential_window < 1 or self.prior_pair_neighbours < 1:
+            raise InputError(f"PipelineConfig: sequential_window ({self.sequential_window}) and "
+                             f"prior_pair_neighbours ({self.prior_pair_neighbours}) must be >= 1")
+        lo, hi = self.focal_search_range
+        if not 0 < lo < hi:
+            raise InputError(f"PipelineConfig.focal_search_range must be 0 < min < max, got {self.focal_search_range}")
+
+
+@dataclass(frozen=True, slots=True)
+class ReconstructionResult:
+    """model: the sparse model over ALL dataset views (failed / unregistered ones have None
+    poses). report: the report.json content. files: written outputs by kind (empty when
+    `out_dir` is None). intrinsics_estimated: the focal was guessed or self-calibrated."""
+
+    model: SparseModel
+    report: dict
+    files: dict[str, str] = field(default_factory=dict)
+    intrinsics_estimated: bool = False
+
+    @property
+    def num_registered(self) -> int:
+        return len(self.model.registered)
+
+
+# ----------------------------------------------------------------------------------------------
+# Workers (module level so that they pickle; pair data reaches forked workers as a global)
+
+
+@dataclass(frozen=True, slots=True)
+class _ImageFeatures:
+    features: Features | None
+    intrinsics: Intrinsics | None
+    num_detected: int
+    num_clusters: int | None
+    reason: str | None
+
+
+def _extract(view: ViewInput, max_image_px: int | None, sift: SiftConfig,
+             texture: TextureFilterConfig | None) -> _ImageFeatures:
+    loaded = load_image(view, max_image_px)
+    if loaded.image is None:
+        return _ImageFeatures(None, loaded.intrinsics, 0, None, loaded.reason)
+    feats = detect_sift(loaded.image, sift)
+    if texture is None:
+        return _ImageFeatures(feats, loaded.intrinsics, len(feats), None, None)
+    kept, result = filter_features(feats, texture)
+    return _ImageFeatures(kept, loaded.intrinsics, len(feats), result.report.num_clusters, None)
+
+
+_PAIR_DATA: dict = {}
+
+
+def _init_worker(data: dict) -> None:
+    cv2.setNumThreads(1)
+    _PAIR_DATA.clear()
+    _PAIR_DATA.update(data)
+
+
+def _match(i1: int, i2: int, config: RatioTestConfig) -> PairMatches:
+    f = _PAIR_DATA["features"]
+    return ratio_test_split(f[i1], f[i2], i1, i2, config)
+
+
+def _verify(matches: PairMatches, K1: np.ndarray, K2: np.ndarray, config: TwoSetRansacConfig) -> TwoViewResult:
+    p = _PAIR_DATA["undistorted_px"]
+    return estimate_two_set_ransac(p[matches.i1], p[matches.i2], K1, K2, matches, config)
+
+
+def _run_map(fn: Callable, args: Sequence[tuple], workers: int, data: dict | None = None) -> list:
+    """fn(*a) for a in args, in order; in a forked process pool when workers > 1."""
+    if workers <= 1 or len(args) <= 1:
+        if data is not None:
+            _init_worker(data)
+        return [fn(*a) for a in args]
+    ctx = multiprocessing.get_context("fork")
+    init = (_init_worker, (data,)) if data is not None else (cv2.setNumThreads, (1,))
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init[0], initargs=init[1]) as pool:
+        return list(pool.map(fn, *zip(*args), chunksize=max(1, len(args) // (8 * workers))))
+
+
+# ----------------------------------------------------------------------------------------------
+# Pairs
+
+
+def select_pairs(num_images: int, priors: Sequence[np.ndarray | None] | None, mode: str,
+                 config: PipelineConfig) -> tuple[list[tuple[int, int]], str]:
+    """Image pairs (i1 < i2) to match and the selection actually used."""
+    if mode == "auto":
+        mode = "priors" if priors is not None and all(T is not None for T in priors) else "exhaustive"
+    if mode == "priors":
+        if priors is None or any(T is None for T in priors):
+            raise InputError("pairing 'priors' needs a pose prior on every image")
+        centres = np.array([T[:3, 3] for T in priors])
+        axes = np.array([T[:3, 2] for T in priors])
+        cos_max = np.cos(np.radians(config.prior_pair_max_angle_deg))
+        dist = np.linalg.norm(centres[:, None] - centres[None], axis=2)
+        dist[axes @ axes.T < cos_max] = np.inf
+        np.fill_diagonal(dist, np.inf)
+        pairs = set()
+        for i in range(num_images):
+            for j in np.argsort(dist[i], kind="stable")[: config.prior_pair_neighbours]:
+                if np.isfinite(dist[i, j]):
+                    pairs.add((min(i, int(j)), max(i, int(j))))
+        return sorted(pairs), f"priors (axes within {config.prior_pair_max_angle_deg} deg, " \
+                              f"{config.prior_pair_neighbours} nearest)"
+    if mode == "sequential":
+        w = config.sequential_window
+        return [(i, j) for i in range(num_images) for j in range(i + 1, min(num_images, i + w + 1))], \
+            f"sequential (window {w})"
+    return [(i, j) for i in range(num_images) for j in range(i + 1, num_images)], "exhaustive"
+
+
+# ----------------------------------------------------------------------------------------------
+# Focal self-calibration
+
+
+def _fundamental(p1: np.ndarray, p2: np.ndarray, threshold_px: float, seed: int) -> tuple[np.ndarray | None, int]:
+    if len(p1) < 15:
+        return None, 0
+    cv2.setRNGSeed(seed)
+    F, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, threshold_px, 0.999, 2000)
+    if F is None or F.shape != (3, 3):
+        return None, 0
+    return F, int(mask.sum())
+
+
+def self_calibrate_focal(fundamentals: Sequence[np.ndarray], weights: Sequence[float], principal_px: np.ndarray,
+                         size_px: int, search: tuple[float, float]) -> tuple[float | None, float]:
+    """Focal (px) minimising the weighted median of (s1 - s2) / (s1 + s2) over the singular
+    values of K^T F K (Mendonca & Cipolla 1999), K = [[f, 0, cx], [0, f, cy], [0, 0, 1]].
+
+    Returns (focal or None when the minimum is at the search boundary, best cost)."""
+    if not fundamentals:
+        return None, float("nan")
+    Fs = np.array(fundamentals)
+    w = np.asarray(weights, dtype=np.float64)
+
+    def cost(f: float) -> float:
+        K = np.array([[f, 0, principal_px[0]], [0, f, principal_px[1]], [0, 0, 1.0]])
+        s = np.linalg.svd(K.T @ Fs @ K, compute_uv=False)
+        c = (s[:, 0] - s[:, 1]) / (s[:, 0] + s[:, 1])
+        order = np.argsort(c)
+        cw = np.cumsum(w[order])
+        return float(c[order][np.searchsorted(cw, 0.5 * cw[-1])])
+
+    grid = np.geomspace(search[0] * size_px, search[1] * size_px, 120)
+    costs = np.array([cost(f) for f in grid])
+    k = int(np.argmin(costs))
+    if k in (0, grid.size - 1):
+        return None, float(costs[k])
+    fine = np.geomspace(grid[k - 1], grid[k + 1], 41)
+    fine_costs = np.array([cost(f) for f in fine])
+    j = int(np.argmin(fine_costs))
+    return float(fine[j]), float(fine_costs[j])
+
+
+# ----------------------------------------------------------------------------------------------
+# Back end helpers
+
+
+def landmark_errors_px(landmarks: Landmarks, features: Sequence[Features], intrinsics: Sequence[Intrinsics],
+                       world_T_cams: Sequence[np.ndarray | None]) -> np.ndarray:
+    """(P,) mean reprojection error (raw pixels, with distortion) of each landmark over its
+    observations in posed images (NaN when none)."""
+    P = landmarks.points_world.shape[0]
+    total = np.zeros(P)
+    count = np.zeros(P)
+    if P == 0:
+        return total
+    obs = np.concatenate([np.column_stack([np.full(len(t.observations), p), t.observations])
+                          for p, t in enumerate(landmarks.tracks)]).astype(np.int64)
+    for i in np.unique(obs[:, 1]):
+        T = world_T_cams[i]
+        if T is None:
+            continue
+        sel = obs[obs[:, 1] == i]
+        cam_T_world = invert_transform(T)
+        rv, _ = cv2.Rodrigues(cam_T_world[:3, :3])
+        px, _ = cv2.projectPoints(landmarks.points_world[sel[:, 0]], rv, cam_T_world[:3, 3],
+                                  intrinsics[i].K, intrinsics[i].dist)
+        err = np.linalg.norm(px.reshape(-1, 2) - features[i].points_px[sel[:, 2]], axis=1)
+        np.add.at(total, sel[:, 0], err)
+        np.add.at(count, sel[:, 0], 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return total / count
+
+
+def _bundle_summary(result: BundleResult) -> dict:
+    r = result.report
+    return {"cameras": r.num_cameras, "points": r.num_points, "observations": r.num_observations,
+            "priors": r.num_priors, "gauge": r.gauge, "rmse_before_px": r.initial_rmse_px,
+            "rmse_after_px": r.final_rmse_px, "rmse_after_all_px": r.final_rmse_all_px,
+            "iterations": r.iterations, "observations_removed": r.observations_removed,
+            "points_removed": r.points_removed, "focal_px": r.focal_px, "k1": r.k1,
+            "hand_eye_translation_mm": r.hand_eye_translation_mm, "hand_eye_rotation_deg": r.hand_eye_rotation_deg}
+
+
+def _tri_summary(rep) -> dict:
+    return {"tracks": rep.num_tracks, "landmarks": rep.num_landmarks,
+            "removed": {"too_few_measurements": rep.too_few_measurements, "cheirality": rep.cheirality,
+                        "reprojection": rep.reprojection, "small_angle": rep.small_angle},
+            "observations_removed": rep.observations_removed}
+
+
+@dataclass(frozen=True, slots=True)
+class _BackEnd:
+    world_T_cams: list[np.ndarray | None]
+    initial_world_T_cams: list[np.ndarray | None]
+    initial_points: np.ndarray
+    landmarks: Landmarks
+    intrinsics: list[Intrinsics]
+    sections: dict
+    unregistered: dict[int, str]
+
+
+def _with_priors(tracks: list[Track], feats: list[Features], intr: list[Intrinsics], priors: list[np.ndarray],
+                 dataset: Dataset, calibrate: bool, config: PipelineConfig, timer: LapTimer) -> _BackEnd:
+    bconf = replace(config.bundle, calibrate=calibrate, hand_eye=config.hand_eye,
+                    prior_position_sigma_m=dataset.prior_position_sigma_m or config.bundle.prior_position_sigma_m,
+                    prior_rotation_sigma_deg=dataset.prior_rotation_sigma_deg or config.bundle.prior_rotation_sigma_deg)
+    sections: dict = {"mode": "priors"}
+    tri0 = replace(config.triangulation, max_reprojection_error_px=max(
+        config.initial_triangulation_px, config.triangulation.max_reprojection_error_px))
+    with timer.lap("triangulation"):
+        lm0, rep0 = triangulate_tracks(tracks, feats, intr, priors, tri0)
+    sections["triangulation_initial"] = _tri_summary(rep0)
+    poses, intr_now, lm = list(priors), list(intr), lm0
+    rounds = []
+    for rnd in range(2):
+        if lm.points_world.shape[0] == 0:
+            break
+        with timer.lap("bundle"):
+            problem = problem_from_landmarks(lm, feats, intr_now, poses, priors)
+            res = bundle_adjust(problem, bconf)
+            lm = landmarks_after_bundle(lm, problem, res)
+        poses = [res.world_T_cams[k] for k in range(len(poses))]
+        intr_now = list(res.intrinsics)
+        if res.tag_T_cam is not None:
+            sections["hand_eye_tag_T_cam"] = res.tag_T_cam
+        rounds.append(_bundle_summary(res))
+        if rnd == 0:  # re-triangulate every track with the refined cameras, strict gate
+            with timer.lap("triangulation"):
+                lm, rep = triangulate_tracks(tracks, feats, intr_now, poses, config.triangulation)
+            sections["triangulation"] = _tri_summary(rep)
+    sections["bundle_rounds"] = rounds
+    counts = np.bincount(np.concatenate([t.observations[:, 0] for t in lm.tracks]) if lm.tracks else
+                         np.zeros(0, np.int64), minlength=len(feats))
+    unreg = {i: f"pose prior only: {int(counts[i])} landmark observations < {config.min_landmark_observations}"
+             for i in range(len(feats)) if counts[i] < config.min_landmark_observations}
+    return _BackEnd(poses, list(priors), lm0.points_world, lm, intr_now, sections, unreg)
+
+
+def _without_priors(tracks_results: list[TwoViewResult], feats: list[Features], intr: list[Intrinsics],
+                    names: list[str], calibrate: bool, config: PipelineConfig, timer: LapTimer) -> _BackEnd:
+    with timer.lap("incremental"):
+        inc = incremental_reconstruct(feats, tracks_results, intr, config.incremental, names)
+    sections: dict = {"mode": "incremental", "initial_pair": None if inc.initial_pair is None else
+                      [names[inc.initial_pair[0]], names[inc.initial_pair[1]]],
+                      "frame": "camera of the initial pair's first image, unit baseline (scale arbitrary)",
+                      "bundle_rounds": [_bundle_summary_from_report(r) for r in inc.bundle_reports]}
+    if inc.triangulation_report is not None:
+        sections["triangulation"] = _tri_summary(inc.triangulation_report)
+    poses = list(inc.world_T_cams)
+    lm = inc.landmarks
+    intr_now = list(intr)
+    if calibrate and inc.initial_pair is not None and lm.points_world.shape[0]:
+        with timer.lap("bundle"):
+            problem = problem_from_landmarks(lm, feats, intr, poses, None, inc.initial_pair)
+            res = bundle_adjust(problem, replace(config.bundle, calibrate=True))
+            lm = landmarks_after_bundle(lm, problem, res)
+        reg = [i for i, T in enumerate(poses) if T is not None]
+        for k, i in enumerate(reg):
+            poses[i] = res.world_T_cams[k]
+            intr_now[i] = res.intrinsics[k]
+        sections["bundle_rounds"].append(_bundle_summary(res))
+    unreg = {r.image: r.reason or "not registered" for r in inc.registrations if not r.registered}
+    initial = [T for T in inc.world_T_cams]
+    return _BackEnd(poses, initial, inc.landmarks.points_world, lm, intr_now, sections, unreg)
+
+
+def _bundle_summary_from_report(r) -> dict:
+    return {"cameras": r.num_cameras, "points": r.num_points, "observations": r.num_observations,
+            "gauge": r.gauge, "rmse_before_px": r.initial_rmse_px, "rmse_after_px": r.final_rmse_px,
+            "iterations": r.iterations, "points_removed": r.points_removed}
+
+
+# ----------------------------------------------------------------------------------------------
+# The pipeline
+
+
+def _subset(items: Iterable, idx: Sequence[int]) -> list:
+    items = list(items)
+    return [items[i] for i in idx]
+
+
+def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
+                out_dir: str | Path | None = None) -> ReconstructionResult:
+    """Run the whole pipeline on `dataset`; write outputs to `out_dir` when given."""
+    timer = LapTimer()
+    views = list(dataset.views)
+    names = [v.name for v in views]
+    n_all = len(views)
+    report: dict = {"input": {"source": dataset.source, "kind": dataset.kind, "num_views": n_all,
+                              "intrinsics_source": dataset.intrinsics_source,
+                              "intrinsics_estimated": dataset.intrinsics_estimated,
+                              "priors": dataset.has_priors, "max_image_px": config.max_image_px,
+                              "workers": config.workers}}
+    with timer.lap("features"):
+        extracted = _run_map(_extract, [(v, config.max_image_px, config.sift, config.texture_filter) for v in views],
+                             config.workers)
+    failures = {i: e.reason for i, e in enumerate(extracted) if e.features is None}
+    report["images"] = images_section(
+        names, [e.num_detected for e in extracted], [None if e.features is None else len(e.features) for e in extracted],
+        [e.num_clusters for e in extracted], failures, dataset.skipped)
+    ok = [i for i in range(n_all) if i not in failures]
+    feats = [extracted[i].features for i in ok]
+    intr = [extracted[i].intrinsics for i in ok]
+    sub_names = _subset(names, ok)
+    priors = [views[i].prior_world_T_cam for i in ok] if dataset.has_priors else None
+    estimated = dataset.intrinsics_estimated
+    calibrate = estimated if config.calibrate is None else config.calibrate
+    stage_errors: list[str] = []
+
+    pairs, selection = select_pairs(len(ok), priors, config.pairing, config) if len(ok) >= 2 else ([], "none")
+    undist = [undistorted_pixels(f.points_px, k.K, k.dist) for f, k in zip(feats, intr)]
+    data = {"features": feats, "undistorted_px": undist}
+    with timer.lap("matching"):
+        matches = _run_map(_match, [(a, b, config.ratio_test) for a, b in pairs], config.workers, data)
+
+    if estimated and config.self_calibrate_focal and matches:
+        with timer.lap("self_calibration"):
+            intr, report["self_calibration"] = _self_calibrate(intr, undist, matches, config)
+
+    with timer.lap("verification"):
+        args = [(pm, intr[pm.i1].K, intr[pm.i2].K, replace(config.ransac, seed=config.ransac.seed + k))
+                for k, pm in enumerate(matches)]
+        results = _run_map(_verify, args, config.workers, data)
+    _init_worker({})
+    report["pairs"] = pairs_section(sub_names, selection, matches, results)
+    verified = [r for r in results if r.valid()]
+    with timer.lap("tracks"):
+        tracks, trep = build_tracks_with_report(verified)
+    report["tracks"] = {"num_tracks": trep.num_tracks, "num_matches": trep.num_matches,
+                        "inconsistent_dropped": trep.num_inconsistent, "too_short": trep.num_too_short,
+                        "mean_length": float(np.mean([len(t.observations) for t in tracks])) if tracks else None}
+
+    backend = None
+    try:
+        if priors is not None and len(ok) >= 2:
+            backend = _with_priors(tracks, feats, intr, priors, dataset, calibrate, config, timer)
+        elif len(ok) >= 2 and verified:
+            backend = _without_priors(verified, feats, intr, sub_names, calibrate, config, timer)
+    except ReconstructError as exc:
+        logger.error("reconstruction back end failed: %s", exc)
+        stage_errors.append(f"back end: {exc}")
+    if backend is None:
+        empty = Landmarks(np.zeros((0, 3)), np.zeros((0, 3), np.uint8), ())
+        reason = stage_errors[-1] if stage_errors else (
+            "fewer than 2 images loaded" if len(ok) < 2 else "no verified pair")
+        backend = _BackEnd([None] * len(ok), [None] * len(ok), np.zeros((0, 3)), empty, intr,
+                           {"mode": "none"}, {i: reason for i in range(len(ok))})
+
+    # back to all dataset views
+    poses_all: list[np.ndarray | None] = [None] * n_all
+    init_all: list[np.ndarray | None] = [None] * n_all
+    intr_all: list[Intrinsics | None] = [e.intrinsics for e in extracted]
+    feats_all = [np.zeros((0, 2)) for _ in range(n_all)]
+    for k, i in enumerate(ok):
+        poses_all[i] = None if k in backend.unregistered else backend.world_T_cams[k]
+        init_all[i] = backend.initial_world_T_cams[k]
+        intr_all[i] = backend.intrinsics[k]
+        feats_all[i] = feats[k].points_px
+    ok_arr = np.asarray(ok, dtype=np.int64)
+    lm = backend.landmarks
+    lm_all = Landmarks(lm.points_world, lm.colors_rgb,
+                       tuple(Track(np.column_stack([ok_arr[t.observations[:, 0]], t.observations[:, 1]]))
+                             for t in lm.tracks))
+    errors = landmark_errors_px(lm, feats, backend.intrinsics, backend.world_T_cams) if ok else np.zeros(0)
+    model = SparseModel(tuple(names), tuple(intr_all), tuple(poses_all), tuple(feats_all), lm_all,
+                        np.asarray(errors, dtype=np.float64), tuple(init_all), backend.initial_points)
+
+    registered = [T is not None for T in poses_all]
+    reasons = {i: failures[i] for i in failures}
+    reasons.update({ok[k]: r for k, r in backend.unregistered.items()})
+    report["reconstruction"] = backend.sections
+    report["registration"] = registration_section(names, registered, reasons)
+    report["landmarks"] = {"num_points": int(lm.points_world.shape[0]),
+                           "mean_track_length": float(np.mean([len(t.observations) for t in lm.tracks])) if lm.tracks else None,
+                           "mean_reprojection_error_px": float(np.nanmean(errors)) if errors.size else None}
+    if calibrate or estimated:
+        report["intrinsics_estimated"] = {names[i]: {"K": intr_all[i].K, "dist": intr_all[i].dist}
+                                          for i in ok[:1]}
+    report["stage_errors"] = stage_errors
+    files: dict[str, str] = {}
+    if out_dir is not None and config.write_outputs:
+        with timer.lap("export"):
+            prior_all = tuple(v.prior_world_T_cam for v in views)
+            files = export_model(model, out_dir, prior_all, plot=config.plot)
+    report["laps_s"] = dict(timer.laps_s)
+    if out_dir is not None and config.write_outputs:
+        files["report"] = str(write_report(Path(out_dir) / "report.json", report))
+    logger.info("reconstruction: %d of %d images registered, %d points", sum(registered), n_all, lm.points_world.shape[0])
+    return ReconstructionResult(model, report, files, estimated)
+
+
+def _self_calibrate(intr: list[Intrinsics], undist: list[np.ndarray], matches: list[PairMatches],
+                    config: PipelineConfig) -> tuple[list[Intrinsics], dict]:
+    """Shared focal from fundamental matrices of the pairs (all images must share one size)."""
+    sizes = {(k.width_px, k.height_px) for k in intr}
+    if len(sizes) != 1:
+        return intr, {"used": False, "reason": f"images of {len(sizes)} different sizes"}
+    Fs, weights = [], []
+    for k, pm in enumerate(matches):
+        h = pm.hypothesis
+        F, n_in = _fundamental(undist[pm.i1][h[:, 0]], undist[pm.i2][h[:, 1]], config.ransac.threshold_px,
+                               config.ransac.seed + k)
+        if F is not None and n_in >= 30:
+            Fs.append(F)
+            weights.append(n_in)
+    w, h = next(iter(sizes))
+    focal, cost = self_calibrate_focal(Fs, weights, intr[0].K[:2, 2], max(w, h), config.focal_search_range)
+    info = {"used": focal is not None, "pairs": len(Fs), "focal_px": focal, "cost": cost,
+            "focal_guess_px": float(intr[0].K[0, 0])}
+    if focal is None:
+        info["reason"] = "no interior minimum of the singular-value cost (kept the guess)"
+        return intr, info
+    logger.info("self-calibration: focal %.1f px from %d pairs (guess %.1f)", focal, len(Fs), intr[0].K[0, 0])
+    return [centred_intrinsics(focal, k.width_px, k.height_px) if np.allclose(k.K, intr[0].K) else k
+            for k in intr], info
+
+
+def run_reconstruct(input_path: str | Path, out_dir: str | Path, intrinsics_file: str | Path | None = None,
+                    no_priors: bool = False, max_image_px: int | None = None, workers: int = 2) -> ReconstructionResult:
+    """CLI entry: load a stack or image folder and reconstruct it into `out_dir`."""
+    dataset = load_dataset(input_path, intrinsics_file, no_priors)
+    config = replace(PipelineConfig(), workers=workers, max_image_px=max_image_px)
+    return reconstruct(dataset, config, out_dir)

@@ -1,0 +1,140 @@
+"""report.json: what every stage of a reconstruction did, as plain JSON data.
+
+The pipeline collects per-stage sections with the pure builders below (stage products in,
+dicts out) and `write_report` writes them atomically. Times come from `LapTimer`.
+
+Sections: "input", "images" (loaded / failed with reasons, features per image, DBSCAN kept and
+rejected), "pairs" (hypothesis / validation matches, verified and failed pairs with reasons,
+inlier ratios), "tracks", "landmarks" (kept and removed per reason), "bundle" (reprojection
+error before / after, estimated intrinsics and hand-eye offset), "registration" (registered and
+unregistered images with reasons), "laps_s".
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Sequence
+from contextlib import contextmanager
+from dataclasses import asdict, is_dataclass
+from pathlib import Path
+
+import numpy as np
+
+from reconstruct.types import PairMatches, TwoViewResult
+
+logger = logging.getLogger(__name__)
+
+REPORT_VERSION = 1
+
+
+class LapTimer:
+    """Wall-clock seconds per named stage: `with timer.lap("features"): ...`."""
+
+    def __init__(self) -> None:
+        self.laps_s: dict[str, float] = {}
+
+    @contextmanager
+    def lap(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.laps_s[name] = self.laps_s.get(name, 0.0) + time.perf_counter() - t0
+
+
+def _ratio(num: int, den: int) -> float | None:
+    return None if den == 0 else num / den
+
+
+def _plain(value):
+    """JSON-safe copy: numpy scalars/arrays to Python, dataclasses to dicts, NaN/inf to None."""
+    if is_dataclass(value) and not isinstance(value, type):
+        return _plain(asdict(value))
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return _plain(value.item())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def images_section(names: Sequence[str], num_detected: Sequence[int | None], num_kept: Sequence[int | None],
+                   num_clusters: Sequence[int | None], failures: dict[int, str],
+                   skipped: Sequence[tuple[str, str]] = ()) -> dict:
+    """Per image: features detected, kept / rejected by DBSCAN; failed images with reasons."""
+    per_image = []
+    for i, name in enumerate(names):
+        if i in failures:
+            per_image.append({"name": name, "loaded": False, "reason": failures[i]})
+            continue
+        det, kept = int(num_detected[i]), int(num_kept[i])
+        per_image.append({"name": name, "loaded": True, "features_detected": det, "features_kept": kept,
+                          "dbscan_rejected": det - kept, "dbscan_clusters": num_clusters[i]})
+    loaded = [p for p in per_image if p["loaded"]]
+    return {
+        "num_images": len(names) + len(skipped), "num_loaded": len(loaded),
+        "num_failed": len(names) - len(loaded) + len(skipped),
+        "failed": [{"name": p["name"], "reason": p["reason"]} for p in per_image if not p["loaded"]]
+        + [{"name": n, "reason": r} for n, r in skipped],
+        "features_detected_total": sum(p["features_detected"] for p in loaded),
+        "features_kept_total": sum(p["features_kept"] for p in loaded),
+        "per_image": per_image,
+    }
+
+
+def pairs_section(names: Sequence[str], selection: str, matches: Sequence[PairMatches],
+                  results: Sequence[TwoViewResult]) -> dict:
+    """Matches per pair (hypothesis / validation), verified and failed pairs with reasons."""
+    per_pair = []
+    for pm, res in zip(matches, results):
+        r = res.report
+        entry = {"pair": [names[pm.i1], names[pm.i2]], "images": [pm.i1, pm.i2],
+                 "hypothesis": len(pm.hypothesis), "validation": len(pm.validation),
+                 "inliers_hypothesis": r.num_inliers_hypothesis, "inliers_validation": r.num_inliers_validation,
+                 "inlier_ratio_hypothesis": _ratio(r.num_inliers_hypothesis, r.num_hypothesis),
+                 "inlier_ratio_validation": _ratio(r.num_inliers_validation, r.num_validation),
+                 "iterations": r.iterations, "verified": res.valid(), "reason": r.reason}
+        per_pair.append(entry)
+    ok = [p for p in per_pair if p["verified"]]
+    hyp = sum(p["hypothesis"] for p in ok)
+    inl = sum(p["inliers_hypothesis"] for p in ok)
+    return {
+        "selection": selection, "num_pairs": len(per_pair), "num_verified": len(ok),
+        "num_failed": len(per_pair) - len(ok),
+        "matches_hypothesis_total": sum(p["hypothesis"] for p in per_pair),
+        "matches_validation_total": sum(p["validation"] for p in per_pair),
+        "inliers_total": sum(p["inliers_hypothesis"] + p["inliers_validation"] for p in ok),
+        "inlier_ratio_hypothesis_verified": _ratio(inl, hyp),
+        "failed": [{"pair": p["pair"], "reason": p["reason"]} for p in per_pair if not p["verified"]],
+        "per_pair": per_pair,
+    }
+
+
+def registration_section(names: Sequence[str], registered: Sequence[bool], reasons: dict[int, str]) -> dict:
+    """Registered images and unregistered ones with their reasons."""
+    return {
+        "num_registered": int(sum(registered)),
+        "registered": [n for n, r in zip(names, registered) if r],
+        "unregistered": [{"name": names[i], "reason": reasons.get(i, "not registered")}
+                         for i, r in enumerate(registered) if not r],
+    }
+
+
+def write_report(path: str | Path, sections: dict) -> Path:
+    """Write {"version": 1, **sections} as JSON (atomically)."""
+    path = Path(path)
+    data = {"version": REPORT_VERSION, **_plain(sections)}
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1, allow_nan=False), encoding="utf-8")
+    os.replace(tmp, path)
+    logger.info("report written to %s", path)
+    return path
