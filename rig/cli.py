@@ -248,5 +248,28 @@ def calibrate_cmd(images, board, square_mm, out_file) -> None:
     click.echo(f"wrote {out_file}")
 
 
+# ----------------------------------------------------------------------------- frames
+
+
+@main.command("frames")
+@click.argument("video", type=click.Path(dir_okay=False))
+@click.option("--overlap", type=float, help="Keep a frame when the overlap with the last kept one falls to this (0..1).")
+@click.option("--rate", "rate_hz", type=float, help="Keep this many frames per second of video instead.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Folder for the frames.")
+@click.option("--format", "image_format", type=click.Choice(["png", "jpg"]), default="png", show_default=True)
+def frames_cmd(video, overlap, rate_hz, out_dir, image_format) -> None:
+    """Choose still frames from a video for reconstruction, by target overlap or by rate."""
+    from reconstruct.video_frames import VideoFramesConfig, select_frames
+
+    if (overlap is None) == (rate_hz is None):
+        raise click.UsageError("give exactly one of --overlap and --rate")
+    if overlap is not None and not 0 < overlap < 1:
+        raise click.BadParameter(f"must be between 0 and 1, got {overlap}", param_hint="--overlap")
+    if rate_hz is not None and not rate_hz > 0:
+        raise click.BadParameter(f"must be > 0, got {rate_hz}", param_hint="--rate")
+    written = select_frames(video, out_dir, overlap=overlap, rate_hz=rate_hz, config=VideoFramesConfig(image_format=image_format))
+    click.echo(f"{len(written)} frames written to {out_dir}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -90,6 +90,7 @@ FAULTS = [
     ("servo port lost", lambda s: s.bus.sim_disconnect(), PortLost, "PortLost"),
     ("winch port lost", lambda s: s.grbl.sim_disconnect(), PortLost, "PortLost"),
     ("winch alarm", lambda s: s.grbl.sim_raise_alarm(1), HardwareFault, "ALARM:1"),
+    ("e-stop", lambda s: s.grbl.sim_raise_alarm(10), HardwareFault, "e-stop asserted"),
     ("camera frame lost", lambda s: s.camera.sim_fail_next(1), DeviceError, "camera"),
 ]
 
@@ -142,3 +143,21 @@ def test_unreachable_plan_refused_before_any_motion(fast_sim, tmp_path):
     msg = str(info.value)
     assert "shot 0" in msg and "needs the base at" in msg
     assert read_stack(tmp_path / "s").manifest["incomplete_reason"].startswith("plan refused before any motion")
+
+
+def test_interrupt_stops_motion_and_keeps_a_resumable_stack(fast_sim, small_plan_file, tmp_path):
+    """SIGINT (what systemd sends to stop the nightly capture) arrives as KeyboardInterrupt."""
+    cfg = fast_sim()
+    out = tmp_path / "s"
+
+    def interrupt(done, sims):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_with_sim(cfg, small_plan_file, out, inject=interrupt)
+    stack = read_stack(out)
+    assert stack.status == "incomplete" and stack.manifest["incomplete_reason"] == "interrupted"
+    assert [im.index for im in stack.images] == [0, 1]
+    resume_capture(out)
+    assert [im.index for im in read_stack(out).images] == list(range(8))

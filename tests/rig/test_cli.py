@@ -100,3 +100,23 @@ def test_calibrate_bad_board_argument(tmp_path):
     (tmp_path / "a.png").write_bytes(b"x")
     r = run("calibrate", str(tmp_path / "a.png"), "--board", "nine", "--square-mm", "25")
     assert r.exit_code == 2 and "COLSxROWS" in r.output
+
+
+def test_frames_by_rate_and_errors(tmp_path):
+    import cv2
+
+    video = tmp_path / "v.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (160, 120))
+    rng = np.random.default_rng(0)
+    base = (rng.random((120, 400, 3)) * 255).astype(np.uint8)
+    for k in range(30):
+        w.write(np.ascontiguousarray(base[:, 4 * k : 4 * k + 160]))
+    w.release()
+    r = run("frames", str(video), "--rate", "2", "--out", str(tmp_path / "f"))
+    assert r.exit_code == 0, r.output
+    assert "6 frames written" in r.output
+    assert len(list((tmp_path / "f").iterdir())) == 6
+    r = run("frames", str(tmp_path / "missing.avi"), "--rate", "2", "--out", str(tmp_path / "g"))
+    assert r.exit_code == 2 and "video not found" in r.output
+    r = run("frames", str(video), "--out", str(tmp_path / "g"))
+    assert r.exit_code == 2 and "exactly one of --overlap and --rate" in r.output
