@@ -22,6 +22,13 @@ import serial
 
 from rig.errors import DeviceTimeout, PortLost
 
+try:  # POSIX: pyserial lets termios.error escape from some reconfigure paths (timeout changes)
+    import termios
+
+    _PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, serial.SerialException, termios.error)
+except ImportError:  # pragma: no cover - Windows
+    _PORT_ERRORS = (OSError, serial.SerialException)
+
 logger = logging.getLogger(__name__)
 
 
@@ -194,7 +201,7 @@ class SerialTransport(Transport):
                 self._serial = ser
             elif not self._serial.is_open:
                 self._serial.open()
-        except (OSError, serial.SerialException, ValueError) as exc:
+        except (*_PORT_ERRORS, ValueError) as exc:
             raise PortLost(f"{self._name}: cannot open serial port: {exc}") from exc
         self._timeout_set = None
 
@@ -204,7 +211,7 @@ class SerialTransport(Transport):
             return
         try:
             ser.close()
-        except (OSError, serial.SerialException) as exc:
+        except _PORT_ERRORS as exc:
             logger.warning("%s: error while closing: %s", self._name, exc)
         if self._owns:
             self._serial = None
@@ -215,7 +222,7 @@ class SerialTransport(Transport):
             self._serial.flush()
         except serial.SerialTimeoutException as exc:
             raise DeviceTimeout(f"{self._name}: write of {len(data)} byte(s) timed out") from exc
-        except (OSError, serial.SerialException) as exc:
+        except _PORT_ERRORS as exc:
             raise PortLost(f"{self._name}: write failed, port lost: {exc}") from exc
         if written is not None and written != len(data):
             raise PortLost(f"{self._name}: wrote {written} of {len(data)} byte(s)")
@@ -237,5 +244,5 @@ class SerialTransport(Transport):
                 self._set_timeout(0.0)
                 return first + ser.read(min(n - 1, waiting))
             return first
-        except (OSError, serial.SerialException) as exc:
+        except _PORT_ERRORS as exc:
             raise PortLost(f"{self._name}: read failed, port lost: {exc}") from exc

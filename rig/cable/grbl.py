@@ -28,7 +28,7 @@ from types import TracebackType
 
 import numpy as np
 
-from rig.errors import DeviceError, DeviceTimeout, HardwareFault
+from rig.errors import DeviceError, DeviceTimeout, EStop, HardwareFault
 from rig.transport import Transport
 
 logger = logging.getLogger(__name__)
@@ -252,6 +252,7 @@ class GrblController:
         self._send_lock = threading.Lock()  # send-response: one line outstanding at a time
         self._replies: deque[str] = deque()  # replies read by other threads' exchanges
         self._outstanding = False
+        self._estopped = False  # latched by emergency_stop: motion lines are refused
 
     # -- properties ----------------------------------------------------------------------------
     @property
@@ -327,6 +328,17 @@ class GrblController:
                     return line
                 self._handle_async(line, raise_alarm=False)
 
+    @property
+    def emergency_stopped(self) -> bool:
+        """True after `emergency_stop` until `clear_emergency_stop`, `home` or `unlock`."""
+        return self._estopped
+
+    def clear_emergency_stop(self) -> None:
+        """Allow motion lines again after `emergency_stop` (an explicit operator decision)."""
+        if self._estopped:
+            logger.info("%s: emergency stop cleared", self.name)
+        self._estopped = False
+
     def emergency_stop(self, settle_s: float = 1.0) -> None:
         """Feed hold, let the winches decelerate (until Hold:0, at most `settle_s`), then soft
         reset: motion stops with the position kept and the planner flushed.
@@ -334,12 +346,16 @@ class GrblController:
         Safe to call while another thread is in an exchange (e.g. streaming): if the line is
         busy the hold and reset bytes are sent regardless, and that thread's exchange ends with
         a `DeviceError` when it reads the greeting. If the reset still caught the winches
-        moving, grbl reports ALARM:3 (`alarm_code`) and needs homing.
+        moving, grbl reports ALARM:3 (`alarm_code`) and needs homing. Until
+        `clear_emergency_stop` (or `home`/`unlock`), `send` refuses motion lines with `EStop`.
         """
-        self.feed_hold()
+        self.feed_hold()  # first, without waiting for the line
         deadline = time.monotonic() + settle_s
         if self._lock.acquire(timeout=settle_s):
             try:
+                # Latched under the read lock: a line written before this is held by the feed
+                # hold and flushed by the reset below; none can be written after it.
+                self._estopped = True
                 while time.monotonic() < deadline:
                     status = self.status()
                     if status.state in ("Idle", "Alarm") or (status.state == "Hold" and status.substate == 0):
@@ -350,6 +366,7 @@ class GrblController:
                 self._lock.release()
         else:
             logger.warning("%s: line busy, sending the soft reset without waiting for the reply", self.name)
+            self._estopped = True
             self._reset_expected = True
             self._write(SOFT_RESET)
 
@@ -368,6 +385,8 @@ class GrblController:
         timeout = self._timeout_s if timeout_s is None else timeout_s
         with self._send_lock:
             with self._lock:
+                if self._estopped and (not line.startswith("$") or line.startswith("$J=")):
+                    raise EStop(f"{self.name} is emergency-stopped: refusing {line!r} (clear_emergency_stop() first)")
                 self._replies.clear()
                 resets = self._reset_count
                 self._outstanding = True
@@ -455,11 +474,13 @@ class GrblController:
     def home(self, timeout_s: float | None = None) -> None:
         """`$H`: run the homing cycle (the `ok` comes when it has finished); axes end at 0 mm."""
         logger.info("%s: homing", self.name)
+        self.clear_emergency_stop()
         self.send("$H", self._homing_timeout_s if timeout_s is None else timeout_s)
         self._alarm_code = None
 
     def unlock(self) -> None:
         """`$X`: leave the alarm state without homing (position is trusted as is)."""
+        self.clear_emergency_stop()
         self.send("$X")
         self._alarm_code = None
 

@@ -110,6 +110,7 @@ class CableRobot:
         segments = plan_line(self._geom, start, target, max_speed_m_s, max_accel_m_s2, self._segment_m)
         check_path(self._geom, segments)
         deadline = time.monotonic() + timeout_s
+        self._ctrl.clear_emergency_stop()  # a new move is the operator's decision to go on
         self._stop_event.clear()
         self._known_xyz_m = None
         logger.info("moving base %s -> %s m in %d segments", format_xyz(start), format_xyz(target), len(segments))

@@ -86,6 +86,10 @@ def test_pty_peer_closing_is_port_lost() -> None:
             master = -1
             with pytest.raises(PortLost, match=f"{name}: read failed"):
                 link.readline(0.5)
+            with pytest.raises(PortLost, match=f"{name}: read failed"):
+                link.read(1, 0.123)  # a new timeout reconfigures the dead tty
+            with pytest.raises(PortLost, match=f"{name}: write failed"):
+                link.write(b"?")
     finally:
         if master >= 0:
             os.close(master)

@@ -10,7 +10,7 @@ from cable_testing import running_sim, wait_for_state
 
 from rig.cable.grbl import GrblAlarm, GrblError
 from rig.cable.sim_grbl import SimGrblController
-from rig.errors import DeviceTimeout, PortLost
+from rig.errors import DeviceTimeout, EStop, PortLost
 
 
 def test_powers_up_in_alarm_and_refuses_gcode_until_unlocked() -> None:
@@ -75,7 +75,7 @@ def test_planner_buffer_holds_ok_until_space_and_runs_every_block() -> None:
 def test_feed_hold_freezes_and_cycle_start_resumes() -> None:
     with running_sim() as (sim, ctrl):
         ctrl.home()
-        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 600.0)  # 10 s simulated
+        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 300.0)  # 20 s simulated
         wait_for_state(ctrl, ("Run",))
         ctrl.feed_hold()
         held = wait_for_state(ctrl, ("Hold:0",))
@@ -90,14 +90,14 @@ def test_feed_hold_freezes_and_cycle_start_resumes() -> None:
 def test_soft_reset_during_motion_is_alarm_3_but_after_hold_keeps_position() -> None:
     with running_sim() as (sim, ctrl):
         ctrl.home()
-        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 600.0)
+        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 300.0)
         wait_for_state(ctrl, ("Run",))
         ctrl.soft_reset()
         assert ctrl.alarm_code == 3
         with pytest.raises(GrblAlarm, match=r"ALARM:3 \(abort during cycle"):
             ctrl.wait_idle(1.0)
         ctrl.home()
-        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 600.0)
+        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 300.0)
         wait_for_state(ctrl, ("Run",))
         ctrl.feed_hold()
         held = wait_for_state(ctrl, ("Hold:0",))
@@ -109,7 +109,7 @@ def test_soft_reset_during_motion_is_alarm_3_but_after_hold_keeps_position() -> 
 
 
 def test_soft_limit_gives_alarm_2_and_locks_until_reset() -> None:
-    with running_sim(max_travel_mm=(50.0,) * 4) as (sim, ctrl):
+    with running_sim(timeout_s=0.2, max_travel_mm=(50.0,) * 4) as (sim, ctrl):
         ctrl.home()
         with pytest.raises(GrblError, match=r"error:15 \(travel exceeded"):
             ctrl.send("$J=G90 X60 F100")
@@ -136,7 +136,7 @@ def test_jog_moves_in_jog_state() -> None:
 def test_hard_limit_alarm_mid_move() -> None:
     with running_sim() as (sim, ctrl):
         ctrl.home()
-        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 600.0)
+        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 300.0)
         wait_for_state(ctrl, ("Run",))
         sim.sim_raise_alarm(1)
         with pytest.raises(GrblAlarm, match=r"ALARM:1 \(hard limit") as info:
@@ -159,7 +159,7 @@ def test_dropped_reply_is_device_timeout() -> None:
 def test_disconnect_mid_move_is_port_lost() -> None:
     with running_sim() as (sim, ctrl):
         ctrl.home()
-        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 600.0)
+        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 300.0)
         wait_for_state(ctrl, ("Run",))
         sim.sim_disconnect()
         with pytest.raises(PortLost, match=sim.port_name):
@@ -212,3 +212,20 @@ def test_status_can_be_polled_from_another_thread_during_a_move() -> None:
         poller.join()
         assert len(seen) == 10 and set(seen) <= {"Run", "Idle"}
         np.testing.assert_array_equal(final.mpos_mm, [30.0, 30.0, 0.0, 0.0])
+
+
+def test_emergency_stop_latches_until_cleared() -> None:
+    with running_sim() as (sim, ctrl):
+        ctrl.home()
+        ctrl.move_linear([100.0, 0.0, 0.0, 0.0], 300.0)
+        wait_for_state(ctrl, ("Run",))
+        ctrl.emergency_stop(settle_s=1.0)
+        assert ctrl.emergency_stopped and ctrl.alarm_code is None
+        stopped = sim.sim_true_axes_mm()
+        assert 0.0 < stopped[0] < 100.0 and ctrl.status().state == "Idle"
+        with pytest.raises(EStop, match=r"emergency-stopped: refusing 'G1 X0\.000"):
+            ctrl.move_linear([0.0, 0.0, 0.0, 0.0], 600.0)
+        assert ctrl.settings()[100] == 100.0  # read-only $ commands still work
+        ctrl.clear_emergency_stop()
+        ctrl.move_linear([0.0, 0.0, 0.0, 0.0], 6000.0)
+        np.testing.assert_array_equal(ctrl.wait_idle(2.0).mpos_mm, np.zeros(4))
