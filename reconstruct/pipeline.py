@@ -18,12 +18,16 @@ Stages (each timed in the report):
 8. outputs: PLY, COLMAP text model, cameras.json, camera plot, report.json.
 
 Expected failures are report data. Whatever could be reconstructed is kept and written.
+
+Workers are started with the "forkserver" method: a script that calls `reconstruct` with
+workers > 1 needs the usual `if __name__ == "__main__":` guard.
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing
+import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -149,10 +153,34 @@ def _extract(view: ViewInput, max_image_px: int | None, sift: SiftConfig,
 _PAIR_DATA: dict = {}
 
 
-def _init_worker(data: dict) -> None:
+def share_pair_data(folder: Path, features: Sequence[Features], undistorted_px: Sequence[np.ndarray]) -> str:
+    """Save descriptors, keypoints and undistorted keypoints of all images as .npy files that
+    the workers memory-map (nothing large is pickled). Returns the folder as a string."""
+    counts = np.array([len(f) for f in features], dtype=np.int64)
+    np.save(folder / "offsets.npy", np.concatenate([[0], np.cumsum(counts)]))
+    dim = features[0].descriptors.shape[1] if features else 128
+    np.save(folder / "descriptors.npy", np.concatenate([f.descriptors for f in features]) if features
+            else np.zeros((0, dim), np.float32))
+    np.save(folder / "points_px.npy", np.concatenate([f.points_px for f in features]).reshape(-1, 2))
+    np.save(folder / "undistorted_px.npy", np.concatenate(list(undistorted_px)).reshape(-1, 2))
+    return str(folder)
+
+
+def _init_worker(folder: str | None) -> None:
+    """Pool initialiser: single-threaded OpenCV, memory-mapped pair data from `folder`."""
     cv2.setNumThreads(1)
     _PAIR_DATA.clear()
-    _PAIR_DATA.update(data)
+    if folder is None:
+        return
+    root = Path(folder)
+    off = np.load(root / "offsets.npy")
+    desc = np.load(root / "descriptors.npy", mmap_mode="r")
+    pts = np.load(root / "points_px.npy", mmap_mode="r")
+    und = np.load(root / "undistorted_px.npy", mmap_mode="r")
+    n = off.size - 1
+    _PAIR_DATA["features"] = [Features(np.asarray(pts[off[i]:off[i + 1]]), np.asarray(desc[off[i]:off[i + 1]]),
+                                       np.zeros((off[i + 1] - off[i], 3), np.uint8)) for i in range(n)]
+    _PAIR_DATA["undistorted_px"] = [np.asarray(und[off[i]:off[i + 1]]) for i in range(n)]
 
 
 def _match(i1: int, i2: int, config: RatioTestConfig) -> PairMatches:
@@ -165,15 +193,21 @@ def _verify(matches: PairMatches, K1: np.ndarray, K2: np.ndarray, config: TwoSet
     return estimate_two_set_ransac(p[matches.i1], p[matches.i2], K1, K2, matches, config)
 
 
-def _run_map(fn: Callable, args: Sequence[tuple], workers: int, data: dict | None = None) -> list:
-    """fn(*a) for a in args, in order; in a forked process pool when workers > 1."""
+def _run_map(fn: Callable, args: Sequence[tuple], workers: int, data_folder: str | None = None) -> list:
+    """fn(*a) for a in args, in order; in a process pool when workers > 1.
+
+    The pool uses the "forkserver" start method: children are forked from a clean server
+    process, never from this one, whose OpenCV / TBB thread pools would deadlock a forked child.
+    """
     if workers <= 1 or len(args) <= 1:
-        if data is not None:
-            _init_worker(data)
+        if data_folder is not None:
+            _init_worker(data_folder)
+            cv2.setNumThreads(-1)  # restore the default in this process
         return [fn(*a) for a in args]
-    ctx = multiprocessing.get_context("fork")
-    init = (_init_worker, (data,)) if data is not None else (cv2.setNumThreads, (1,))
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init[0], initargs=init[1]) as pool:
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["reconstruct.pipeline"])
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(data_folder,)) as pool:
         return list(pool.map(fn, *zip(*args), chunksize=max(1, len(args) // (8 * workers))))
 
 
@@ -422,7 +456,8 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
 
     pairs, selection = select_pairs(len(ok), priors, config.pairing, config) if len(ok) >= 2 else ([], "none")
     undist = [undistorted_pixels(f.points_px, k.K, k.dist) for f, k in zip(feats, intr)]
-    data = {"features": feats, "undistorted_px": undist}
+    scratch = tempfile.TemporaryDirectory(prefix="rig-pairs-")
+    data = share_pair_data(Path(scratch.name), feats, undist) if pairs else None
     with timer.lap("matching"):
         matches = _run_map(_match, [(a, b, config.ratio_test) for a, b in pairs], config.workers, data)
 
@@ -434,7 +469,8 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
         args = [(pm, intr[pm.i1].K, intr[pm.i2].K, replace(config.ransac, seed=config.ransac.seed + k))
                 for k, pm in enumerate(matches)]
         results = _run_map(_verify, args, config.workers, data)
-    _init_worker({})
+    _PAIR_DATA.clear()
+    scratch.cleanup()
     report["pairs"] = pairs_section(sub_names, selection, matches, results)
     verified = [r for r in results if r.valid()]
     with timer.lap("tracks"):

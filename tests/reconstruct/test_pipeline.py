@@ -1,0 +1,137 @@
+"""End to end on real Strecha fountain-P11 images (downscaled): an image folder without priors
+(with a corrupt image) and a rig stack with pose priors; report.json and the written outputs."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from capture.stack import StackWriter
+from reconstruct.geometry import umeyama_similarity
+from reconstruct.inputs import load_dataset, read_strecha_camera
+from reconstruct.pipeline import PipelineConfig, reconstruct, run_reconstruct, select_pairs, self_calibrate_focal
+
+pytestmark = pytest.mark.realdata
+SUBSET = ["0003.jpg", "0004.jpg", "0005.jpg", "0006.jpg"]
+MAX_PX = 640
+
+
+@pytest.fixture
+def fountain(shared_data):
+    return shared_data("strecha_fountain_p11")
+
+
+def gt_centres(fountain, names):
+    return np.array([read_strecha_camera(fountain / "gt_dense_cameras" / f"{n}.camera")[1][:3, 3] for n in names])
+
+
+def test_folder_no_priors_with_corrupt_image(tmp_path, fountain):
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for n in SUBSET:
+        (folder / n).symlink_to(fountain / "images" / n)
+    (folder / "0099.jpg").write_bytes(b"\xff\xd8\xff\xe0 this is not a jpeg" * 50)
+    out = tmp_path / "out"
+    result = run_reconstruct(folder, out, fountain / "images" / "K.txt", max_image_px=MAX_PX, workers=2)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["images"]["num_loaded"] == 4 and rep["images"]["num_failed"] == 1
+    assert "0099.jpg: cannot decode" in rep["images"]["failed"][0]["reason"]
+    assert rep["registration"]["num_registered"] == 4
+    assert rep["registration"]["unregistered"][0]["name"] == "0099.jpg"
+    assert rep["pairs"]["num_pairs"] == 6 and rep["pairs"]["selection"] == "exhaustive"
+    assert rep["pairs"]["num_verified"] >= 5
+    assert rep["landmarks"]["num_points"] > 300 and rep["landmarks"]["mean_reprojection_error_px"] < 1.0
+    assert rep["reconstruction"]["mode"] == "incremental"
+    assert set(rep["laps_s"]) >= {"features", "matching", "verification", "tracks", "incremental", "export"}
+    per = rep["images"]["per_image"][0]
+    assert per["features_detected"] == per["features_kept"] + per["dbscan_rejected"] > 0
+    for f in ("points.ply", "cameras.json", "cameras.png", "sparse/images.txt", "sparse/points3D.txt"):
+        assert (out / f).is_file(), f
+    # poses against the ground truth, up to a similarity
+    reg = result.model.registered
+    est = np.array([result.model.world_T_cams[i][:3, 3] for i in reg])
+    gt = gt_centres(fountain, [result.model.image_names[i] for i in reg])
+    s, R, t = umeyama_similarity(est, gt)
+    err = np.linalg.norm(s * est @ R.T + t - gt, axis=1)
+    assert np.median(err) < 0.05  # metres, over a ~4 m baseline span
+
+
+def write_fountain_stack(path, fountain, names, camera=True):
+    header = {"stack_id": "fountain", "plant_id": "none",
+              "plan": {"name": "t", "params": {}, "shots": [{"index": i} for i in range(len(names))]},
+              "pose_prior_sigmas": {"position_m": 0.01, "rotation_deg": 0.5}}
+    intr0, _ = read_strecha_camera(fountain / "gt_dense_cameras" / f"{names[0]}.camera")
+    scale = MAX_PX / max(intr0.width_px, intr0.height_px)
+    small = intr0.scaled(scale)
+    if camera:
+        header["camera"] = {"K": small.K.tolist(), "dist": [0.0] * 5, "width_px": small.width_px,
+                            "height_px": small.height_px}
+    w = StackWriter.create(path, header, image_format="jpg")
+    gts = []
+    for i, n in enumerate(names):
+        _, T = read_strecha_camera(fountain / "gt_dense_cameras" / f"{n}.camera")
+        gts.append(T)
+        img = cv2.resize(cv2.imread(str(fountain / "images" / n)), (small.width_px, small.height_px),
+                         interpolation=cv2.INTER_AREA)
+        w.add_image(i, img, {"world_T_cam": T.tolist(), "world_T_cam_source": "ground truth"})
+    w.mark_complete()
+    return gts, small
+
+
+def test_stack_with_priors(tmp_path, fountain):
+    gts, small = write_fountain_stack(tmp_path / "stack", fountain, SUBSET)
+    ds = load_dataset(tmp_path / "stack")
+    result = reconstruct(ds, PipelineConfig(workers=1, max_image_px=None), tmp_path / "out")
+    rep = result.report
+    assert rep["reconstruction"]["mode"] == "priors"
+    assert rep["pairs"]["selection"].startswith("priors")
+    assert rep["registration"]["num_registered"] == 4
+    rounds = rep["reconstruction"]["bundle_rounds"]
+    assert len(rounds) == 2 and rounds[-1]["priors"] == 4 and rounds[-1]["rmse_after_px"] < 1.0
+    assert rep["landmarks"]["num_points"] > 300
+    for i, T in enumerate(gts):  # exact priors stay put
+        np.testing.assert_allclose(result.model.world_T_cams[i][:3, 3], T[:3, 3], atol=0.03)
+    cams = json.loads((tmp_path / "out" / "cameras.json").read_text())["cameras"]
+    np.testing.assert_allclose(cams[0]["prior_world_T_cam"], gts[0])
+
+
+def test_stack_without_camera_self_calibrates(tmp_path, fountain):
+    gts, small = write_fountain_stack(tmp_path / "stack", fountain, SUBSET, camera=False)
+    ds = load_dataset(tmp_path / "stack")
+    assert ds.intrinsics_estimated
+    result = reconstruct(ds, PipelineConfig(workers=2, max_image_px=None, plot=False))
+    sc = result.report["self_calibration"]
+    # four views with small rotations constrain the singular-value cost weakly: a start value
+    assert sc["used"] and sc["focal_px"] == pytest.approx(small.K[0, 0], rel=0.25)
+    assert abs(sc["focal_px"] - small.K[0, 0]) < abs(sc["focal_guess_px"] - small.K[0, 0])
+    f_final = result.report["reconstruction"]["bundle_rounds"][-1]["focal_px"]
+    assert f_final == pytest.approx(small.K[0, 0], rel=0.02)
+    assert result.num_registered == 4 and result.files == {}
+
+
+def test_select_pairs_and_focal_cost_unit():
+    def pose(c, axis):
+        T = np.eye(4)
+        z = np.asarray(axis, float) / np.linalg.norm(axis)
+        x = np.cross(z, [0, 0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0, 0])
+        x /= np.linalg.norm(x)
+        T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+        T[:3, 3] = c
+        return T
+
+    priors = [pose([i * 0.1, 0, 0], [0, 1, 0]) for i in range(4)] + [pose([0.1, 0, 0], [0, -1, 0])]
+    pairs, sel = select_pairs(5, priors, "auto", PipelineConfig(prior_pair_neighbours=2))
+    assert sel.startswith("priors") and (0, 1) in pairs and all(4 not in p for p in pairs)
+    assert select_pairs(4, None, "sequential", PipelineConfig(sequential_window=1))[0] == [(0, 1), (1, 2), (2, 3)]
+    # fundamental matrices of a known f = 700 camera: the cost has its minimum there
+    rng = np.random.default_rng(0)
+    K = np.array([[700.0, 0, 320], [0, 700, 240], [0, 0, 1]])
+    Fs = []
+    for _ in range(5):
+        R = cv2.Rodrigues(rng.normal(0, 0.2, 3))[0]
+        t = rng.normal(size=3)
+        tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+        Fs.append(np.linalg.inv(K).T @ tx @ R @ np.linalg.inv(K))
+    f, cost = self_calibrate_focal(Fs, [1] * 5, K[:2, 2], 640, (0.3, 3.0))
+    assert f == pytest.approx(700, rel=0.005) and cost < 1e-3
