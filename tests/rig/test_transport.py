@@ -104,3 +104,12 @@ def test_transport_public_methods_are_not_overridden() -> None:
         SerialTransport("loop://", 0)
     with pytest.raises(ValueError, match="non-empty"):
         SerialTransport("")
+
+
+def test_discard_input_drops_buffered_bytes() -> None:
+    with SerialTransport("loop://") as link:
+        link.write(b"stale ok\r\npartial")
+        assert link.read(5, 0.5) == b"stale"
+        assert link.discard_input() == b" ok\r\npartial"
+        link.write(b"fresh\n")
+        assert link.readline(0.5) == b"fresh"
