@@ -27,7 +27,9 @@ cable:
   max_accel_m_s2: 0.20
   segment_m: 0.02
   home_xyz_m: [1.2, 0.7, 0.6]
-  backend: {kind: sim, baudrate: 115200, timeout_s: 1.0}
+  # Simulated devices share the CPU with the renderer, so their reply timeouts are generous;
+  # on real hardware 0.5 s (winches) and 0.1 s (servos) are ample.
+  backend: {kind: sim, baudrate: 115200, timeout_s: 2.0}
 
 arm:
   joints:
@@ -37,7 +39,7 @@ arm:
   camera_rpy_deg: [0.0, 0.0, 0.0]
   profile_velocity_deg_s: 90.0
   profile_acceleration_deg_s2: 360.0
-  backend: {kind: sim, baudrate: 1000000, timeout_s: 0.1}
+  backend: {kind: sim, baudrate: 1000000, timeout_s: 0.5}
 
 camera:
   width_px: 640

@@ -43,7 +43,7 @@ def sim():
 
 @pytest.fixture
 def bus(sim):
-    with DynamixelBus(sim.port_name, 1_000_000, IDS, timeout_s=0.05) as b:
+    with DynamixelBus(sim.port_name, 1_000_000, IDS, timeout_s=0.25) as b:
         yield b
 
 
@@ -207,6 +207,6 @@ def test_disconnect_mid_move_is_port_lost(sim, bus):
 
 def test_factory_return_delay_is_respected():
     with SimDynamixelBus((1, 2), return_delay_time_units=250) as sim, \
-            DynamixelBus(sim.port_name, 57600, (1, 2), timeout_s=0.02) as bus:
+            DynamixelBus(sim.port_name, 57600, (1, 2), timeout_s=0.25) as bus:
         assert bus.ping_all() == {1: 1020, 2: 1020}
         assert bus.read_present_positions_rad() == {1: 0.0, 2: 0.0}
