@@ -169,13 +169,15 @@ def base_position_from_lengths(
     lengths_m: np.ndarray,
     initial_xyz_m: np.ndarray | None = None,
     *,
-    residual_tol_m: float = 1e-4,
+    residual_tol_m: float = 0.005,
 ) -> np.ndarray:
     """Forward kinematics: base position (3,) world frame (m) from the four cable lengths (m).
 
     Least squares over the four length equations, started at `initial_xyz_m` (default: under the
     anchors' centroid, half way down) so it converges to the solution below the anchors. Raises
-    `LimitError` when the lengths do not meet at a point (largest residual > `residual_tol_m`).
+    `LimitError` when the lengths do not meet at a point (largest residual > `residual_tol_m`;
+    the default 5 mm tolerates encoder noise and cable stretch but catches a slipped cable or
+    wrong home lengths).
     """
     lengths = np.asarray(lengths_m, dtype=np.float64)
     if lengths.shape != (N_CABLES,) or not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):

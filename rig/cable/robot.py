@@ -29,7 +29,8 @@ logger = logging.getLogger(__name__)
 
 class CableRobot:
     """The base. `home_lengths_m`: (4,) cable lengths (m) at the homed position; `winches`, if
-    given, are checked against the controller's $100.. steps/mm when homing."""
+    given, are checked against the controller's $100.. steps/mm when homing; measured lengths
+    whose FK residual exceeds `fk_residual_tol_m` raise `LimitError` (a slipped cable)."""
 
     def __init__(
         self,
@@ -40,6 +41,7 @@ class CableRobot:
         winches: Sequence[WinchSpec] | None = None,
         segment_m: float = 0.02,
         stop_settle_s: float = 1.0,
+        fk_residual_tol_m: float = 0.005,
     ) -> None:
         home = np.array(home_lengths_m, dtype=np.float64)
         if home.shape != (4,) or not np.all(np.isfinite(home)) or np.any(home <= 0):
@@ -59,6 +61,7 @@ class CableRobot:
         self._winches = tuple(winches) if winches is not None else None
         self._segment_m = float(segment_m)
         self._stop_settle_s = float(stop_settle_s)
+        self._fk_tol_m = float(fk_residual_tol_m)
         self._stop_event = threading.Event()
         self._known_xyz_m: np.ndarray | None = None  # last position read or reached
 
@@ -163,7 +166,7 @@ class CableRobot:
         lengths = self.lengths_for_axes_mm(status.mpos_mm)
         guess = self._known_xyz_m if self._known_xyz_m is not None else self._home_xyz_m
         try:
-            xyz = base_position_from_lengths(self._geom, lengths, guess)
+            xyz = base_position_from_lengths(self._geom, lengths, guess, residual_tol_m=self._fk_tol_m)
         except LimitError as exc:
             raise LimitError(f"measured winch positions {np.round(status.mpos_mm, 3).tolist()} mm: {exc}") from exc
         self._known_xyz_m = xyz.copy()

@@ -100,9 +100,13 @@ def test_overloaded_cable_is_named() -> None:
 
 def test_inconsistent_lengths_are_refused() -> None:
     lengths = cable_lengths_m(GEOM, np.array([1.0, 0.6, 0.5]))
-    lengths[2] += 0.05
-    with pytest.raises(LimitError, match="do not meet at one base position"):
+    noisy = lengths + np.random.default_rng(1).normal(0.0, 0.0005, 4)  # 0.5 mm encoder noise
+    assert np.linalg.norm(base_position_from_lengths(GEOM, noisy) - [1.0, 0.6, 0.5]) < 0.005
+    lengths[2] += 0.05  # a slipped cable
+    with pytest.raises(LimitError, match=r"do not meet at one base position: largest residual \d+\.\d+ mm > 5\.000 mm"):
         base_position_from_lengths(GEOM, lengths)
+    with pytest.raises(LimitError, match="0.100 mm"):
+        base_position_from_lengths(GEOM, noisy, residual_tol_m=1e-4)
 
 
 def test_fk_picks_the_solution_below_the_anchors() -> None:
