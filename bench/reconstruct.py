@@ -1,0 +1,210 @@
+"""Benchmark: rig's reconstruction against pycolmap on the same (downscaled) images.
+
+    python bench/reconstruct.py [--data ../shared/data] [--max-px 1000] [--sets fountain,herz,romi]
+                                [--sim STACK_DIR] [--engines rig,colmap]
+
+Each set's images are downscaled once into a temporary folder (INTER_AREA) with the matching
+intrinsics; both engines read those files. Every engine run is a child process (this script
+with --child), so its wall time and peak RSS (os.wait4 rusage) are its own. pycolmap: SIFT
+extraction with one fixed PINHOLE camera (when known), exhaustive matching, incremental mapping
+(focal refined only when unknown). rig: Strecha sets as image folders + K, ROMI as an imported
+stack with its pose tags. Pose error: camera centres aligned to the ground truth (Strecha
+gt_dense_cameras; ROMI: the approximate tags) by a similarity (Umeyama), median distance (m).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+# this script is named like the package: keep bench/ off the import path so `reconstruct` is the package
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+SETS = {"fountain": "strecha_fountain_p11", "herz": "strecha_herz_jesus_p8", "romi": "romi_real_plant"}
+
+
+def downscale_folder(src_images: list[Path], out: Path, max_px: int) -> float:
+    out.mkdir(parents=True, exist_ok=True)
+    scale = 1.0
+    for p in src_images:
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+        h, w = img.shape[:2]
+        scale = min(1.0, max_px / max(w, h))
+        if scale < 1.0:
+            img = cv2.resize(img, (int(round(w * scale)), int(round(h * scale))), interpolation=cv2.INTER_AREA)
+        cv2.imwrite(str(out / (p.stem + ".png")), img)
+    return scale
+
+
+def prepare(name: str, data: Path, work: Path, max_px: int) -> dict:
+    """Downscaled images + intrinsics + ground truth centres for one set."""
+    from reconstruct.inputs import read_strecha_camera
+    from reconstruct.romi import import_romi_scan, romi_world_T_cam
+
+    src = data / SETS[name]
+    if name in ("fountain", "herz"):
+        imgs = sorted((src / "images").glob("*.jpg"))
+        folder = work / name / "images"
+        scale = downscale_folder(imgs, folder, max_px)
+        intr, _ = read_strecha_camera(src / "gt_dense_cameras" / f"{imgs[0].name}.camera")
+        small = intr.scaled(scale)
+        (work / name / "K.txt").write_text("\n".join(" ".join(repr(float(v)) for v in row) for row in small.K))
+        gt = {p.stem + ".png": read_strecha_camera(src / "gt_dense_cameras" / f"{p.name}.camera")[1][:3, 3].tolist()
+              for p in imgs}
+        return {"rig_input": str(folder), "intrinsics": str(work / name / "K.txt"), "images": str(folder),
+                "K": small.K.tolist(), "gt": gt, "gt_kind": "Strecha ground truth"}
+    if name == "romi":
+        scan = work / "romi_scan"
+        downscale_folder(sorted((src / "images").glob("*.jpg")), scan / "images", max_px)
+        (scan / "metadata").mkdir(parents=True, exist_ok=True)
+        os.symlink(src / "metadata" / "images", scan / "metadata" / "images")
+        stack = import_romi_scan(scan, work / "romi_stack")
+        gt = {}
+        for p in sorted((src / "metadata" / "images").glob("*_rgb.json")):
+            pose = json.loads(p.read_text())["approximate_pose"]
+            gt[p.stem + ".png"] = romi_world_T_cam(pose)[:3, 3].tolist()
+        gt = {f"{k:04d}.png": v for k, v in enumerate(gt.values())} | gt  # stack names and scan names
+        return {"rig_input": str(stack), "intrinsics": None, "images": str(scan / "images"), "K": None,
+                "gt": gt, "gt_kind": "ROMI approximate tags"}
+    raise SystemExit(f"unknown set {name!r}")
+
+
+def child_rig(args) -> dict:
+    from reconstruct.pipeline import run_reconstruct
+
+    res = run_reconstruct(args.input, args.out, args.intrinsics, max_image_px=None, workers=args.workers)
+    m = res.model
+    centres = {m.image_names[i]: m.world_T_cams[i][:3, 3].tolist() for i in m.registered}
+    return {"registered": len(m.registered), "images": len(m.image_names), "points": int(m.landmarks.points_world.shape[0]),
+            "reprojection_px": res.report["landmarks"]["mean_reprojection_error_px"], "centres": centres}
+
+
+def child_colmap(args) -> dict:
+    import pycolmap
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    db = out / "database.db"
+    reader = pycolmap.ImageReaderOptions()
+    if args.K:
+        K = json.loads(args.K)
+        reader.camera_model = "PINHOLE"
+        # COLMAP puts pixel centres at +0.5
+        reader.camera_params = ",".join(repr(v) for v in (K[0][0], K[1][1], K[0][2] + 0.5, K[1][2] + 0.5))
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = args.workers
+    extraction.use_gpu = False
+    pycolmap.extract_features(db, args.input, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = args.workers
+    matching.use_gpu = False
+    pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = args.workers
+    if args.K:
+        opts.ba_refine_focal_length = False
+        opts.ba_refine_principal_point = False
+        opts.ba_refine_extra_params = False
+    recs = pycolmap.incremental_mapping(db, args.input, out / "sparse", opts)
+    if not recs:
+        return {"registered": 0, "images": None, "points": 0, "reprojection_px": None, "centres": {}}
+    rec = max(recs.values(), key=lambda r: r.num_reg_images())
+    centres = {im.name: np.asarray(im.projection_center()).tolist() for im in rec.images.values() if im.has_pose}
+    return {"registered": rec.num_reg_images(), "images": rec.num_images(), "points": rec.num_points3D(),
+            "reprojection_px": rec.compute_mean_reprojection_error(), "centres": centres}
+
+
+def centre_error_m(centres: dict, gt: dict) -> float | None:
+    from reconstruct.geometry import umeyama_similarity
+
+    names = [n for n in centres if n in gt]
+    if len(names) < 3:
+        return None
+    est = np.array([centres[n] for n in names])
+    ref = np.array([gt[n] for n in names])
+    s, R, t = umeyama_similarity(est, ref)
+    return float(np.median(np.linalg.norm(s * est @ R.T + t - ref, axis=1)))
+
+
+def run_child(engine: str, prep: dict, out: Path, workers: int) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", engine, "--out", str(out),
+           "--workers", str(workers)]
+    if engine == "rig":
+        cmd += ["--input", prep["rig_input"]] + (["--intrinsics", prep["intrinsics"]] if prep["intrinsics"] else [])
+    else:
+        cmd += ["--input", prep["images"]] + (["--K", json.dumps(prep["K"])] if prep["K"] else [])
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "stdout.txt", "w") as fo, open(out / "stderr.txt", "w") as fe:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, cwd=REPO)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    stdout, stderr = (out / "stdout.txt").read_text(), (out / "stderr.txt").read_text()
+    rusage = usage.ru_maxrss / 1024.0  # KiB -> MiB: the largest process of the child's tree
+    if proc.returncode != 0:
+        return {"error": stderr.strip().splitlines()[-1] if stderr.strip() else f"exit {proc.returncode}",
+                "wall_s": wall}
+    result = json.loads(stdout.strip().splitlines()[-1])
+    result["wall_s"] = wall
+    result["peak_rss_mb"] = rusage
+    return result
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
+    ap.add_argument("--sets", default="fountain,herz,romi")
+    ap.add_argument("--sim", default=None, help="a simulated rig stack to add")
+    ap.add_argument("--engines", default="rig,colmap")
+    ap.add_argument("--max-px", type=int, default=1000)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--child", default=None)
+    ap.add_argument("--input")
+    ap.add_argument("--out")
+    ap.add_argument("--intrinsics", default=None)
+    ap.add_argument("--K", default=None)
+    args = ap.parse_args()
+    if args.child:
+        result = child_rig(args) if args.child == "rig" else child_colmap(args)
+        sys.stdout.write(json.dumps(result) + "\n")
+        return
+    data = Path(args.data)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
+        work = Path(tmp)
+        todo = [s for s in args.sets.split(",") if s]
+        for name in todo + (["sim"] if args.sim else []):
+            if name == "sim":
+                prep = {"rig_input": args.sim, "intrinsics": None, "images": str(Path(args.sim) / "images"),
+                        "K": None, "gt": {}, "gt_kind": "none"}
+            elif not (data / SETS[name]).is_dir():
+                sys.stdout.write(f"{name}: {data / SETS[name]} not found, skipped\n")
+                continue
+            else:
+                prep = prepare(name, data, work, args.max_px)
+            for engine in args.engines.split(","):
+                res = run_child(engine, prep, work / f"{name}-{engine}", args.workers)
+                err = centre_error_m(res.get("centres", {}), prep["gt"])
+                rows.append((name, engine, res, err))
+                line = (f"{name:9s} {engine:7s} " + (f"ERROR {res['error']}" if "error" in res else
+                        f"wall {res['wall_s']:7.1f} s  peak {res['peak_rss_mb']:7.0f} MB  registered "
+                        f"{res['registered']:3d}  points {res['points']:6d}  reproj "
+                        f"{res['reprojection_px'] if res['reprojection_px'] is None else round(res['reprojection_px'], 3)} px  "
+                        f"centre err {'n/a' if err is None else f'{err:.4f} m'} ({prep['gt_kind']})"))
+                sys.stdout.write(line + "\n")
+                sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
