@@ -59,6 +59,7 @@ class CableConfig:
     segment_m: float = 0.02  # straight-line moves are split into segments of at most this length
     home_xyz_m: Vec3 = (1.2, 0.7, 0.6)  # base position at which homing zeroes the axes
     move_timeout_s: float = 60.0
+    fk_residual_tol_m: float = 0.005  # measured cable lengths that disagree more than this are a fault (slipped cable)
     backend: Backend = field(default_factory=Backend)
 
     def __post_init__(self) -> None:

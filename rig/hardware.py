@@ -129,6 +129,7 @@ def build_hardware(cfg: RigConfig, cable_port: str, arm_port: str, camera: Camer
         cable_lengths_m(model.cable, model.home_xyz_m),
         winches=_winches(cfg),
         segment_m=cfg.cable.segment_m,
+        fk_residual_tol_m=cfg.cable.fk_residual_tol_m,
     )
     arm = DynamixelBus(arm_port, ab.baudrate, tuple(j.servo_id for j in model.arm.joints), ab.timeout_s)
     return RigHardware(cfg, model, robot, arm, camera, time_scale)

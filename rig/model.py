@@ -57,6 +57,7 @@ class RigModel:
     arm: ArmModel
     cable: CableRobotGeometry
     home_xyz_m: np.ndarray  # (3,)
+    fk_residual_tol_m: float = 0.005
 
     @classmethod
     def from_config(cls, cfg: RigConfig) -> "RigModel":
@@ -74,7 +75,7 @@ class RigModel:
             max_tension_n=c.max_tension_n,
             margin_m=c.margin_m,
         )
-        return cls(arm, geom, np.array(c.home_xyz_m, dtype=np.float64))
+        return cls(arm, geom, np.array(c.home_xyz_m, dtype=np.float64), c.fk_residual_tol_m)
 
     def solve_viewpoint(self, camera_centre_m: np.ndarray, target_m: np.ndarray) -> ShotSolution:
         sol = solve_aim(self.arm, camera_centre_m, target_m)
@@ -88,6 +89,8 @@ class RigModel:
         return ShotSolution(sol.base_xyz_m, sol.joints_rad, cable_lengths_m(self.cable, sol.base_xyz_m), sol.world_T_cam)
 
     def pose_from_encoders(self, cable_lengths: np.ndarray, joints_rad: np.ndarray, initial_xyz_m=None) -> MeasuredPose:
-        base = base_position_from_lengths(self.cable, np.asarray(cable_lengths, dtype=np.float64), initial_xyz_m)
+        base = base_position_from_lengths(
+            self.cable, np.asarray(cable_lengths, dtype=np.float64), initial_xyz_m, residual_tol_m=self.fk_residual_tol_m
+        )
         q = np.asarray(joints_rad, dtype=np.float64)
         return MeasuredPose(self.arm.world_T_cam(base, q), base, q, np.asarray(cable_lengths, dtype=np.float64))
