@@ -248,6 +248,55 @@ def calibrate_cmd(images, board, square_mm, out_file) -> None:
     click.echo(f"wrote {out_file}")
 
 
+# ----------------------------------------------------------------------------- reconstruct
+
+
+@main.command("reconstruct")
+@click.argument("input_path", metavar="INPUT", type=click.Path(exists=True))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Output folder (default: INPUT/reconstruction for a stack).")
+@click.option("--intrinsics", "intrinsics_file", type=click.Path(dir_okay=False, exists=True),
+              help="3x3 camera matrix in text (K.txt) or the YAML written by `rig calibrate`.")
+@click.option("--no-priors", is_flag=True, help="Ignore the pose tags of a stack.")
+@click.option("--max-image-px", type=int, help="Downscale images so that their longer side is at most this.")
+@click.option("--workers", type=int, default=2, show_default=True, help="Processes for features and matching.")
+def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_px, workers) -> None:
+    """Structure from motion on a stack or a folder of photos: PLY, cameras, COLMAP model, report."""
+    from reconstruct.pipeline import run_reconstruct
+
+    out = Path(out_dir) if out_dir else Path(input_path) / "reconstruction"
+    result = run_reconstruct(input_path, out, intrinsics_file, no_priors, max_image_px, workers)
+    total = len(result.model.views) if hasattr(result.model, "views") else None
+    click.echo(f"registered {result.num_registered}" + (f" of {total}" if total else "") + f" images; outputs in {out}")
+    for kind, path in sorted(result.files.items()):
+        click.echo(f"  {kind}: {path}")
+
+
+# ----------------------------------------------------------------------------- stacks
+
+
+@main.group("stack")
+def stack_group() -> None:
+    """Image stacks."""
+
+
+@stack_group.group("import")
+def stack_import() -> None:
+    """Turn another tool's scan into a rig stack."""
+
+
+@stack_import.command("romi")
+@click.argument("scan_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="The stack to write.")
+def stack_import_romi(scan_dir, out_dir) -> None:
+    """A ROMI Plant Imager scan (images + metadata/images/*.json tags) as a stack with pose priors."""
+    from capture.stack import read_stack
+    from reconstruct.romi import import_romi_scan
+
+    path = import_romi_scan(scan_dir, out_dir)
+    st = read_stack(path)
+    click.echo(f"stack {path}: {len(st.images)} images with pose priors from the ROMI tags")
+
+
 # ----------------------------------------------------------------------------- frames
 
 
