@@ -116,7 +116,7 @@ class CableRobot:
         self._ctrl.clear_emergency_stop()  # a new move is the operator's decision to go on
         self._stop_event.clear()
         self._known_xyz_m = None
-        logger.info("moving base %s -> %s m in %d segments", format_xyz(start), format_xyz(target), len(segments))
+        logger.debug("moving base %s -> %s m in %d segments", format_xyz(start), format_xyz(target), len(segments))
         try:
             self._ctrl.select_absolute_mm()
             for seg in segments:
