@@ -1,8 +1,16 @@
-"""Pure rigid-transform helpers (4x4 homogeneous, float64)."""
+"""Rotation builders for the rig's kinematic models (pure maths).
+
+Generic rigid-transform helpers (`make_transform`, `invert_transform`, `rotation_angle_deg`) live
+in reconstruct.geometry and are re-exported here for the hardware layer.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+
+from reconstruct.geometry import invert_transform, make_transform, rotation_angle_deg
+
+__all__ = ["TOOL_R_CAM", "invert_transform", "make_transform", "rot_axis_angle", "rot_rpy_deg", "rotation_angle_deg"]
 
 
 def rot_axis_angle(axis: np.ndarray, angle_rad: float) -> np.ndarray:
@@ -27,31 +35,6 @@ def rot_rpy_deg(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray
     return rot_axis_angle(np.array([0.0, 0, 1]), y) @ rot_axis_angle(np.array([0.0, 1, 0]), p) @ rot_axis_angle(
         np.array([1.0, 0, 0]), r
     )
-
-
-def make_transform(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
-    """(4, 4) transform from rotation (3, 3) and translation (3,)."""
-    T = np.eye(4)
-    if R is not None:
-        T[:3, :3] = R
-    if t is not None:
-        T[:3, 3] = t
-    return T
-
-
-def invert(T: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid (4, 4) transform."""
-    R, t = T[:3, :3], T[:3, 3]
-    out = np.eye(4)
-    out[:3, :3] = R.T
-    out[:3, 3] = -R.T @ t
-    return out
-
-
-def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
-    """Angle in degrees of the rotation taking R_a to R_b."""
-    cos = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
 # Camera frame (OpenCV: x right, y down, z forward) expressed in a frame whose x axis points

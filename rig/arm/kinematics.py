@@ -59,7 +59,7 @@ class ArmModel:
     @property
     def last_T_cam(self) -> np.ndarray:
         """(4, 4) camera pose in the last link's frame."""
-        return make_transform(rot_rpy_deg(*self.camera_rpy_deg) @ TOOL_R_CAM, np.array(self.camera_xyz_m))
+        return make_transform(rot_rpy_deg(*self.camera_rpy_deg) @ TOOL_R_CAM, np.array(self.camera_xyz_m, dtype=np.float64))
 
     def base_T_cam(self, joints_rad: np.ndarray) -> np.ndarray:
         """(4, 4) camera pose in the base frame for joint angles (J,) rad."""
@@ -73,7 +73,7 @@ class ArmModel:
 
     def world_T_cam(self, base_xyz_m: np.ndarray, joints_rad: np.ndarray) -> np.ndarray:
         """(4, 4) camera pose in the world for a base position (3,) m and joint angles (J,) rad."""
-        return make_transform(None, np.asarray(base_xyz_m, dtype=np.float64)) @ self.base_T_cam(joints_rad)
+        return make_transform(np.eye(3), np.asarray(base_xyz_m, dtype=np.float64)) @ self.base_T_cam(joints_rad)
 
     def check_limits(self, joints_rad: np.ndarray) -> None:
         """Raise LimitError naming the first joint outside its limits."""

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from rig.arm.kinematics import ArmModel, Joint, solve_aim
 from rig.errors import LimitError
-from rig.transforms import invert
+from rig.transforms import invert_transform as invert
 
 
 def pan_tilt_arm(tilt_limits_deg=(-30.0, 100.0)) -> ArmModel:
