@@ -87,6 +87,21 @@ def dry_run(
     )
 
 
+def format_shots(summary: PlanSummary) -> str:
+    """One line per shot: index, stack, sector, camera height, tilt and reachability."""
+    lines = ["  shot stack sector_deg height_m  tilt_deg  pan_deg  reachable"]
+    for c in summary.checks:
+        s = c.shot
+        if c.solution is not None:
+            d = s.target_m - s.camera_centre_m
+            tilt = math.degrees(math.atan2(-d[2], math.hypot(d[0], d[1])))
+            pan = math.degrees(c.solution.joints_rad[0])
+            lines.append(f"  {s.index:4d} {s.stack:5d} {s.sector_deg:10.1f} {s.camera_centre_m[2]:8.3f} {tilt:9.1f} {pan:8.1f}  yes")
+        else:
+            lines.append(f"  {s.index:4d} {s.stack:5d} {s.sector_deg:10.1f} {s.camera_centre_m[2]:8.3f} {'':>9} {'':>8}  NO: {c.reason}")
+    return "\n".join(lines)
+
+
 def format_summary(summary: PlanSummary) -> str:
     p = summary.plan
     lines = [

@@ -134,14 +134,17 @@ def _summaries(cfg, name: str, plant: str | None):
 @click.option("--config", "config_file", type=click.Path(dir_okay=False), help="Rig file (default: the simulated rig).")
 @click.option("--plant", help="Plant id, or 'all' (default: the bed's first plant).")
 @click.option("--png", "png_path", type=click.Path(dir_okay=False), help="Where to write the viewpoint plot (default NAME-viewpoints.png).")
-def plan_show(name: str, config_file: str | None, plant: str | None, png_path: str | None) -> None:
+@click.option("--brief", is_flag=True, help="Only the summary and the unreachable shots, not the per-shot table.")
+def plan_show(name: str, config_file: str | None, plant: str | None, png_path: str | None, brief: bool) -> None:
     """Shot count, path length, duration and reachability of every shot; PNG of the viewpoints."""
-    from capture.dryrun import format_summary, write_viewpoints_png
+    from capture.dryrun import format_shots, format_summary, write_viewpoints_png
 
     cfg = _load_config(config_file)
     summaries = _summaries(cfg, name, plant)
     for s in summaries:
         click.echo(format_summary(s))
+        if not brief:
+            click.echo(format_shots(s))
     if len(summaries) > 1:
         click.echo(f"bed total: {sum(len(s.checks) for s in summaries)} shots, "
                    f"{sum(s.duration_s for s in summaries) / 60:.1f} min")

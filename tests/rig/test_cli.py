@@ -46,6 +46,8 @@ def test_plan_show(tmp_path):
     assert r.exit_code == 0, r.output
     assert "120 shots in 24 stacks every 15 deg" in r.output and "reachable: 120/120" in r.output
     assert "estimated duration" in r.output and "base path" in r.output
+    rows = [line.split() for line in r.output.splitlines() if line.strip().endswith("yes")]
+    assert len(rows) == 120 and [int(row[0]) for row in rows] == list(range(120))
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 

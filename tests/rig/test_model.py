@@ -1,0 +1,43 @@
+"""The whole rig model: viewpoint -> (base position, joints) -> cable lengths -> forward
+kinematics from the encoders gives back the same camera pose, over the workspace."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rig.config import default_rig_config
+from rig.errors import LimitError
+from rig.model import RigModel
+from rig.transforms import rotation_angle_deg
+
+MODEL = RigModel.from_config(default_rig_config())
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    x=st.floats(0.5, 1.9),
+    y=st.floats(0.4, 1.0),
+    az=st.floats(-math.pi, math.pi),
+    radius=st.floats(0.15, 0.45),
+    height=st.floats(0.05, 0.35),
+)
+def test_viewpoint_round_trip_through_encoders(x, y, az, radius, height):
+    target = np.array([x, y, 0.04])
+    centre = target + np.array([radius * math.cos(az), radius * math.sin(az), height])
+    try:
+        sol = MODEL.solve_viewpoint(centre, target)
+    except LimitError as exc:  # outside the workspace: must say which limit
+        assert "needs the base at" in str(exc) and ("outside" in str(exc) or "tension" in str(exc) or "limit" in str(exc))
+        return
+    measured = MODEL.pose_from_encoders(sol.cable_lengths_m, sol.joints_rad)
+    np.testing.assert_allclose(measured.base_xyz_m, sol.base_xyz_m, atol=1e-7)
+    np.testing.assert_allclose(measured.world_T_cam[:3, 3], centre, atol=1e-7)
+    assert rotation_angle_deg(measured.world_T_cam[:3, :3], sol.world_T_cam[:3, :3]) < 1e-5
+
+
+def test_base_outside_frame_refused_with_target_and_limit():
+    with pytest.raises(LimitError, match=r"viewpoint \[2.5, 0.7, 0.2\] m needs the base at .*x .* outside"):
+        MODEL.solve_viewpoint(np.array([2.5, 0.7, 0.2]), np.array([2.2, 0.7, 0.0]))
