@@ -137,6 +137,9 @@ def write_viewpoints_png(summaries: list[PlanSummary], path: str | Path) -> Path
         plant = summary.plan.shots[0].target_m.copy()
         plant[2] = 0
         ax.scatter(*plant, color="tab:green", marker="*", s=80)
+    pts = np.array([c.shot.camera_centre_m for s in summaries for c in s.checks])
+    span = np.maximum(np.ptp(np.vstack([pts, np.zeros((1, 3)) + pts.min(axis=0) * [1, 1, 0]]), axis=0), 0.05)
+    ax.set_box_aspect(tuple(span))  # metres look like metres on every axis
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
