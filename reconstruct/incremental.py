@@ -11,7 +11,12 @@
    re-triangulate all tracks with the registered cameras, and run a global bundle adjustment
    every `bundle_every` registrations. An image that fails is retried after more cameras are
    registered; its last failure reason is reported.
-5. Final triangulation and global bundle adjustment.
+5. Final refinement, one round per gate in `refine_gates_px` (decreasing): re-triangulate every
+   track with all registered cameras, rejecting observations that reproject further than the
+   gate, then a global bundle adjustment whose post-filter uses the same gate. Measured on the
+   Strecha sets (1000 px): observations 1-4 px off the ground-truth projection are a few
+   percent of all, but a single adjustment at 3-4 px lets them bend the cameras (herz-jesus:
+   8.7 mm median centre error with one round, 3-4 mm after the 4, 2, 1 px rounds).
 
 Failures are report data: an image without enough correspondences is returned unregistered with
 its reason, and no usable initial pair gives a result with no registered camera.
@@ -21,7 +26,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -44,7 +49,13 @@ logger = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
 class IncrementalConfig:
-    """Settings of the incremental engine (thresholds in pixels of the input images)."""
+    """Settings of the incremental engine (thresholds in pixels of the input images).
+
+    refine_gates_px: reprojection gates of the final re-triangulation + adjustment rounds.
+    hypothesis_tracks: the pipeline builds the tracks from each pair's inliers among its
+        ratio-test (hypothesis) matches only (`reconstruct.tracks.restrict_inliers`); this
+        engine itself uses whatever pairs it is given.
+    """
 
     min_pair_inliers: int = 30
     min_pair_median_angle_deg: float = 3.0
@@ -54,6 +65,8 @@ class IncrementalConfig:
     pnp_reprojection_px: float = 4.0
     pnp_iterations: int = 500
     bundle_every: int = 4
+    refine_gates_px: tuple[float, ...] = (4.0, 2.0, 1.0)
+    hypothesis_tracks: bool = True
     seed: int = 0
     triangulation: TriangulationConfig = TriangulationConfig(max_reprojection_error_px=4.0)
     bundle: BundleConfig = BundleConfig()
@@ -65,6 +78,8 @@ class IncrementalConfig:
         if self.bundle_every < 1 or self.num_candidate_pairs < 1:
             raise InputError(f"bundle_every ({self.bundle_every}) and num_candidate_pairs "
                              f"({self.num_candidate_pairs}) must be >= 1")
+        if not all(g > 0 for g in self.refine_gates_px):
+            raise InputError(f"refine_gates_px must all be > 0, got {self.refine_gates_px}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,15 +230,17 @@ def incremental_reconstruct(
     failures: dict[int, tuple[int, str, int, int]] = {}  # image -> (registered count, reason, corr, inl)
     bundle_reports: list[BundleReport] = []
 
-    def triangulate() -> tuple[Landmarks, np.ndarray, TriangulationReport]:
-        lm, rep = triangulate_tracks(tracks, features, intrinsics, poses, config.triangulation)
+    def triangulate(gate_px: float | None = None) -> tuple[Landmarks, np.ndarray, TriangulationReport]:
+        tri = config.triangulation if gate_px is None else replace(config.triangulation, max_reprojection_error_px=gate_px)
+        lm, rep = triangulate_tracks(tracks, features, intrinsics, poses, tri)
         point_of_track = np.full(len(tracks), -1, dtype=np.int64)
         point_of_track[rep.track_index] = np.arange(rep.num_landmarks)
         return lm, point_of_track, rep
 
-    def adjust(lm: Landmarks) -> Landmarks:
+    def adjust(lm: Landmarks, gate_px: float | None = None) -> Landmarks:
         problem = problem_from_landmarks(lm, features, intrinsics, poses, None, gauge_images=(i1, i2))
-        res = bundle_adjust(problem, config.bundle)
+        bconf = config.bundle if gate_px is None else replace(config.bundle, max_reprojection_error_px=gate_px)
+        res = bundle_adjust(problem, bconf)
         for cam, img in enumerate(problem.camera_images):
             poses[int(img)] = res.world_T_cams[cam]
         bundle_reports.append(res.report)
@@ -267,7 +284,13 @@ def incremental_reconstruct(
             lm, point_of_track, tri_rep = triangulate()
             since_ba = 0
 
-    final = adjust(lm) if tri_rep.num_landmarks else lm
+    final = lm
+    for gate in config.refine_gates_px or (None,):
+        lm, point_of_track, tri_rep = triangulate(gate)
+        if not tri_rep.num_landmarks:
+            final = lm
+            break
+        final = adjust(lm, gate)
     regs = []
     for i in range(n):
         if i in order:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -137,3 +137,27 @@ def track_lookup(tracks: Sequence[Track], num_features: Sequence[int]) -> list[n
                 raise InputError(f"track {t}: observation (image {img}, feature {feat}) is out of range")
             lookup[img][feat] = t
     return lookup
+
+
+def restrict_inliers(results: Sequence[TwoViewResult], allowed: Sequence[np.ndarray]) -> list[TwoViewResult]:
+    """Each result with only the inliers that also appear in `allowed[k]` ((A_k, 2) int64 feature
+    index pairs (in i1, in i2)), e.g. the pair's hypothesis (ratio-test) matches.
+
+    Used to build tracks from ratio-test matches only: two-set RANSAC also accepts validation
+    matches (failed ratio test) within its threshold of the epipolar line, and on the Strecha
+    sets those double the rate of track observations more than 1 px off the ground-truth
+    projection (herz-jesus, 1000 px: 6.8 % of observations against 3.5 % with hypothesis
+    matches only)."""
+    if len(results) != len(allowed):
+        raise InputError(f"restrict_inliers: {len(results)} results but {len(allowed)} allowed sets")
+    out = []
+    for k, (res, ok) in enumerate(zip(results, allowed)):
+        ok = np.asarray(ok, dtype=np.int64).reshape(-1, 2)
+        inl = res.inliers
+        if inl.size == 0 or ok.size == 0:
+            out.append(replace(res, inliers=inl[:0]))
+            continue
+        width = int(max(inl[:, 1].max(), ok[:, 1].max())) + 1
+        keep = np.isin(inl[:, 0] * width + inl[:, 1], ok[:, 0] * width + ok[:, 1])
+        out.append(replace(res, inliers=inl[keep]))
+    return out

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from sfm_scene import make_scene, pair_inliers, verified_pairs
 
+from reconstruct.errors import InputError
 from reconstruct.geometry import apply_similarity, umeyama_similarity
 from reconstruct.incremental import IncrementalConfig, incremental_reconstruct
 from reconstruct.types import Features
@@ -85,3 +86,38 @@ def test_image_with_wrong_geometry_fails_pnp_and_is_reported(scene):
     assert sum(r.registered for r in result.registrations) == n - 1
     err, _ = _aligned_error(result, scene, [i for i in range(n) if i != 5])
     assert np.median(err) < 0.006
+
+
+def test_refinement_rounds_drop_observations_off_by_a_few_pixels():
+    """10 % of the points get one observation moved by 2.5 px (a wrong match near the epipolar
+    line): one adjustment at a 4 px gate keeps them, the 4, 2, 1 px rounds remove them."""
+    scene = make_scene(21, num_cameras=8, num_points=300, noise_px=0.2)
+    n = len(scene.features)
+    rng = np.random.default_rng(3)
+    feats = list(scene.features)
+    moved = set()
+    for p in rng.choice(scene.points_world.shape[0], 30, replace=False):
+        img = int(rng.integers(n))
+        f = int(np.flatnonzero(scene.feature_point[img] == p)[0])
+        pts = feats[img].points_px.copy()
+        pts[f] += 2.5 * np.array([np.cos(p), np.sin(p)])
+        feats[img] = Features(pts, feats[img].descriptors, feats[img].colors_rgb)
+        moved.add((img, f))
+    pairs = [(a, b, pair_inliers(scene, a, b)) for a in range(n) for b in range(a + 1, n)]
+
+    def kept_moved(gates):
+        res = incremental_reconstruct(feats, pairs, [scene.intrinsics] * n, IncrementalConfig(refine_gates_px=gates))
+        assert all(r.registered for r in res.registrations)
+        obs = {tuple(o) for t in res.landmarks.tracks for o in t.observations.tolist()}
+        return len(moved & obs), len(obs)
+
+    moved_one, obs_one = kept_moved((4.0,))
+    moved_three, obs_three = kept_moved((4.0, 2.0, 1.0))
+    assert moved_one >= 25
+    assert moved_three <= 2
+    assert obs_three >= obs_one - moved_one - 30  # the good observations stay
+
+
+def test_refine_gates_must_be_positive():
+    with pytest.raises(InputError, match="refine_gates_px"):
+        IncrementalConfig(refine_gates_px=(4.0, 0.0))

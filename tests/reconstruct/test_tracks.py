@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from reconstruct.errors import InputError
-from reconstruct.tracks import build_tracks, build_tracks_with_report, track_lookup
+from reconstruct.tracks import build_tracks, build_tracks_with_report, restrict_inliers, track_lookup
 from reconstruct.types import TwoViewReport, TwoViewResult
 
 
@@ -65,3 +65,22 @@ def test_bad_input_named():
     with pytest.raises(InputError, match="itself"):
         build_tracks([_pair(2, 2, [(0, 1)])])
     assert build_tracks([]) == []
+
+
+def _result(i1, i2, rows):
+    inl = np.array(rows, dtype=np.int64).reshape(-1, 2)
+    return TwoViewResult(i1, i2, np.eye(3), np.array([1.0, 0, 0]), inl, TwoViewReport(len(rows), 0, len(rows), 0, 1))
+
+
+def test_restrict_inliers_keeps_only_allowed_matches():
+    results = [_result(0, 1, [(0, 5), (1, 6), (2, 7), (3, 70)]), _result(1, 2, [(4, 4)]), _result(0, 2, [(1, 1)])]
+    allowed = [np.array([[1, 6], [3, 70], [2, 8], [9, 9]]), np.zeros((0, 2), np.int64), np.array([[1, 1]])]
+    out = restrict_inliers(results, allowed)
+    assert out[0].inliers.tolist() == [[1, 6], [3, 70]]
+    assert out[1].inliers.shape == (0, 2) and out[1].inliers.dtype == np.int64
+    assert out[2].inliers.tolist() == [[1, 1]]
+    assert out[0].i2_R_i1 is results[0].i2_R_i1 and out[0].report is results[0].report
+    # (2, 7) vs allowed (2, 8): same first index, different second - not confused by the encoding
+    assert [2, 7] not in out[0].inliers.tolist()
+    with pytest.raises(InputError, match="2 allowed sets"):
+        restrict_inliers(results, allowed[:2])
