@@ -47,7 +47,7 @@ from reconstruct.inputs import Dataset, centred_intrinsics, load_dataset, load_i
 from reconstruct.matching import RatioTestConfig, ratio_test_split
 from reconstruct.report import LapTimer, images_section, pairs_section, registration_section, write_report
 from reconstruct.texture_filter import TextureFilterConfig, filter_features
-from reconstruct.tracks import build_tracks_with_report
+from reconstruct.tracks import build_tracks_with_report, restrict_inliers
 from reconstruct.triangulate import TriangulationConfig, triangulate_tracks
 from reconstruct.two_view import TwoSetRansacConfig, estimate_two_set_ransac
 from reconstruct.types import Features, Intrinsics, Landmarks, PairMatches, Track, TwoViewResult, ViewInput
@@ -383,6 +383,15 @@ def _with_priors(tracks: list[Track], feats: list[Features], intr: list[Intrinsi
     return _BackEnd(poses, list(priors), lm0.points_world, lm, intr_now, sections, unreg)
 
 
+def _incremental_pairs(results: Sequence[TwoViewResult], matches: Sequence[PairMatches],
+                       config: PipelineConfig) -> list[TwoViewResult]:
+    """The verified pairs the incremental engine builds its tracks from: with
+    `config.incremental.hypothesis_tracks` only their inliers among the ratio-test matches."""
+    if config.incremental.hypothesis_tracks:
+        results = restrict_inliers(results, [pm.hypothesis for pm in matches])
+    return [r for r in results if r.valid()]
+
+
 def _without_priors(tracks_results: list[TwoViewResult], feats: list[Features], intr: list[Intrinsics],
                     names: list[str], calibrate: bool, config: PipelineConfig, timer: LapTimer) -> _BackEnd:
     with timer.lap("incremental"):
@@ -484,7 +493,8 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
         if priors is not None and len(ok) >= 2:
             backend = _with_priors(tracks, feats, intr, priors, dataset, calibrate, config, timer)
         elif len(ok) >= 2 and verified:
-            backend = _without_priors(verified, feats, intr, sub_names, calibrate, config, timer)
+            backend = _without_priors(_incremental_pairs(results, matches, config), feats, intr, sub_names,
+                                      calibrate, config, timer)
     except ReconstructError as exc:
         logger.error("reconstruction back end failed: %s", exc)
         stage_errors.append(f"back end: {exc}")
