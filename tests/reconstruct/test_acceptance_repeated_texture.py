@@ -9,16 +9,16 @@ small baseline"): a circle plan like circle15deg (stacks every 15 deg) but on a 
 the SIFT features lie on leaves). Seven consecutive stacks give six pairs 15 deg apart.
 
 On the same images and pairs the test shows
-- the DBSCAN pre-filter (eps 0.3, min_samples 2: a feature with one near-identical twin in its
-  own image is repeated texture) rejects most features that lie in the repeated leaf texture and
-  few of the others;
+- the DBSCAN pre-filter (eps 0.3, min_samples 3: a feature with two look-alikes in its own
+  image is repeated texture) rejects most features that lie in the repeated leaf texture and few
+  of the others;
 - on the ratio-test split of the nearest-neighbour matches (ratio 0.8), the two-set RANSAC
   (hypothesis set sampled, validation set scoring) recovers the relative rotation on every pair,
   and plain ratio test + RANSAC is clearly worse (larger error on most pairs, several times the
   median error; plain failed outright on one pair).
 
 Measured (seeded; scene rng 0, render noise sigma 2, seven images): leaf features rejected
-0.645-0.689 per image, other features 0.033-0.068; 92-94 % of the features on leaves; the ratio
+0.626-0.672 per image, other features 0.016-0.048; 92-94 % of the features on leaves; the ratio
 test passes 20-21 % of the nearest-neighbour matches (about 1100 of 5100-5900). Rotation errors
 per pair (deg), two-set / plain: 0.147/0.400, 0.339/0.341, 0.088/0.810, 0.078/0.314,
 0.050/0.315, 0.040/failed (cv2.error in findEssentialMat); medians 0.083 / 0.37 (failure
@@ -46,7 +46,7 @@ PLANT_XYZ_M = np.array([0.0, 0.0, 0.0])
 LEAF_TILE_M = 0.01
 LEAF_TILE_PX = 64
 NOISE_SIGMA = 2.0
-FILTER_CONFIG = TextureFilterConfig(eps=0.3, min_samples=2)
+FILTER_CONFIG = TextureFilterConfig(eps=0.3, min_samples=3)
 RATIO_CONFIG = RatioTestConfig(ratio=0.8)
 RANSAC_CONFIG = TwoSetRansacConfig()
 MACRO_PLAN = PlanParams(name="macro15deg", radius_m=0.10, sector_deg=15.0, arc_deg=90.0, shots=((0.20, 0.05),),
@@ -126,8 +126,8 @@ def test_dbscan_rejects_most_repeated_texture_features(macro_run):
     images, _ = macro_run
     rejected_leaf = np.array([im["rejected_leaf"] for im in images])
     rejected_other = np.array([im["rejected_other"] for im in images])
-    assert rejected_leaf.min() > 0.55                                 # measured 0.645-0.689
-    assert rejected_other.max() < 0.15                                # measured 0.033-0.068
+    assert rejected_leaf.min() > 0.55                                 # measured 0.626-0.672
+    assert rejected_other.max() < 0.12                                # measured 0.016-0.048
     assert np.all(rejected_leaf > 4 * rejected_other)
 
 
