@@ -42,11 +42,15 @@ class SimStack:
     cfg: RigConfig
 
 
-def sim_config(width_px: int | None = None, **sim) -> RigConfig:
+def sim_config(width_px: int | None = None, prior_sigmas: tuple[float, float] | None = None, **sim) -> RigConfig:
     """The shipped sim rig with simulated time at 400x and optional sim overrides; `width_px`
-    downscales the camera (K scaled, same distortion) for faster rendering and matching."""
+    downscales the camera (K scaled, same distortion) for faster rendering and matching;
+    `prior_sigmas` (position_m, rotation_deg) are written to the stack's pose_prior_sigmas."""
     cfg = default_rig_config()
     cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, time_scale=400.0, **sim))
+    if prior_sigmas is not None:
+        cfg = dataclasses.replace(cfg, capture=dataclasses.replace(
+            cfg.capture, pose_prior_position_m=prior_sigmas[0], pose_prior_rotation_deg=prior_sigmas[1]))
     if width_px is not None:
         s = width_px / cfg.camera.width_px
         K = np.array(cfg.camera.K, dtype=np.float64)

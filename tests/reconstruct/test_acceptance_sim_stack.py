@@ -113,16 +113,25 @@ def test_circle15deg_noisy_tags(tmp_path):
     assert f.num_views == 120 and f.num_landmarks > 5000, f
 
 
+# Aims alternating between the tray and the plant top: with every optical axis through one point
+# a mount shift along the axis is a scaling about that point the images cannot see (measured with
+# arc90: 1.1 mm / 0.27 deg off; with these aims: 0.6 mm / 0.13 deg).
+HAND_EYE_PLAN = "name: arc90he\nsector_deg: 15\narc_deg: 90\n" \
+                "shots: [[0.10, 0.0], [0.14, 0.09], [0.18, 0.0], [0.22, 0.10], [0.26, 0.0]]\n"
 MOUNT_XYZ_M = (0.006, -0.008, 0.0)  # 1 cm
 MOUNT_RPY_DEG = (0.6, 0.0, -0.8)  # 1 degree
 
 
 @pytest.mark.slow
-def test_hand_eye_recovers_mount_offset(tmp_path, arc90_plan):
+def test_hand_eye_recovers_mount_offset(tmp_path):
     """Exact encoder tags, camera 1 cm / 1 degree off the kinematic model: the estimated
-    tag_T_cam is the configured mount (SimCamera: true = tag @ mount, the BA: x = tag @ m)."""
-    cfg = sim_config(480, camera_mount_xyz_m=MOUNT_XYZ_M, camera_mount_rpy_deg=MOUNT_RPY_DEG)
-    stack = capture_sim_stack(cfg, arc90_plan, tmp_path / "stack")
+    tag_T_cam is the configured mount (SimCamera: true = tag @ mount, the BA: x = tag @ m).
+    The simulated tags are exact to < 1e-6 m, so the stack's prior sigmas are set to 1 mm /
+    0.1 deg (the shipped 5 mm / 0.5 deg leave the rotation gauge free by ~0.15 deg)."""
+    plan = tmp_path / "he.yaml"
+    plan.write_text(HAND_EYE_PLAN)
+    cfg = sim_config(480, (0.001, 0.1), camera_mount_xyz_m=MOUNT_XYZ_M, camera_mount_rpy_deg=MOUNT_RPY_DEG)
+    stack = capture_sim_stack(cfg, str(plan), tmp_path / "stack")
     config = PipelineConfig(workers=2, max_image_px=None, write_outputs=False, hand_eye=True,
                             ransac=TwoSetRansacConfig(max_iters=500))
     result = reconstruct(load_dataset(stack.path), config)
