@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from capture.engine import CaptureEngine
 from capture.plans import load_plan_params, make_plan
 from capture.run import stack_header
 from capture.stack import StackWriter, read_stack
@@ -69,8 +69,6 @@ def capture_sim_stack(cfg: RigConfig, plan: str, out: Path, plant_id: str = "pla
     scene = make_bed_scene(cfg, np.random.default_rng(scene_seed))
     writer = StackWriter.create(out, stack_header(cfg, p, plant.xyz_m), cfg.capture.image_format)
     truth: dict[int, np.ndarray] = {}
-    from capture.engine import CaptureEngine
-
     with open_sim_rig(cfg, scene=scene) as (hw, sims):
         def progress(done: int, total: int) -> None:
             if done > 0:
