@@ -14,9 +14,10 @@
 5. Final refinement, one round per gate in `refine_gates_px` (decreasing): re-triangulate every
    track with all registered cameras, rejecting observations that reproject further than the
    gate, then a global bundle adjustment whose post-filter uses the same gate. Measured on the
-   Strecha sets (1000 px): observations 1-4 px off the ground-truth projection are a few
-   percent of all, but a single adjustment at 3-4 px lets them bend the cameras (herz-jesus:
-   8.7 mm median centre error with one round, 3-4 mm after the 4, 2, 1 px rounds).
+   Strecha sets (1000 px, tracks from ratio-test inliers): observations 1-4 px off the
+   ground-truth projection are a few percent of all, but a single adjustment at a 3-4 px gate
+   lets them bend the cameras (herz-jesus: 8.7 mm median centre error after one adjustment,
+   3.3 mm after the 2 and 1 px rounds; fountain: 3.8 -> 3.5 mm).
 
 Failures are report data: an image without enough correspondences is returned unregistered with
 its reason, and no usable initial pair gives a result with no registered camera.
@@ -52,6 +53,8 @@ class IncrementalConfig:
     """Settings of the incremental engine (thresholds in pixels of the input images).
 
     refine_gates_px: reprojection gates of the final re-triangulation + adjustment rounds.
+    bundle: the adjustments' settings; relative_error_tol 1e-5 (1e-7 took twice the iterations
+        for the same cameras on the Strecha sets: the next round re-filters anyway).
     hypothesis_tracks: the pipeline builds the tracks from each pair's inliers among its
         ratio-test (hypothesis) matches only (`reconstruct.tracks.restrict_inliers`); this
         engine itself uses whatever pairs it is given.
@@ -65,11 +68,11 @@ class IncrementalConfig:
     pnp_reprojection_px: float = 4.0
     pnp_iterations: int = 500
     bundle_every: int = 4
-    refine_gates_px: tuple[float, ...] = (4.0, 2.0, 1.0)
+    refine_gates_px: tuple[float, ...] = (2.0, 1.0)
     hypothesis_tracks: bool = True
     seed: int = 0
     triangulation: TriangulationConfig = TriangulationConfig(max_reprojection_error_px=4.0)
-    bundle: BundleConfig = BundleConfig()
+    bundle: BundleConfig = BundleConfig(relative_error_tol=1e-5)
 
     def __post_init__(self) -> None:
         if self.min_pnp_inliers < 4 or self.min_pnp_correspondences < self.min_pnp_inliers:

@@ -56,14 +56,15 @@ def test_whole_set_registers_every_camera_within_2cm(tmp_path, shared_data, data
     assert result.report["landmarks"]["mean_reprojection_error_px"] < 0.5
 
 
-def test_five_fountain_images_register_within_a_centimetre(tmp_path, shared_data):
+def test_five_fountain_images_register_within_6mm(tmp_path, shared_data):
     data = shared_data("strecha_fountain_p11")
     names = _all_images(data)[3:8]
     result = _run(tmp_path, data, names, 640)
     assert result.num_registered == 5
     err = _centre_errors_m(data, result)
-    # five cameras over a ~4 m arc, 640 px: measured ~2 mm; a wrong pose or a broken refinement
-    # shows up as centimetres
-    assert np.median(err) < 0.01, f"median centre error {np.median(err):.4f} m, per camera {np.round(err, 4)}"
-    assert result.report["landmarks"]["num_points"] > 1000
+    # five cameras (0003-0007) over a ~3 m arc, 640 px: measured 2.7 mm median (1.2-3.6 mm),
+    # 1058 points; a wrong pose or a broken refinement shows up as centimetres
+    assert np.median(err) < 0.006, f"median centre error {np.median(err):.4f} m, per camera {np.round(err, 4)}"
+    assert err.max() < 0.015
+    assert result.report["landmarks"]["num_points"] > 800
     assert result.report["landmarks"]["mean_reprojection_error_px"] < 0.5
