@@ -305,14 +305,16 @@ def checker_image(cols: int, rows: int, margin_squares: int, px_per_square: int)
 
 
 def make_lettuce_scene(plant_xyz_m, rng: np.random.Generator, n_leaves: int = 30, size_scale: float = 1.0,
-                       tray_size_m: float = 0.6, n_markers: int = 6, leaf_tile_m: float = 0.02,
-                       leaf_tile_px: int = 128, tray_texture_px: int = 1024) -> PlantScene:
+                       tray_size_m: float = 0.6, n_markers: int = 6, leaf_tile_m: float = 0.01,
+                       leaf_tile_px: int = 64, tray_texture_px: int = 1024) -> PlantScene:
     """A lettuce-like rosette at `plant_xyz_m` (base centre, on the tray) over a square tray.
 
     Leaves (kind "leaf", shape "ellipse", patches first): `n_leaves` planar ellipses 3-8 cm long
     (times `size_scale`) on golden-angle azimuths; inner leaves are small, high and upright,
     outer ones large and opened out, giving a plant about 22 cm across and 10 cm high. They ALL
-    use texture 0, one periodic leaf tile repeated every `leaf_tile_m` (the repeated hard case).
+    use texture 0, one periodic leaf tile repeated every `leaf_tile_m` (the repeated hard case:
+    with the default 1 cm tile, DBSCAN finds most leaf features repeated in close views, as on the
+    first paper's lettuce; tests/reconstruct/test_acceptance_repeated_texture.py measures it).
     Then the tray (kind "tray", texture 1, non-repeating soil, `tray_size_m` square, at the
     plant's z) and `n_markers` unique 3 cm markers (kind "marker") on a ring 0.2 m from the plant,
     0.5 mm above the tray, each with its own texture; a marker's centre is an X-corner.
