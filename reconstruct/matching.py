@@ -25,7 +25,10 @@ class RatioTestConfig:
     """Matching settings.
 
     ratio: Lowe's ratio; a nearest-neighbour match passes when d1 < ratio * d2.
-    matcher: "bf" (exact, cv2.BFMatcher with NORM_L2) or "flann" (approximate KD-trees).
+    matcher: "gemm" (exact: squared distances from one BLAS matrix product per block of
+        queries, the two winners' distances recomputed in float64), "bf" (exact,
+        cv2.BFMatcher with NORM_L2; about 2-3x slower on one core) or "flann" (approximate
+        KD-trees).
     mutual: keep a nearest-neighbour match (a, b) only if a is also b's nearest neighbour in
         image i1 (applied to both sets).
     max_validation_ratio: nearest-neighbour matches with d1 / d2 above this go to neither set
@@ -34,7 +37,7 @@ class RatioTestConfig:
     """
 
     ratio: float = 0.8
-    matcher: Literal["bf", "flann"] = "bf"
+    matcher: Literal["gemm", "bf", "flann"] = "gemm"
     mutual: bool = False
     max_validation_ratio: float = 1.0
     flann_trees: int = 5
@@ -46,8 +49,8 @@ class RatioTestConfig:
         if not self.ratio <= self.max_validation_ratio <= 1:
             raise ValueError("RatioTestConfig.max_validation_ratio must be in [ratio, 1], got "
                              f"{self.max_validation_ratio} (ratio {self.ratio})")
-        if self.matcher not in ("bf", "flann"):
-            raise ValueError(f"RatioTestConfig.matcher must be 'bf' or 'flann', got {self.matcher!r}")
+        if self.matcher not in ("gemm", "bf", "flann"):
+            raise ValueError(f"RatioTestConfig.matcher must be 'gemm', 'bf' or 'flann', got {self.matcher!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,6 +82,8 @@ def two_nearest(query: np.ndarray, train: np.ndarray,
         return NearestNeighbours(index1, dist1, dist2)
     q = np.ascontiguousarray(query, dtype=np.float32)
     t = np.ascontiguousarray(train, dtype=np.float32)
+    if config.matcher == "gemm":
+        return _two_nearest_gemm(q, t)
     k = min(2, t.shape[0])
     for row in _matcher(config).knnMatch(q, t, k=k):
         if not row:
@@ -89,6 +94,31 @@ def two_nearest(query: np.ndarray, train: np.ndarray,
         if len(row) > 1:
             dist2[i] = row[1].distance
     return NearestNeighbours(index1, dist1, dist2)
+
+
+def _two_nearest_gemm(q: np.ndarray, t: np.ndarray, block_rows: int = 1024) -> NearestNeighbours:
+    """Exact two nearest neighbours by |q|^2 + |t|^2 - 2 q t^T in float32 blocks of queries; the
+    chosen neighbours' distances are recomputed in float64 (no cancellation error)."""
+    n, m = q.shape[0], t.shape[0]
+    tt = np.einsum("ij,ij->i", t, t)
+    first = np.empty(n, np.int64)
+    second = np.full(n, -1, np.int64)
+    for start in range(0, n, block_rows):
+        qb = q[start:start + block_rows]
+        d2 = tt[None, :] - 2.0 * (qb @ t.T)          # |q|^2 is constant per row: not needed
+        rows = np.arange(len(qb))
+        i1 = np.argmin(d2, axis=1)
+        first[start:start + len(qb)] = i1
+        if m > 1:
+            d2[rows, i1] = np.inf
+            second[start:start + len(qb)] = np.argmin(d2, axis=1)
+    q64, t64 = q.astype(np.float64), t.astype(np.float64)
+    dist1 = np.linalg.norm(q64 - t64[first], axis=1)
+    dist2 = np.linalg.norm(q64 - t64[second], axis=1) if m > 1 else np.full(n, np.inf)
+    swap = dist2 < dist1                             # a float32 near-tie resolved in float64
+    first = np.where(swap, second, first)
+    dist1, dist2 = np.where(swap, dist2, dist1), np.where(swap, dist1, dist2)
+    return NearestNeighbours(first, dist1, dist2)
 
 
 def ratio_test_split(features1: Features, features2: Features, i1: int, i2: int,

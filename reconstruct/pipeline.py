@@ -36,6 +36,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from reconstruct.bundle import BundleConfig, BundleResult, bundle_adjust, landmarks_after_bundle, problem_from_landmarks
 from reconstruct.errors import InputError, ReconstructError
@@ -167,8 +168,15 @@ def share_pair_data(folder: Path, features: Sequence[Features], undistorted_px: 
 
 
 def _init_worker(folder: str | None) -> None:
-    """Pool initialiser: single-threaded OpenCV, memory-mapped pair data from `folder`."""
+    """Pool initialiser: single-threaded OpenCV, BLAS and OpenMP (the pool is the parallelism:
+    nested thread pools oversubscribe the cores), memory-mapped pair data from `folder`."""
     cv2.setNumThreads(1)
+    threadpool_limits(1)
+    _load_pair_data(folder)
+
+
+def _load_pair_data(folder: str | None) -> None:
+    """Memory-map the pair data saved by `share_pair_data` into `_PAIR_DATA` (None: clear it)."""
     _PAIR_DATA.clear()
     if folder is None:
         return
@@ -188,9 +196,15 @@ def _match(i1: int, i2: int, config: RatioTestConfig) -> PairMatches:
     return ratio_test_split(f[i1], f[i2], i1, i2, config)
 
 
-def _verify(matches: PairMatches, K1: np.ndarray, K2: np.ndarray, config: TwoSetRansacConfig) -> TwoViewResult:
+def _verify(matches: PairMatches, K1: np.ndarray, K2: np.ndarray, config: TwoSetRansacConfig,
+            prior_i2_T_i1: np.ndarray | None = None) -> TwoViewResult:
     p = _PAIR_DATA["undistorted_px"]
-    return estimate_two_set_ransac(p[matches.i1], p[matches.i2], K1, K2, matches, config)
+    return estimate_two_set_ransac(p[matches.i1], p[matches.i2], K1, K2, matches, config, prior_i2_T_i1)
+
+
+def _pair_fundamental(matches: PairMatches, threshold_px: float, seed: int) -> tuple[np.ndarray | None, int]:
+    p, h = _PAIR_DATA["undistorted_px"], matches.hypothesis
+    return _fundamental(p[matches.i1][h[:, 0]], p[matches.i2][h[:, 1]], threshold_px, seed)
 
 
 def _run_map(fn: Callable, args: Sequence[tuple], workers: int, data_folder: str | None = None) -> list:
@@ -201,8 +215,7 @@ def _run_map(fn: Callable, args: Sequence[tuple], workers: int, data_folder: str
     """
     if workers <= 1 or len(args) <= 1:
         if data_folder is not None:
-            _init_worker(data_folder)
-            cv2.setNumThreads(-1)  # restore the default in this process
+            _load_pair_data(data_folder)
         return [fn(*a) for a in args]
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(["reconstruct.pipeline"])
@@ -472,10 +485,11 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
 
     if estimated and config.self_calibrate_focal and matches:
         with timer.lap("self_calibration"):
-            intr, report["self_calibration"] = _self_calibrate(intr, undist, matches, config)
+            intr, report["self_calibration"] = _self_calibrate(intr, matches, config, data)
 
     with timer.lap("verification"):
-        args = [(pm, intr[pm.i1].K, intr[pm.i2].K, replace(config.ransac, seed=config.ransac.seed + k))
+        args = [(pm, intr[pm.i1].K, intr[pm.i2].K, replace(config.ransac, seed=config.ransac.seed + k),
+                 None if priors is None else invert_transform(priors[pm.i2]) @ priors[pm.i1])
                 for k, pm in enumerate(matches)]
         results = _run_map(_verify, args, config.workers, data)
     _PAIR_DATA.clear()
@@ -548,17 +562,17 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
     return ReconstructionResult(model, report, files, estimated)
 
 
-def _self_calibrate(intr: list[Intrinsics], undist: list[np.ndarray], matches: list[PairMatches],
-                    config: PipelineConfig) -> tuple[list[Intrinsics], dict]:
-    """Shared focal from fundamental matrices of the pairs (all images must share one size)."""
+def _self_calibrate(intr: list[Intrinsics], matches: list[PairMatches], config: PipelineConfig,
+                    data_folder: str | None) -> tuple[list[Intrinsics], dict]:
+    """Shared focal from fundamental matrices of the pairs (all images must share one size);
+    the per-pair RANSAC runs in the pool over the shared pair data."""
     sizes = {(k.width_px, k.height_px) for k in intr}
     if len(sizes) != 1:
         return intr, {"used": False, "reason": f"images of {len(sizes)} different sizes"}
     Fs, weights = [], []
-    for k, pm in enumerate(matches):
-        h = pm.hypothesis
-        F, n_in = _fundamental(undist[pm.i1][h[:, 0]], undist[pm.i2][h[:, 1]], config.ransac.threshold_px,
-                               config.ransac.seed + k)
+    fits = _run_map(_pair_fundamental, [(pm, config.ransac.threshold_px, config.ransac.seed + k)
+                                        for k, pm in enumerate(matches)], config.workers, data_folder)
+    for F, n_in in fits:
         if F is not None and n_in >= 30:
             Fs.append(F)
             weights.append(n_in)

@@ -11,9 +11,23 @@ Modified RANSAC:
   where e is the Sampson distance in pixels of the candidate's fundamental matrix K2^-T E K1^-1;
 - the iteration count adapts to the hypothesis inlier ratio (confidence `confidence`); when the
   hypothesis set is so small that all C(M, 5) samples fit in the budget, every sample is tried;
-- the winner is refitted (5-point least squares over all inliers, and least squares on the pixel
-  Sampson error with scipy, kept when the truncated cost drops), R and t are recovered with the cheirality check (`cv2.recoverPose`), and a
+- the winner is refitted from all its inliers (OpenCV's 5-point LMedS over them, linear
+  eight-point least squares projected onto the essential manifold, and Levenberg-Marquardt on
+  the pixel Sampson error; a candidate is kept when the truncated cost drops), R and t are recovered with the cheirality check (`cv2.recoverPose`), and a
   median rotation-compensated parallax below `min_parallax_deg` is reported as degenerate.
+
+Addition to the paper's method, used only when the pair carries a pose prior (`prior_i2_T_i1`,
+e.g. from the robot's pose tags): the prior's essential matrix is scored as one extra candidate,
+and a *guided* phase first draws the minimal samples from the hypothesis matches that lie within
+a gate of the prior's epipolar geometry (still only from the hypothesis set; every candidate is
+still scored on both full sets). The gates `prior_gates_px` are tried tightest first (an
+accurate prior puts nearly only inliers in a 2 px pool; an approximate one needs a wider gate,
+which on repeated texture also admits look-alikes lying near the epipolar lines). Each gate's
+adaptive stopping uses the best model's inlier ratio inside its pool, which is high when the
+prior is right, so the loop stops after tens of samples instead of thousands on
+low-inlier-ratio pairs. When no gate converges within `prior_guided_max_iters` (the prior is
+wrong) the paper's unguided sampling continues with the remaining budget, so a bad prior costs
+time, not the pose.
 
 Expected failures (too few hypothesis matches, no consensus, no point in front of both cameras,
 pure rotation) are returned as `TwoViewReport.reason`, never raised. All randomness comes from
@@ -60,9 +74,18 @@ class TwoSetRansacConfig:
     min_parallax_deg: median rotation-compensated ray angle of the inliers below this is reported
         as degenerate (pure rotation / tiny baseline).
     refit: refit E on all inliers after RANSAC.
+    refit_lmeds_iters: samples of the least-median-of-squares candidate of each refit round.
     max_validation_scored: while sampling, score the validation set on a seeded random subset of
         at most this many matches (weight scaled up to compensate); 0 = always all. The final
         inliers, refit and report always use the whole set.
+    prior_gates_px: with a pose prior, hypothesis matches whose Sampson distance (pixels) to the
+        prior's epipolar geometry is below a gate form a guided sampling pool; gates are tried in
+        increasing order until one converges; () = no guided phase (the prior is then only
+        scored as a candidate).
+    prior_min_pool: a gate whose pool has fewer matches than this (or no more than the previous
+        gate's) is skipped.
+    prior_min_iters: min_iters of the guided phase (its pools are mostly inliers).
+    prior_guided_max_iters: iteration cap of the whole guided phase (counted in `max_iters`).
     seed: seed of the numpy Generator that draws the samples.
     """
 
@@ -75,7 +98,12 @@ class TwoSetRansacConfig:
     min_inliers: int = 8
     min_parallax_deg: float = 0.5
     refit: bool = True
+    refit_lmeds_iters: int = 300
     max_validation_scored: int = 2000
+    prior_gates_px: tuple[float, ...] = (2.0, 5.0, 20.0)
+    prior_min_pool: int = 12
+    prior_min_iters: int = 10
+    prior_guided_max_iters: int = 300
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -90,8 +118,16 @@ class TwoSetRansacConfig:
             raise ValueError(f"TwoSetRansacConfig.confidence must be in (0, 1), got {self.confidence}")
         if self.scoring not in ("ransac", "msac"):
             raise ValueError(f"TwoSetRansacConfig.scoring must be 'ransac' or 'msac', got {self.scoring!r}")
+        if self.refit_lmeds_iters < 1:
+            raise ValueError(f"TwoSetRansacConfig.refit_lmeds_iters must be >= 1, got {self.refit_lmeds_iters}")
         if self.max_validation_scored < 0:
             raise ValueError(f"TwoSetRansacConfig.max_validation_scored must be >= 0, got {self.max_validation_scored}")
+        if (any(not g > 0 for g in self.prior_gates_px) or list(self.prior_gates_px) != sorted(self.prior_gates_px)
+                or self.prior_min_pool < MIN_SAMPLE or self.prior_guided_max_iters < 1 or self.prior_min_iters < 0):
+            raise ValueError("TwoSetRansacConfig needs increasing prior_gates_px > 0, prior_min_pool >= "
+                             f"{MIN_SAMPLE}, prior_guided_max_iters >= 1, prior_min_iters >= 0; got "
+                             f"{self.prior_gates_px}, {self.prior_min_pool}, {self.prior_guided_max_iters}, "
+                             f"{self.prior_min_iters}")
         if self.min_inliers < MIN_SAMPLE:
             raise ValueError(f"TwoSetRansacConfig.min_inliers must be >= {MIN_SAMPLE}, got {self.min_inliers}")
 
@@ -117,6 +153,24 @@ def fundamental_from_essential(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) ->
     return np.linalg.inv(K2).T @ E @ np.linalg.inv(K1)
 
 
+def skew_stack(v: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) cross-product matrices of (B, 3) vectors."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return out
+
+
+def essential_from_pose(i2_T_i1: np.ndarray) -> np.ndarray | None:
+    """(3, 3) essential matrix [t]x R (unit t) of a (4, 4) relative pose; None when the
+    translation is zero or not finite (no epipolar geometry)."""
+    T = np.asarray(i2_T_i1, dtype=np.float64)
+    n = float(np.linalg.norm(T[:3, 3]))
+    if not np.isfinite(T).all() or n < 1e-12:
+        return None
+    return skew(T[:3, 3] / n) @ T[:3, :3]
+
+
 def homogeneous_t(points: np.ndarray) -> np.ndarray:
     """(N, 2) points -> (3, N) homogeneous columns (the layout `sampson_sq_h` wants)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -132,6 +186,17 @@ def sampson_sq_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         out = num / den
     return np.where(den > 0, out, np.inf)
+
+
+def sampson_signed_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
+    """Signed Sampson residuals (x2^T F x1 / gradient norm; squares are `sampson_sq_h`) for
+    (3, N) homogeneous columns under (..., 3, 3) F -> (..., N); 0 where the gradient vanishes."""
+    Fx1 = F @ x1t
+    Ftx2 = np.swapaxes(F, -1, -2) @ x2t
+    den = Fx1[..., 0, :] ** 2 + Fx1[..., 1, :] ** 2 + Ftx2[..., 0, :] ** 2 + Ftx2[..., 1, :] ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = (x2t * Fx1).sum(axis=-2) / np.sqrt(den)
+    return np.where(den > 0, out, 0.0)
 
 
 def sampson_sq(F: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
@@ -182,6 +247,27 @@ def five_point_candidates(x1n: np.ndarray, x2n: np.ndarray) -> np.ndarray:
     except cv2.error:
         return np.zeros((0, 3, 3))
     return unstack_solutions(E)
+
+
+def essential_least_squares(x1n: np.ndarray, x2n: np.ndarray) -> np.ndarray | None:
+    """(3, 3) linear least-squares essential matrix of >= 8 normalised correspondences (N, 2):
+    the eight-point null vector (isotropically conditioned), projected onto the essential
+    manifold (singular values 1, 1, 0). None with fewer than 8 points."""
+    if len(x1n) < 8:
+        return None
+
+    def conditioner(x):
+        c = x.mean(axis=0)
+        s = np.sqrt(2.0) / max(float(np.mean(np.linalg.norm(x - c, axis=1))), 1e-12)
+        return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+
+    T1, T2 = conditioner(x1n), conditioner(x2n)
+    a, b = homogeneous_t(x1n).T @ T1.T, homogeneous_t(x2n).T @ T2.T
+    A = (b[:, :, None] * a[:, None, :]).reshape(-1, 9)   # row k: kron(b_k, a_k), b^T M a = 0
+    M = np.linalg.svd(A, full_matrices=False)[2][-1].reshape(3, 3)
+    E = T2.T @ M @ T1
+    U, _, Vt = np.linalg.svd(E)
+    return U @ np.diag([1.0, 1.0, 0.0]) @ Vt
 
 
 def unstack_solutions(M: np.ndarray | None) -> np.ndarray:
@@ -276,10 +362,10 @@ class _Scorer:
         return np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
 
 
-def _sample_stream(m: int, config: TwoSetRansacConfig, rng: np.random.Generator):
-    """Yield index samples of size 5: every combination when few enough, else random draws."""
-    total = math.comb(m, MIN_SAMPLE)
-    if total <= config.max_iters:
+def _sample_stream(m: int, cap: int, rng: np.random.Generator):
+    """Yield index samples of size 5 from range(m): every combination when at most `cap`, else
+    random draws."""
+    if math.comb(m, MIN_SAMPLE) <= cap:
         for combo in combinations(range(m), MIN_SAMPLE):
             yield np.array(combo)
         return
@@ -287,24 +373,130 @@ def _sample_stream(m: int, config: TwoSetRansacConfig, rng: np.random.Generator)
         yield rng.choice(m, MIN_SAMPLE, replace=False)
 
 
-def _refine_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1, K2) -> np.ndarray:
-    """Least squares (scipy, trust-region) on the pixel Sampson distances of inliers; E = [t]x R."""
-    # E ~ +-[t]x R1 for either rotation of the decomposition; the sign does not affect Sampson.
+@dataclass(slots=True)
+class _Best:
+    """The best candidate so far: sampling-time score, E (3, 3), hypothesis inlier mask (M,)."""
+
+    score: float = -np.inf
+    E: np.ndarray | None = None
+    h: np.ndarray | None = None
+
+    def offer(self, Es: np.ndarray, scorer: _Scorer) -> bool:
+        """Score (C, 3, 3) candidates; keep the best if it beats the current one."""
+        scores, ih, _ = scorer.score(Es)
+        k = int(np.argmax(scores))
+        if scores[k] > self.score:
+            self.score, self.E, self.h = float(scores[k]), Es[k], ih[k]
+            return True
+        return False
+
+    def ratio(self, pool: np.ndarray) -> float:
+        """Inlier ratio of the best candidate among hypothesis matches `pool` (0 without one)."""
+        return float(self.h[pool].mean()) if self.h is not None and len(pool) else 0.0
+
+
+def _sample_loop(pool: np.ndarray, best: _Best, scorer: _Scorer, config: TwoSetRansacConfig,
+                 rng: np.random.Generator, cap: int, min_iters: int) -> tuple[int, bool]:
+    """Minimal samples drawn from hypothesis indices `pool` until the adaptive count (on the
+    best candidate's inlier ratio within `pool`, never below `min_iters`) or `cap` iterations.
+
+    Returns (iterations, converged): converged when every sample was tried or the adaptive
+    count was reached within the cap."""
+    s = scorer.sets
+    n = len(pool)
+    exhaustive = math.comb(n, MIN_SAMPLE) <= cap
+    needed = adaptive_iterations(best.ratio(pool), MIN_SAMPLE, config.confidence, config.max_iters + 1)
+    iterations = 0
+    for sample in _sample_stream(n, cap, rng):
+        if iterations >= cap or (not exhaustive and iterations >= max(needed, min_iters)):
+            break
+        iterations += 1
+        idx = pool[sample]
+        Es = five_point_candidates(s.h1n[idx], s.h2n[idx])
+        if len(Es) and best.offer(Es, scorer):
+            needed = adaptive_iterations(best.ratio(pool), MIN_SAMPLE, config.confidence, config.max_iters + 1)
+    return iterations, exhaustive or needed <= iterations
+
+
+def _guided_phase(E_prior: np.ndarray, best: _Best, scorer: _Scorer, config: TwoSetRansacConfig,
+                  rng: np.random.Generator) -> tuple[int, bool]:
+    """Sampling from the prior-gated pools, tightest gate first, until one converges.
+
+    Returns (iterations, converged)."""
+    F = scorer.K2iT @ E_prior @ scorer.K1i
+    err_sq = sampson_sq_h(F, scorer.h1t, scorer.h2t)
+    budget = min(config.prior_guided_max_iters, config.max_iters)
+    iterations, previous = 0, 0
+    for gate in config.prior_gates_px:
+        pool = np.flatnonzero(err_sq < gate ** 2)
+        if len(pool) < config.prior_min_pool or len(pool) <= previous:
+            continue
+        previous = len(pool)
+        done, converged = _sample_loop(pool, best, scorer, config, rng, budget - iterations, config.prior_min_iters)
+        iterations += done
+        if converged:
+            return iterations, True
+        if iterations >= budget:
+            break
+    return iterations, False
+
+
+def _tangent_basis(t: np.ndarray) -> np.ndarray:
+    """(3, 2) orthonormal basis of the plane orthogonal to the unit vector t."""
+    a = np.eye(3)[int(np.argmin(np.abs(t)))]
+    b1 = np.cross(t, a)
+    b1 /= np.linalg.norm(b1)
+    return np.column_stack([b1, np.cross(t, b1)])
+
+
+def _refine_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1, K2, max_iters: int = 15) -> np.ndarray:
+    """Levenberg-Marquardt on the signed pixel Sampson residuals of inliers; E = [t]x R.
+
+    Five parameters: a rotation vector applied to the decomposition's R0 and a step of the unit
+    translation in its tangent plane. Forward-difference Jacobian from one stacked evaluation of
+    the 6 perturbed models. Stops when the cost decreases by less than 1e-6 relatively."""
+    # E ~ +-[t]x R0 for either rotation of the decomposition; the sign does not affect Sampson.
     R0, _, t0 = cv2.decomposeEssentialMat(E)
-    t0 = t0.ravel()
-    K1i, K2i = np.linalg.inv(K1), np.linalg.inv(K2)
+    t0 = t0.ravel() / np.linalg.norm(t0)
+    B = _tangent_basis(t0)
+    K1i, K2iT = np.linalg.inv(K1), np.linalg.inv(K2).T
+    x1t, x2t = homogeneous_t(p1), homogeneous_t(p2)
+    step = 1e-7
 
-    def residual(x):
-        R = Rotation.from_rotvec(x[:3]).as_matrix() @ R0
-        t = x[3:] / max(np.linalg.norm(x[3:]), 1e-12)
-        F = K2i.T @ skew(t) @ R @ K1i
-        return np.sqrt(np.minimum(sampson_sq(F, p1, p2), 1e12))
+    def models(X: np.ndarray) -> np.ndarray:              # (S, 5) -> (S, 3, 3) essential matrices
+        R = Rotation.from_rotvec(X[:, :3]).as_matrix() @ R0
+        t = t0 + X[:, 3:] @ B.T
+        return skew_stack(t / np.linalg.norm(t, axis=1, keepdims=True)) @ R
 
-    x0 = np.concatenate([np.zeros(3), t0])
-    sol = least_squares(residual, x0, method="trf", max_nfev=200, x_scale="jac")
-    R = Rotation.from_rotvec(sol.x[:3]).as_matrix() @ R0
-    t = sol.x[3:] / np.linalg.norm(sol.x[3:])
-    return skew(t) @ R
+    def residuals(X: np.ndarray) -> np.ndarray:           # (S, 5) -> (S, N)
+        return sampson_signed_h(K2iT @ models(X) @ K1i, x1t, x2t)
+
+    x, lam = np.zeros(5), 1e-3
+    stack = residuals(np.vstack([x, x + step * np.eye(5)]))
+    r, cost = stack[0], float(stack[0] @ stack[0])
+    for _ in range(max_iters):
+        J = ((stack[1:] - r) / step).T                    # (N, 5)
+        H, g = J.T @ J, J.T @ r
+        improved = False
+        for _ in range(8):
+            try:
+                dx = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
+            except np.linalg.LinAlgError:
+                break
+            x_new = x + dx
+            stack_new = residuals(np.vstack([x_new, x_new + step * np.eye(5)]))
+            cost_new = float(stack_new[0] @ stack_new[0])
+            if cost_new < cost:
+                improved = True
+                break
+            lam *= 10.0
+        if not improved:
+            break
+        decrease = (cost - cost_new) / max(cost, 1e-300)
+        x, stack, r, cost, lam = x_new, stack_new, stack_new[0], cost_new, max(lam / 10.0, 1e-9)
+        if decrease < 1e-6:
+            break
+    return models(x[None])[0]
 
 
 def _failure(matches: PairMatches, reason: str, iterations: int = 0, ih: int = 0, iv: int = 0) -> TwoViewResult:
@@ -346,11 +538,14 @@ def _finish(E: np.ndarray, in_h: np.ndarray, in_v: np.ndarray, sets: _Sets, matc
 
 
 def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: np.ndarray, K2: np.ndarray,
-                            matches: PairMatches, config: TwoSetRansacConfig = TwoSetRansacConfig()) -> TwoViewResult:
+                            matches: PairMatches, config: TwoSetRansacConfig = TwoSetRansacConfig(),
+                            prior_i2_T_i1: np.ndarray | None = None) -> TwoViewResult:
     """Relative pose i2_T_i1 (R, unit t) of a pair from its hypothesis and validation matches.
 
     points1_px: (N1, 2) float64 undistorted feature positions of image i1 (pixels);
     points2_px: (N2, 2) of image i2; K1, K2: (3, 3) camera matrices; matches index into them.
+    prior_i2_T_i1: optional (4, 4) prior relative pose (any translation scale): scored as a
+        candidate and used for the guided sampling phase (module docstring).
     Returns TwoViewResult whose inliers are drawn from both sets; failures are report reasons.
     """
     sets = _gather(points1_px, points2_px, K1, K2, matches)
@@ -359,25 +554,21 @@ def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: 
         return _failure(matches, f"too few hypothesis matches: {m} < {MIN_SAMPLE}")
     rng = np.random.default_rng(config.seed)
     scorer = _Scorer(sets, K1, K2, config, rng)
-    best_score, best_E, best_h = -np.inf, None, None
-    needed, iterations = config.max_iters, 0
-    exhaustive = math.comb(m, MIN_SAMPLE) <= config.max_iters
-    for sample in _sample_stream(m, config, rng):
-        if iterations >= config.max_iters or (not exhaustive and iterations >= max(needed, config.min_iters)):
-            break
-        iterations += 1
-        Es = five_point_candidates(sets.h1n[sample], sets.h2n[sample])
-        if len(Es) == 0:
-            continue
-        scores, ih, _ = scorer.score(Es)
-        k = int(np.argmax(scores))
-        if scores[k] > best_score:
-            best_score, best_E, best_h = float(scores[k]), Es[k], ih[k]
-            needed = adaptive_iterations(best_h.sum() / m, MIN_SAMPLE, config.confidence, config.max_iters)
+    best = _Best()
+    iterations, converged = 0, False
+    E_prior = None if prior_i2_T_i1 is None else essential_from_pose(prior_i2_T_i1)
+    if E_prior is not None:
+        best.offer(E_prior[None], scorer)
+        iterations, converged = _guided_phase(E_prior, best, scorer, config, rng)
+    if not converged and iterations < config.max_iters:
+        more, _ = _sample_loop(np.arange(m), best, scorer, config, rng, config.max_iters - iterations,
+                               config.min_iters)
+        iterations += more
+    best_E = best.E
     if best_E is None:
         return _failure(matches, "no consensus: no sample gave an essential matrix", iterations)
     if config.refit:
-        best_E, best_score = _refit(best_E, best_score, scorer)
+        best_E, _ = _refit(best_E, best.score, scorer)
     best_score, in_h, in_v = scorer.score_full(best_E[None])
     logger.debug("pair (%d, %d): %d iterations, score %.2f, %d + %d inliers", matches.i1, matches.i2,
                  iterations, float(best_score[0]), in_h.sum(), in_v.sum())
@@ -385,18 +576,40 @@ def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: 
                    config.min_parallax_deg)
 
 
-def _refit(E: np.ndarray, score: float, scorer: _Scorer, rounds: int = 3) -> tuple[np.ndarray, float]:
-    """Linear 5-point least squares and Sampson refinement on the current inliers, repeated while
-    the truncated cost improves (the inlier set is re-selected each round)."""
+def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer) -> np.ndarray:
+    """(C, 3, 3) candidates of OpenCV's 5-point least-median-of-squares fit over the current
+    inliers of both sets (`refit_lmeds_iters` samples, cv2's RNG seeded with `seed`). It escapes
+    a wrong winner whose inliers are partly matches of the right geometry (repeated texture; few
+    hypothesis matches, section 4.1.2's extreme case)."""
+    if len(x1n) <= MIN_SAMPLE:
+        return np.zeros((0, 3, 3))
+    cv2.setRNGSeed(scorer.config.seed)
+    try:
+        E, _ = cv2.findEssentialMat(x1n, x2n, np.eye(3), method=cv2.LMEDS, prob=scorer.config.confidence,
+                                    maxIters=scorer.config.refit_lmeds_iters)
+    except cv2.error:
+        return np.zeros((0, 3, 3))
+    return unstack_solutions(E)
+
+
+def _refit(E: np.ndarray, score: float, scorer: _Scorer, rounds: int = 10) -> tuple[np.ndarray, float]:
+    """Candidates from the current inliers - OpenCV's 5-point LMedS over them
+    (`_robust_refit`), linear least squares (`essential_least_squares`) and the Sampson
+    refinement of the current E - kept while the truncated cost improves (the inlier set is
+    re-selected each round; the LMedS candidate only in the first two rounds, later rounds
+    polish)."""
     s = scorer.sets
-    for _ in range(rounds):
+    for rnd in range(rounds):
         _, ih, iv = scorer.score_full(E[None])
         ih, iv = ih[0], iv[0]
         if ih.sum() + iv.sum() < MIN_SAMPLE:
             break
         x1n, x2n = np.vstack([s.h1n[ih], s.v1n[iv]]), np.vstack([s.h2n[ih], s.v2n[iv]])
         p1, p2 = np.vstack([s.h1[ih], s.v1[iv]]), np.vstack([s.h2[ih], s.v2[iv]])
-        candidates = list(five_point_candidates(x1n, x2n))
+        candidates = list(_robust_refit(x1n, x2n, scorer)) if rnd < 2 else []
+        linear = essential_least_squares(x1n, x2n)
+        if linear is not None:
+            candidates.append(linear)
         candidates.append(_refine_sampson(E, p1, p2, scorer.K1, scorer.K2))
         cand = np.stack(candidates + [E])
         # judged by the truncated (MSAC) cost whatever the scoring: counting is blind to accuracy

@@ -159,12 +159,19 @@ def test_paper_extreme_case_validation_set_rescues_the_pose():
     two_set, plain = [], []
     for seed in range(10):
         rng = np.random.default_rng(100 + seed)
-        p1, p2, R, _ = scene(rng, 600, noise_px=0.7)
+        p1, p2, R, t = scene(rng, 600, noise_px=0.7)
         matches, _ = shuffled_matches(rng, 6, 3, 150, 441)
         a = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=seed))
         b = plain_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=seed, min_inliers=5))
         assert a.valid(), a.report
-        assert a.report.num_inliers_hypothesis == 6 and a.report.num_inliers_validation >= 140
+        assert a.report.num_inliers_validation >= 140
+        # the 6 right hypothesis matches are inliers; a wrong one only if it happens to lie on
+        # the true epipolar line (seed 108: one is 2.5 px from it, no two-view method can tell)
+        hyp_inliers = {tuple(r) for r in a.inliers} & {tuple(r) for r in matches.hypothesis}
+        assert {(i, i) for i in range(6)} <= hyp_inliers
+        F_true = fundamental_from_essential(skew(t) @ R, K, K)
+        extra = np.array(sorted(hyp_inliers - {(i, i) for i in range(6)}), np.int64).reshape(-1, 2)
+        assert np.all(sampson_sq(F_true, p1[extra[:, 0]], p2[extra[:, 1]]) < 3.0 ** 2)
         two_set.append(rotation_error_deg(a.i2_R_i1, R))
         plain.append(rotation_error_deg(b.i2_R_i1, R) if b.valid() else np.inf)
     assert max(two_set) < 1.0 and np.median(two_set) < 0.4
