@@ -82,3 +82,14 @@ def test_flann_agrees_with_brute_force_and_empty_inputs():
     assert e.hypothesis.shape == (0, 2) and e.validation.shape == (0, 2)
     e = ratio_test_split(feats(d1), empty_features(), 0, 1)
     assert e.hypothesis.shape == (0, 2) and e.validation.shape == (0, 2)
+
+
+def test_gemm_matcher_is_exact_like_brute_force():
+    d1, d2, _, _ = scenario(4, n=500, n_ambiguous=100)
+    gemm = two_nearest(d1, d2, RatioTestConfig(matcher="gemm"))
+    bf = two_nearest(d1, d2, RatioTestConfig(matcher="bf"))
+    np.testing.assert_array_equal(gemm.index1, bf.index1)
+    np.testing.assert_allclose(gemm.dist1, bf.dist1, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(gemm.dist2, bf.dist2, rtol=1e-5, atol=1e-6)
+    one = two_nearest(d1[:3], d2[:1], RatioTestConfig(matcher="gemm"))   # a single train row
+    assert np.all(one.index1 == 0) and np.all(np.isinf(one.dist2))

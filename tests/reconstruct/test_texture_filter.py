@@ -82,3 +82,17 @@ def test_paper_claim_on_a_warped_repeated_texture():
     assert (~is_kept[on_tile]).mean() > 0.7
     assert is_kept[on_unique].mean() > 0.7
     assert len(kept) == res.report.num_kept and res.report.num_clusters > 5
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_gram_dbscan_matches_sklearn(seed):
+    rng = np.random.default_rng(seed)
+    centres = normalise_descriptors(rng.random((8, 128)).astype(np.float32))
+    clustered = np.repeat(centres, 6, axis=0) + rng.normal(0, 0.012, (48, 128))
+    desc = np.vstack([clustered, rng.random((400, 128)), np.zeros((2, 128))]).astype(np.float32)
+    desc = desc[rng.permutation(len(desc))]
+    gram = filter_repeated_texture(desc, TextureFilterConfig(eps=0.2))
+    ref = filter_repeated_texture(desc, TextureFilterConfig(eps=0.2, algorithm="brute"))
+    np.testing.assert_array_equal(gram.kept, ref.kept)
+    assert gram.report == ref.report and gram.report.num_clusters >= 6
+    np.testing.assert_array_equal(gram.labels == -1, ref.labels == -1)

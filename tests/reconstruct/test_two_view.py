@@ -277,3 +277,35 @@ def test_fountain_pair_rotation_matches_ground_truth(pair):
     assert rotation_error_deg(res.i2_R_i1, R_gt) < 1.0
     assert np.degrees(np.arccos(np.clip(res.i2_t_i1 @ (t_gt / np.linalg.norm(t_gt)), -1, 1))) < 3.0
     assert res.report.num_inliers_hypothesis > 0.8 * len(matches.hypothesis)
+
+
+def _prior(R, t, rot_noise_deg=0.0, seed=0):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.radians(rot_noise_deg) * np.random.default_rng(seed).normal(size=3)
+                                     / np.sqrt(3)).as_matrix() @ R
+    T[:3, 3] = 3.0 * t  # any scale
+    return T
+
+
+def test_prior_guided_sampling_stops_early_and_keeps_the_pose():
+    rng = np.random.default_rng(21)
+    p1, p2, R, t = scene(rng, 600)
+    matches, _ = shuffled_matches(rng, 60, 140, 150, 250)   # 30 % hypothesis inliers
+    plain = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=4))
+    guided = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=4), _prior(R, t, 0.3))
+    assert plain.valid() and guided.valid()
+    assert plain.report.iterations == 2000 and guided.report.iterations < 100
+    assert rotation_error_deg(guided.i2_R_i1, R) < 0.3
+    assert guided.report.num_inliers_hypothesis >= 58 and guided.report.num_inliers_validation >= 145
+
+
+def test_wrong_prior_falls_back_to_the_papers_sampling():
+    rng = np.random.default_rng(22)
+    p1, p2, R, t = scene(rng, 400)
+    matches, _ = shuffled_matches(rng, 120, 40, 100, 100)
+    wrong = _prior(Rotation.from_rotvec([0.0, 0.6, 0.0]).as_matrix() @ R, np.array([0.0, 1.0, 0.0]))
+    res = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=5), wrong)
+    assert res.valid() and rotation_error_deg(res.i2_R_i1, R) < 0.2
+    assert res.report.num_inliers_hypothesis >= 115
+    with pytest.raises(ValueError, match="prior_gates_px"):
+        TwoSetRansacConfig(prior_gates_px=(5.0, 2.0))
