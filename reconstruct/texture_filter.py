@@ -46,6 +46,9 @@ class TextureFilterConfig:
     """DBSCAN pre-filter settings.
 
     eps: neighbourhood radius between L2-normalised descriptors (dimensionless, chordal distance).
+        0.3 rejects 63-67 % of the leaf features of the simulated lettuce in close views against
+        2-5 % of the unique ones (tests/reconstruct/test_acceptance_repeated_texture.py), and
+        7 % of the features of a Strecha facade.
     min_samples: DBSCAN core-point size, counting the point itself.
     algorithm: "gram" (blocked Gram-matrix DBSCAN, see the module docstring) or an sklearn
         neighbour search for `sklearn.cluster.DBSCAN` ("brute", "ball_tree", "kd_tree", "auto").
@@ -54,7 +57,7 @@ class TextureFilterConfig:
         so; 0 = no limit. Guards against quadratic cost on huge images.
     """
 
-    eps: float = 0.25
+    eps: float = 0.3
     min_samples: int = 3
     algorithm: Literal["gram", "brute", "ball_tree", "kd_tree", "auto"] = "gram"
     n_jobs: int | None = None
