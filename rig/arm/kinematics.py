@@ -75,15 +75,26 @@ class ArmModel:
         """(4, 4) camera pose in the world for a base position (3,) m and joint angles (J,) rad."""
         return make_transform(np.eye(3), np.asarray(base_xyz_m, dtype=np.float64)) @ self.base_T_cam(joints_rad)
 
-    def check_limits(self, joints_rad: np.ndarray) -> None:
-        """Raise LimitError naming the first joint outside its limits."""
+    def limit_violation(self, joints_rad: np.ndarray) -> tuple[float, str | None]:
+        """(total excess beyond the limits in rad, message naming the worst joint) or (0, None)."""
+        total, worst, message = 0.0, 0.0, None
         for joint, angle in zip(self.joints, joints_rad):
             lo, hi = joint.limits_rad
-            if not lo - 1e-9 <= angle <= hi + 1e-9:
-                raise LimitError(
-                    f"joint {joint.name!r} (servo {joint.servo_id}) needs {math.degrees(angle):.1f} deg, "
-                    f"outside its limits [{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg"
+            excess = max(lo - angle, angle - hi, 0.0)
+            total += excess
+            if excess > 1e-9 and excess > worst:
+                worst = excess
+                message = (
+                    f"joint {joint.name!r} (servo {joint.servo_id}) needs {math.degrees(angle):.2f} deg, "
+                    f"outside its limits [{math.degrees(lo):.2f}, {math.degrees(hi):.2f}] deg"
                 )
+        return (total, message) if message else (0.0, None)
+
+    def check_limits(self, joints_rad: np.ndarray) -> None:
+        """Raise LimitError naming the joint furthest outside its limits."""
+        _, message = self.limit_violation(joints_rad)
+        if message:
+            raise LimitError(message)
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,7 +145,7 @@ def solve_aim(
     if n > 1:
         guess[1] = pitch
     starts += [guess, guess + np.r_[math.pi, np.zeros(n - 1)] * 1.0]
-    best_violation: LimitError | None = None
+    best_violation: tuple[float, str] | None = None
     best_err = math.inf
     for q0 in starts:
         sol = least_squares(residual, q0, xtol=1e-14, ftol=1e-14, gtol=1e-14)
@@ -144,15 +155,15 @@ def solve_aim(
         if err > aim_tol_rad:
             best_err = min(best_err, err)
             continue
-        try:
-            arm.check_limits(q)
-        except LimitError as exc:
-            best_violation = best_violation or exc
+        excess, message = arm.limit_violation(q)
+        if message:
+            if best_violation is None or excess < best_violation[0]:
+                best_violation = (excess, message)  # report the aim that misses its limits least
             continue
         base_T_cam = arm.base_T_cam(q)
         base_xyz = c - base_T_cam[:3, 3]
         return ArmSolution(base_xyz, q, arm.world_T_cam(base_xyz, q), err)
     where = f"aim from {np.round(c, 4).tolist()} m at {np.round(p, 4).tolist()} m"
     if best_violation is not None:
-        raise LimitError(f"cannot {where}: {best_violation}")
+        raise LimitError(f"cannot {where}: {best_violation[1]}")
     raise LimitError(f"cannot {where}: the arm cannot point that way (best aim error {math.degrees(best_err):.2f} deg)")

@@ -60,7 +60,7 @@ def test_aim_round_trip(az, radius, height, aim):
 
 def test_unreachable_aim_names_joint_and_limit():
     arm = pan_tilt_arm()
-    with pytest.raises(LimitError, match=r"joint 'tilt' \(servo 2\) needs -90.0 deg, outside its limits \[-30.0, 100.0\] deg"):
+    with pytest.raises(LimitError, match=r"joint 'tilt' \(servo 2\) needs -90.00 deg, outside its limits \[-30.00, 100.00\] deg"):
         solve_aim(arm, np.array([1.0, 0.6, 0.2]), np.array([1.0, 0.6, 0.8]))
 
 
