@@ -88,9 +88,8 @@ def main() -> None:
             result = CaptureEngine(timed).run(plan, writer)
             wall = time.perf_counter() - t0
         size_mb = sum(p.stat().st_size for p in out.rglob("*")) / 1e6
-    sim_s = wall * args.time_scale
     print(f"capture: {args.plan}, {result.shots_taken} shots in {wall:.1f} s wall "
-          f"({result.shots_taken / wall:.2f} shots/s; time scale {args.time_scale:g}, i.e. {sim_s / 60:.1f} min of rig time), "
+          f"({result.shots_taken / wall:.2f} shots/s; simulated motion at time scale {args.time_scale:g}), "
           f"stack {size_mb:.1f} MB")
     other = wall - sum(timed.times.values())
     parts = ", ".join(f"{k} {v:.1f} s" for k, v in sorted(timed.times.items(), key=lambda kv: -kv[1]))
