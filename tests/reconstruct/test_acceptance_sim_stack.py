@@ -115,7 +115,10 @@ def test_circle15deg_noisy_tags(tmp_path):
     config = PipelineConfig(workers=2, max_image_px=None, write_outputs=False)
     stack, noisy, result = reconstruct_noisy(tmp_path, "circle15deg", None, config)
     f = measure(result, noisy, stack.truth_world_T_cam, stack.scene)
-    check_bands(f)
+    # The bands are the medians; the 75th percentile of the landmark distances (5.0 mm
+    # measured with the 1 cm leaf tile) guards the spread that leaf-edge and repeated-texture
+    # mismatches add.
+    check_bands(f, landmark_p75_max_m=0.006)
     assert f.num_views == 120 and f.num_landmarks > 5000, f
 
 
