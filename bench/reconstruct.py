@@ -97,9 +97,14 @@ def child_colmap(args) -> dict:
     reader = pycolmap.ImageReaderOptions()
     if args.K:
         K = json.loads(args.K)
-        reader.camera_model = "PINHOLE"
         # COLMAP puts pixel centres at +0.5
-        reader.camera_params = ",".join(repr(v) for v in (K[0][0], K[1][1], K[0][2] + 0.5, K[1][2] + 0.5))
+        params = [K[0][0], K[1][1], K[0][2] + 0.5, K[1][2] + 0.5]
+        if args.dist:  # OPENCV: fx, fy, cx, cy, k1, k2, p1, p2 (k3 must be 0)
+            reader.camera_model = "OPENCV"
+            params += json.loads(args.dist)[:4]
+        else:
+            reader.camera_model = "PINHOLE"
+        reader.camera_params = ",".join(repr(float(v)) for v in params)
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = args.workers
     extraction.use_gpu = False
@@ -124,6 +129,19 @@ def child_colmap(args) -> dict:
             "reprojection_px": rec.compute_mean_reprojection_error(), "centres": centres}
 
 
+def prepare_sim(stack_dir: Path) -> dict:
+    """A simulated rig stack: both engines get its intrinsics and distortion (pycolmap as a fixed
+    OPENCV camera). The stack's encoder tags are the ground truth when it was captured with
+    encoder noise off (the default sim rig)."""
+    from capture.stack import read_stack
+
+    st = read_stack(stack_dir)
+    gt = {Path(im.file).name: im.world_T_cam[:3, 3].tolist() for im in st.images}
+    return {"rig_input": str(stack_dir), "intrinsics": None, "images": str(stack_dir / "images"),
+            "K": st.manifest["camera"]["K"], "dist": st.manifest["camera"]["dist"], "gt": gt,
+            "gt_kind": "stack encoder tags"}
+
+
 def centre_error_m(centres: dict, gt: dict) -> float | None:
     from reconstruct.geometry import umeyama_similarity
 
@@ -143,6 +161,7 @@ def run_child(engine: str, prep: dict, out: Path, workers: int) -> dict:
         cmd += ["--input", prep["rig_input"]] + (["--intrinsics", prep["intrinsics"]] if prep["intrinsics"] else [])
     else:
         cmd += ["--input", prep["images"]] + (["--K", json.dumps(prep["K"])] if prep["K"] else [])
+        cmd += ["--dist", json.dumps(prep["dist"])] if prep.get("dist") else []
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "stdout.txt", "w") as fo, open(out / "stderr.txt", "w") as fe:
         t0 = time.perf_counter()
@@ -174,6 +193,7 @@ def main() -> None:
     ap.add_argument("--out")
     ap.add_argument("--intrinsics", default=None)
     ap.add_argument("--K", default=None)
+    ap.add_argument("--dist", default=None, help="child: JSON OpenCV distortion for a fixed OPENCV camera")
     args = ap.parse_args()
     if args.child:
         result = child_rig(args) if args.child == "rig" else child_colmap(args)
@@ -186,8 +206,7 @@ def main() -> None:
         todo = [s for s in args.sets.split(",") if s]
         for name in todo + (["sim"] if args.sim else []):
             if name == "sim":
-                prep = {"rig_input": args.sim, "intrinsics": None, "images": str(Path(args.sim) / "images"),
-                        "K": None, "gt": {}, "gt_kind": "none"}
+                prep = prepare_sim(Path(args.sim))
             elif not (data / SETS[name]).is_dir():
                 sys.stdout.write(f"{name}: {data / SETS[name]} not found, skipped\n")
                 continue
