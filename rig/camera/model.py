@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import cv2
 
+from reconstruct import geometry
 from reconstruct.types import Intrinsics
 
 #: Termination criteria used for iterative undistortion (converges far below 1e-3 px).
@@ -32,19 +33,12 @@ def _as_points(name: str, points: np.ndarray, dim: int) -> np.ndarray:
 
 def invert_transform(a_T_b: np.ndarray) -> np.ndarray:
     """Inverse of a rigid (4, 4) transform: returns b_T_a (float64)."""
-    a_T_b = _as_transform("a_T_b", a_T_b)
-    R = a_T_b[:3, :3]
-    out = np.eye(4)
-    out[:3, :3] = R.T
-    out[:3, 3] = -R.T @ a_T_b[:3, 3]
-    return out
+    return geometry.invert_transform(_as_transform("a_T_b", a_T_b))
 
 
 def transform_points(a_T_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
     """Apply a (4, 4) transform to (N, 3) points in frame b; returns (N, 3) float64 in frame a."""
-    a_T_b = _as_transform("a_T_b", a_T_b)
-    points_b = _as_points("points_b", points_b, 3)
-    return points_b @ a_T_b[:3, :3].T + a_T_b[:3, 3]
+    return geometry.transform_points(_as_transform("a_T_b", a_T_b), _as_points("points_b", points_b, 3))
 
 
 def look_at(camera_centre_m, target_m, up=(0.0, 0.0, 1.0)) -> np.ndarray:
