@@ -73,20 +73,12 @@ def config_group() -> None:
 @click.argument("file", type=click.Path(dir_okay=False))
 def config_check(file: str) -> None:
     """Validate a rig file: types, keys, kinematics, intrinsics file and plant reachability."""
-    from rig.model import RigModel
-
     cfg = _load_config(file)
-    model = RigModel.from_config(cfg)
     intr = cfg.camera_intrinsics()
-    from capture.plans import load_plan_params, make_plan
-    from capture.dryrun import dry_run
-
+    summaries = _summaries(cfg, "circle15deg", "all")  # builds the kinematic model: checks it too
     click.echo(f"{file}: OK: rig {cfg.name!r}, {len(cfg.arm.joints)} joints, camera {intr.width_px}x{intr.height_px}, "
                f"{len(cfg.plants)} plants")
-    params = load_plan_params("circle15deg")
-    for plant in cfg.plants:
-        s = dry_run(make_plan(params, plant.id, plant.xyz_m), model, cfg.cable.max_speed_m_s, cfg.cable.max_accel_m_s2,
-                    1.0, 4.0, cfg.capture.settle_s)
+    for plant, s in zip(cfg.plants, summaries):
         click.echo(f"  plant {plant.id} at {list(plant.xyz_m)} m: circle15deg {s.n_reachable}/{len(s.checks)} shots reachable")
 
 
@@ -268,8 +260,7 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
 
     out = Path(out_dir) if out_dir else Path(input_path) / "reconstruction"
     result = run_reconstruct(input_path, out, intrinsics_file, no_priors, max_image_px, workers)
-    total = len(result.model.views) if hasattr(result.model, "views") else None
-    click.echo(f"registered {result.num_registered}" + (f" of {total}" if total else "") + f" images; outputs in {out}")
+    click.echo(f"registered {result.num_registered} of {len(result.model.image_names)} images; outputs in {out}")
     for kind, path in sorted(result.files.items()):
         click.echo(f"  {kind}: {path}")
 
