@@ -12,8 +12,8 @@ from typing import Callable
 from capture.engine import CaptureEngine, CaptureResult
 from capture.plans import Plan, Shot, load_plan_params, make_plan, params_from_json, params_to_json
 from capture.stack import StackWriter, read_stack
-from rig.config import RigConfig, load_rig_config
-from rig.configio import build, to_plain
+from rig.config import RigConfig, load_rig_config, rig_config_from_data
+from rig.configio import to_plain
 
 logger = logging.getLogger(__name__)
 
@@ -71,10 +71,7 @@ def resume_capture(stack_dir: Path, config_file: str | None = None, progress: Pr
     else:
         rig = dict(m["rig"])
         source = rig.pop("source", "<manifest>")
-        cfg = build(RigConfig, rig, f"{stack_dir}/manifest.json: rig")
-        import dataclasses
-
-        cfg = dataclasses.replace(cfg, source=source)
+        cfg = rig_config_from_data(rig, f"{stack_dir}/manifest.json: rig", source)
     params = params_from_json(m["plan"]["params"])
     plan = Plan(params, m["plant_id"], tuple(Shot.from_json(s) for s in m["plan"]["shots"]))
     writer = StackWriter.resume(stack_dir, cfg.capture.image_format, cfg.capture.jpeg_quality)

@@ -226,10 +226,12 @@ class RigConfig:
         return Intrinsics(np.array(cam.K, dtype=np.float64), np.array(cam.dist, dtype=np.float64), cam.width_px, cam.height_px)
 
 
-def _finish(cfg: RigConfig, source: str) -> RigConfig:
+def rig_config_from_data(data, where: str, source: str) -> RigConfig:
+    """Validate parsed rig data (errors name `where`) into a RigConfig whose `source` is `source`
+    (the file it came from: relative intrinsics paths resolve against it)."""
     import dataclasses
 
-    return dataclasses.replace(cfg, source=source)
+    return dataclasses.replace(build(RigConfig, data, where), source=source)
 
 
 def load_rig_config(path: str | Path) -> RigConfig:
@@ -239,10 +241,10 @@ def load_rig_config(path: str | Path) -> RigConfig:
         from rig.errors import ConfigError
 
         raise ConfigError(f"{path}: source (line {data.lines.get('source')}): 'source' is set by the loader, remove it")
-    return _finish(build(RigConfig, data, str(path)), str(path))
+    return rig_config_from_data(data, str(path), str(path))
 
 
 def default_rig_config() -> RigConfig:
     """The simulated rig shipped with the package."""
     text = resources.files("rig.presets").joinpath("sim_rig.yaml").read_text(encoding="utf-8")
-    return _finish(build(RigConfig, load_yaml_text(text, "rig/presets/sim_rig.yaml"), "<built-in sim_rig.yaml>"), "<built-in>")
+    return rig_config_from_data(load_yaml_text(text, "rig/presets/sim_rig.yaml"), "<built-in sim_rig.yaml>", "<built-in>")
