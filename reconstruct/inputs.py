@@ -57,6 +57,9 @@ class Dataset:
     intrinsics_estimated: True when some view's intrinsics are a guess (calibrate in the BA).
     prior_position_sigma_m / prior_rotation_deg: sigmas of the pose priors (None: no priors).
     skipped: (name, reason) of files listed but unusable before loading (e.g. missing on disk).
+    estimate_mount_offset: the tags describe the commanded kinematics, not the camera as mounted
+        (manifest `estimate_mount_offset`, e.g. an imported ROMI scan): the pipeline then
+        estimates a shared hand-eye offset by default.
     """
 
     views: tuple[ViewInput, ...]
@@ -67,6 +70,7 @@ class Dataset:
     prior_position_sigma_m: float | None = None
     prior_rotation_sigma_deg: float | None = None
     skipped: tuple[tuple[str, str], ...] = ()
+    estimate_mount_offset: bool = False
 
     @property
     def has_priors(self) -> bool:
@@ -282,7 +286,8 @@ def dataset_from_stack(stack_dir: str | Path, intrinsics_file: str | Path | None
                 "ignored" if no_priors else "used")
     return Dataset(tuple(views), str(stack.path), "stack", source, estimated,
                    float(sigmas.get("position_m", 0.005)) if has_priors else None,
-                   float(sigmas.get("rotation_deg", 0.5)) if has_priors else None, tuple(skipped))
+                   float(sigmas.get("rotation_deg", 0.5)) if has_priors else None, tuple(skipped),
+                   has_priors and bool(stack.manifest.get("estimate_mount_offset", False)))
 
 
 def load_dataset(path: str | Path, intrinsics_file: str | Path | None = None, no_priors: bool = False) -> Dataset:

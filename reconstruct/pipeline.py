@@ -7,7 +7,8 @@ Stages (each timed in the report):
    the `prior_pair_neighbours` nearest centres per image), else exhaustive (or sequential);
 3. matching: two-nearest-neighbour ratio-test split into hypothesis / validation sets per pair;
 4. self-calibration (estimated intrinsics only): one shared focal length from the pairs'
-   fundamental matrices (Mendonca-Cipolla: K^T F K has two equal singular values);
+   fundamental matrices (`reconstruct.focal`: with priors, the pairs' rotation angles must match
+   the tags'; without, Mendonca-Cipolla);
 5. verification: two-set RANSAC per pair (pool); failed pairs are reported with their reason;
 6. tracks (union-find);
 7. with priors: triangulation at the tag poses, bundle adjustment with pose priors (+ focal and
@@ -38,11 +39,13 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from reconstruct.allocator import keep_large_blocks_in_heap
 from reconstruct.bundle import BundleConfig, BundleResult, bundle_adjust, landmarks_after_bundle, problem_from_landmarks
 from reconstruct.errors import InputError, ReconstructError
 from reconstruct.export import SparseModel, export_model
 from reconstruct.features import SiftConfig, detect_sift
-from reconstruct.geometry import invert_transform, undistorted_pixels
+from reconstruct.focal import focal_from_fundamentals, focal_from_prior_rotations
+from reconstruct.geometry import invert_transform, rotation_angle_deg, undistorted_pixels
 from reconstruct.incremental import IncrementalConfig, incremental_reconstruct
 from reconstruct.inputs import Dataset, centred_intrinsics, load_dataset, load_image
 from reconstruct.matching import RatioTestConfig, ratio_test_split
@@ -67,11 +70,22 @@ class PipelineConfig:
     sequential_window: image i is paired with i+1 .. i+window ("sequential").
     prior_pair_max_angle_deg / prior_pair_neighbours: prior-based pair selection.
     calibrate: estimate focal and radial distortion in the BA; None = when intrinsics estimated.
+    hand_eye: estimate one shared camera-mount offset (tag_T_cam) with the pose priors; None =
+        when the dataset says its tags are commanded kinematics (`Dataset.estimate_mount_offset`,
+        e.g. an imported ROMI scan). Off for tags that are already the camera pose: the offset
+        is then only weakly observable on a partial arc and drifts with the tags' noise.
     self_calibrate_focal: estimate the focal length from fundamental matrices before RANSAC
         when the intrinsics were estimated.
     focal_search_range: (min, max) focal as multiples of max(w, h) for the self-calibration.
+    self_calibration_min_inliers: pairs whose fundamental matrix has fewer RANSAC inliers are
+        left out of it; self_calibration_min_rotation_deg: with priors, so are pairs whose
+        tagged orientations differ by less (their rotation says nothing about the focal).
     initial_triangulation_px: reprojection gate of the first triangulation at the tag poses
         (tags and a guessed focal are approximate; the final one uses `triangulation`).
+    initial_bundle_max_iterations: iteration cap of the first adjustment at the tag poses (with
+        priors): its landmarks are re-triangulated and adjusted again, so it only has to bring
+        the cameras and the calibration close (on ROMI's scan 15 iterations gave the same final
+        poses as 100).
     min_landmark_observations: an image observing fewer landmarks is reported unregistered.
     """
 
@@ -87,12 +101,15 @@ class PipelineConfig:
     prior_pair_neighbours: int = 8
     triangulation: TriangulationConfig = TriangulationConfig()
     initial_triangulation_px: float = 10.0
+    initial_bundle_max_iterations: int = 15
     bundle: BundleConfig = BundleConfig()
     incremental: IncrementalConfig = IncrementalConfig()
     calibrate: bool | None = None
     self_calibrate_focal: bool = True
     focal_search_range: tuple[float, float] = (0.3, 3.0)
-    hand_eye: bool = False
+    self_calibration_min_inliers: int = 30
+    self_calibration_min_rotation_deg: float = 3.0
+    hand_eye: bool | None = None
     min_landmark_observations: int = 6
     write_outputs: bool = True
     plot: bool = True
@@ -169,8 +186,10 @@ def share_pair_data(folder: Path, features: Sequence[Features], undistorted_px: 
 
 def _init_worker(folder: str | None) -> None:
     """Pool initialiser: single-threaded OpenCV, BLAS and OpenMP (the pool is the parallelism:
-    nested thread pools oversubscribe the cores), memory-mapped pair data from `folder`."""
+    nested thread pools oversubscribe the cores), large blocks kept in the heap
+    (`reconstruct.allocator`), memory-mapped pair data from `folder`."""
     cv2.setNumThreads(1)
+    keep_large_blocks_in_heap()
     threadpool_limits(1)
     _load_pair_data(folder)
 
@@ -261,47 +280,16 @@ def select_pairs(num_images: int, priors: Sequence[np.ndarray | None] | None, mo
 
 
 def _fundamental(p1: np.ndarray, p2: np.ndarray, threshold_px: float, seed: int) -> tuple[np.ndarray | None, int]:
+    """F of a pair for the self-calibration: OpenCV's USAC with local optimisation
+    (USAC_ACCURATE), which on ROMI's pairs finds 8 % more inliers than plain 7-point RANSAC in a
+    fifth of the time. Returns (F or None, inlier count)."""
     if len(p1) < 15:
         return None, 0
     cv2.setRNGSeed(seed)
-    F, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_RANSAC, threshold_px, 0.999, 2000)
+    F, mask = cv2.findFundamentalMat(p1, p2, cv2.USAC_ACCURATE, threshold_px, 0.999, 2000)
     if F is None or F.shape != (3, 3):
         return None, 0
     return F, int(mask.sum())
-
-
-def self_calibrate_focal(fundamentals: Sequence[np.ndarray], weights: Sequence[float], principal_px: np.ndarray,
-                         size_px: int, search: tuple[float, float]) -> tuple[float | None, float]:
-    """Focal (px) minimising the weighted median of (s1 - s2) / (s1 + s2) over the singular
-    values of K^T F K (Mendonca & Cipolla 1999), K = [[f, 0, cx], [0, f, cy], [0, 0, 1]].
-
-    Returns (focal or None when the minimum is at the search boundary, best cost)."""
-    if not fundamentals:
-        return None, float("nan")
-    Fs = np.array(fundamentals)
-    w = np.asarray(weights, dtype=np.float64)
-
-    def cost(f: float) -> float:
-        K = np.array([[f, 0, principal_px[0]], [0, f, principal_px[1]], [0, 0, 1.0]])
-        s = np.linalg.svd(K.T @ Fs @ K, compute_uv=False)
-        c = (s[:, 0] - s[:, 1]) / (s[:, 0] + s[:, 1])
-        order = np.argsort(c)
-        cw = np.cumsum(w[order])
-        return float(c[order][np.searchsorted(cw, 0.5 * cw[-1])])
-
-    grid = np.geomspace(search[0] * size_px, search[1] * size_px, 120)
-    costs = np.array([cost(f) for f in grid])
-    k = int(np.argmin(costs))
-    if k in (0, grid.size - 1):
-        return None, float(costs[k])
-    fine = np.geomspace(grid[k - 1], grid[k + 1], 41)
-    fine_costs = np.array([cost(f) for f in fine])
-    j = int(np.argmin(fine_costs))
-    return float(fine[j]), float(fine_costs[j])
-
-
-# ----------------------------------------------------------------------------------------------
-# Back end helpers
 
 
 def landmark_errors_px(landmarks: Landmarks, features: Sequence[Features], intrinsics: Sequence[Intrinsics],
@@ -361,7 +349,8 @@ class _BackEnd:
 
 def _with_priors(tracks: list[Track], feats: list[Features], intr: list[Intrinsics], priors: list[np.ndarray],
                  dataset: Dataset, calibrate: bool, config: PipelineConfig, timer: LapTimer) -> _BackEnd:
-    bconf = replace(config.bundle, calibrate=calibrate, hand_eye=config.hand_eye,
+    hand_eye = config.hand_eye if config.hand_eye is not None else dataset.estimate_mount_offset
+    bconf = replace(config.bundle, calibrate=calibrate, hand_eye=hand_eye,
                     prior_position_sigma_m=dataset.prior_position_sigma_m or config.bundle.prior_position_sigma_m,
                     prior_rotation_sigma_deg=dataset.prior_rotation_sigma_deg or config.bundle.prior_rotation_sigma_deg)
     sections: dict = {"mode": "priors"}
@@ -377,7 +366,8 @@ def _with_priors(tracks: list[Track], feats: list[Features], intr: list[Intrinsi
             break
         with timer.lap("bundle"):
             problem = problem_from_landmarks(lm, feats, intr_now, poses, priors)
-            res = bundle_adjust(problem, bconf)
+            res = bundle_adjust(problem, bconf if rnd else replace(bconf, max_iterations=min(
+                bconf.max_iterations, config.initial_bundle_max_iterations)))
             lm = landmarks_after_bundle(lm, problem, res)
         poses = [res.world_T_cams[k] for k in range(len(poses))]
         intr_now = list(res.intrinsics)
@@ -485,7 +475,7 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
 
     if estimated and config.self_calibrate_focal and matches:
         with timer.lap("self_calibration"):
-            intr, report["self_calibration"] = _self_calibrate(intr, matches, config, data)
+            intr, report["self_calibration"] = _self_calibrate(intr, matches, priors, config, data)
 
     with timer.lap("verification"):
         args = [(pm, intr[pm.i1].K, intr[pm.i2].K, replace(config.ransac, seed=config.ransac.seed + k),
@@ -562,35 +552,49 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
     return ReconstructionResult(model, report, files, estimated)
 
 
-def _self_calibrate(intr: list[Intrinsics], matches: list[PairMatches], config: PipelineConfig,
-                    data_folder: str | None) -> tuple[list[Intrinsics], dict]:
-    """Shared focal from fundamental matrices of the pairs (all images must share one size);
-    the per-pair RANSAC runs in the pool over the shared pair data."""
+def _self_calibrate(intr: list[Intrinsics], matches: list[PairMatches], priors: list[np.ndarray] | None,
+                    config: PipelineConfig, data_folder: str | None) -> tuple[list[Intrinsics], dict]:
+    """Shared focal from fundamental matrices of the pairs (all images must share one size):
+    with pose priors by the pairs' rotation angles against the tags' (`focal_from_prior_rotations`),
+    else by Mendonca-Cipolla (`focal_from_fundamentals`). The per-pair RANSAC runs in the pool
+    over the shared pair data."""
     sizes = {(k.width_px, k.height_px) for k in intr}
     if len(sizes) != 1:
         return intr, {"used": False, "reason": f"images of {len(sizes)} different sizes"}
-    Fs, weights = [], []
     fits = _run_map(_pair_fundamental, [(pm, config.ransac.threshold_px, config.ransac.seed + k)
                                         for k, pm in enumerate(matches)], config.workers, data_folder)
-    for F, n_in in fits:
-        if F is not None and n_in >= 30:
-            Fs.append(F)
-            weights.append(n_in)
+    keep = [k for k, (F, n_in) in enumerate(fits) if F is not None and n_in >= config.self_calibration_min_inliers]
     w, h = next(iter(sizes))
-    focal, cost = self_calibrate_focal(Fs, weights, intr[0].K[:2, 2], max(w, h), config.focal_search_range)
-    info = {"used": focal is not None, "pairs": len(Fs), "focal_px": focal, "cost": cost,
+    principal = intr[0].K[:2, 2]
+    if priors is not None:
+        angles = np.array([rotation_angle_deg(priors[matches[k].i1][:3, :3], priors[matches[k].i2][:3, :3])
+                           for k in keep])
+        keep = [k for k, a in zip(keep, angles) if a >= config.self_calibration_min_rotation_deg]
+        angles = angles[angles >= config.self_calibration_min_rotation_deg]
+        method = "prior rotation angles"
+        focal, cost = focal_from_prior_rotations([fits[k][0] for k in keep], angles, [fits[k][1] for k in keep],
+                                                 principal, max(w, h), config.focal_search_range)
+    else:
+        method = "Mendonca-Cipolla"
+        focal, cost = focal_from_fundamentals([fits[k][0] for k in keep], [fits[k][1] for k in keep],
+                                              principal, max(w, h), config.focal_search_range)
+    info = {"used": focal is not None, "method": method, "pairs": len(keep), "focal_px": focal, "cost": cost,
             "focal_guess_px": float(intr[0].K[0, 0])}
     if focal is None:
-        info["reason"] = "no interior minimum of the singular-value cost (kept the guess)"
+        info["reason"] = f"no interior minimum of the {method} cost (kept the guess)"
         return intr, info
-    logger.info("self-calibration: focal %.1f px from %d pairs (guess %.1f)", focal, len(Fs), intr[0].K[0, 0])
+    logger.info("self-calibration (%s): focal %.1f px from %d pairs (guess %.1f)", method, focal, len(keep),
+                intr[0].K[0, 0])
     return [centred_intrinsics(focal, k.width_px, k.height_px) if np.allclose(k.K, intr[0].K) else k
             for k in intr], info
 
 
 def run_reconstruct(input_path: str | Path, out_dir: str | Path, intrinsics_file: str | Path | None = None,
-                    no_priors: bool = False, max_image_px: int | None = None, workers: int = 2) -> ReconstructionResult:
-    """CLI entry: load a stack or image folder and reconstruct it into `out_dir`."""
+                    no_priors: bool = False, max_image_px: int | None = None, workers: int = 2,
+                    hand_eye: bool | None = None) -> ReconstructionResult:
+    """CLI entry: load a stack or image folder and reconstruct it into `out_dir` (this process's
+    allocator is tuned as the workers' are: `reconstruct.allocator`)."""
+    keep_large_blocks_in_heap()
     dataset = load_dataset(input_path, intrinsics_file, no_priors)
-    config = replace(PipelineConfig(), workers=workers, max_image_px=max_image_px)
+    config = replace(PipelineConfig(), workers=workers, max_image_px=max_image_px, hand_eye=hand_eye)
     return reconstruct(dataset, config, out_dir)

@@ -110,6 +110,8 @@ def import_romi_scan(scan_dir: str | Path, out_stack_dir: str | Path) -> Path:
         "created_utc": now, "updated_utc": now, "status": "complete", "incomplete_reason": None,
         "image_size_px": None if size is None else {"width_px": size[0], "height_px": size[1]},
         "pose_prior_sigmas": dict(PRIOR_SIGMAS),
+        # the tags are the scanner's commanded kinematics, not the camera as mounted
+        "estimate_mount_offset": True,
         "images": records,
     }
     atomic_write_bytes(out / MANIFEST, json.dumps(manifest, indent=1).encode())

@@ -34,7 +34,6 @@ from typing import Literal
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from sklearn.cluster import DBSCAN
 
 from reconstruct.types import Features
 
@@ -168,6 +167,8 @@ def filter_repeated_texture(descriptors: np.ndarray,
     if config.algorithm == "gram":
         labels = dbscan_gram(unit, config.eps, config.min_samples)
     else:
+        from sklearn.cluster import DBSCAN  # here: importing sklearn costs 0.6 s per worker start
+
         db = DBSCAN(eps=config.eps, min_samples=config.min_samples, metric="euclidean",
                     algorithm=config.algorithm, n_jobs=config.n_jobs)
         labels = db.fit_predict(unit).astype(np.int64)

@@ -74,7 +74,8 @@ class TwoSetRansacConfig:
     min_parallax_deg: median rotation-compensated ray angle of the inliers below this is reported
         as degenerate (pure rotation / tiny baseline).
     refit: refit E on all inliers after RANSAC.
-    refit_lmeds_iters: samples of the least-median-of-squares candidate of each refit round.
+    refit_lmeds_iters: samples of the least-median-of-squares candidate of each refit round;
+        prior_refit_lmeds_iters: the same when the winner came from a converged guided phase.
     max_validation_scored: while sampling, score the validation set on a seeded random subset of
         at most this many matches (weight scaled up to compensate); 0 = always all. The final
         inliers, refit and report always use the whole set.
@@ -99,6 +100,7 @@ class TwoSetRansacConfig:
     min_parallax_deg: float = 0.5
     refit: bool = True
     refit_lmeds_iters: int = 300
+    prior_refit_lmeds_iters: int = 60
     max_validation_scored: int = 2000
     prior_gates_px: tuple[float, ...] = (2.0, 5.0, 20.0)
     prior_min_pool: int = 12
@@ -118,8 +120,9 @@ class TwoSetRansacConfig:
             raise ValueError(f"TwoSetRansacConfig.confidence must be in (0, 1), got {self.confidence}")
         if self.scoring not in ("ransac", "msac"):
             raise ValueError(f"TwoSetRansacConfig.scoring must be 'ransac' or 'msac', got {self.scoring!r}")
-        if self.refit_lmeds_iters < 1:
-            raise ValueError(f"TwoSetRansacConfig.refit_lmeds_iters must be >= 1, got {self.refit_lmeds_iters}")
+        if self.refit_lmeds_iters < 1 or self.prior_refit_lmeds_iters < 1:
+            raise ValueError("TwoSetRansacConfig.refit_lmeds_iters and prior_refit_lmeds_iters must be >= 1, got "
+                             f"{self.refit_lmeds_iters} and {self.prior_refit_lmeds_iters}")
         if self.max_validation_scored < 0:
             raise ValueError(f"TwoSetRansacConfig.max_validation_scored must be >= 0, got {self.max_validation_scored}")
         if (any(not g > 0 for g in self.prior_gates_px) or list(self.prior_gates_px) != sorted(self.prior_gates_px)
@@ -557,9 +560,11 @@ def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: 
     best = _Best()
     iterations, converged = 0, False
     E_prior = None if prior_i2_T_i1 is None else essential_from_pose(prior_i2_T_i1)
+    guided = False
     if E_prior is not None:
         best.offer(E_prior[None], scorer)
         iterations, converged = _guided_phase(E_prior, best, scorer, config, rng)
+        guided = converged
     if not converged and iterations < config.max_iters:
         more, _ = _sample_loop(np.arange(m), best, scorer, config, rng, config.max_iters - iterations,
                                config.min_iters)
@@ -568,7 +573,11 @@ def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: 
     if best_E is None:
         return _failure(matches, "no consensus: no sample gave an essential matrix", iterations)
     if config.refit:
-        best_E, _ = _refit(best_E, best.score, scorer)
+        # a winner that agrees with the prior is near the right geometry: its inliers are mostly
+        # right, and the least-median refit needs far fewer samples to hit an all-inlier one
+        best_E, _ = _refit(best_E, best.score, scorer,
+                           config.prior_refit_lmeds_iters if guided else config.refit_lmeds_iters,
+                           1 if guided else 2)
     best_score, in_h, in_v = scorer.score_full(best_E[None])
     logger.debug("pair (%d, %d): %d iterations, score %.2f, %d + %d inliers", matches.i1, matches.i2,
                  iterations, float(best_score[0]), in_h.sum(), in_v.sum())
@@ -576,9 +585,9 @@ def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: 
                    config.min_parallax_deg)
 
 
-def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer) -> np.ndarray:
+def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer, lmeds_iters: int) -> np.ndarray:
     """(C, 3, 3) candidates of OpenCV's 5-point least-median-of-squares fit over the current
-    inliers of both sets (`refit_lmeds_iters` samples, cv2's RNG seeded with `seed`). It escapes
+    inliers of both sets (`lmeds_iters` samples, cv2's RNG seeded with `seed`). It escapes
     a wrong winner whose inliers are partly matches of the right geometry (repeated texture; few
     hypothesis matches, section 4.1.2's extreme case)."""
     if len(x1n) <= MIN_SAMPLE:
@@ -586,18 +595,19 @@ def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer) -> np.ndarr
     cv2.setRNGSeed(scorer.config.seed)
     try:
         E, _ = cv2.findEssentialMat(x1n, x2n, np.eye(3), method=cv2.LMEDS, prob=scorer.config.confidence,
-                                    maxIters=scorer.config.refit_lmeds_iters)
+                                    maxIters=lmeds_iters)
     except cv2.error:
         return np.zeros((0, 3, 3))
     return unstack_solutions(E)
 
 
-def _refit(E: np.ndarray, score: float, scorer: _Scorer, rounds: int = 10) -> tuple[np.ndarray, float]:
+def _refit(E: np.ndarray, score: float, scorer: _Scorer, lmeds_iters: int, lmeds_rounds: int = 2,
+          rounds: int = 10) -> tuple[np.ndarray, float]:
     """Candidates from the current inliers - OpenCV's 5-point LMedS over them
-    (`_robust_refit`), linear least squares (`essential_least_squares`) and the Sampson
-    refinement of the current E - kept while the truncated cost improves (the inlier set is
-    re-selected each round; the LMedS candidate only in the first two rounds, later rounds
-    polish)."""
+    (`_robust_refit`, `lmeds_iters` samples), linear least squares (`essential_least_squares`) and the
+    Sampson refinement of the current E - kept while the truncated cost improves (the inlier set
+    is re-selected each round; the LMedS candidate only in the first `lmeds_rounds` rounds,
+    later rounds polish)."""
     s = scorer.sets
     for rnd in range(rounds):
         _, ih, iv = scorer.score_full(E[None])
@@ -606,7 +616,7 @@ def _refit(E: np.ndarray, score: float, scorer: _Scorer, rounds: int = 10) -> tu
             break
         x1n, x2n = np.vstack([s.h1n[ih], s.v1n[iv]]), np.vstack([s.h2n[ih], s.v2n[iv]])
         p1, p2 = np.vstack([s.h1[ih], s.v1[iv]]), np.vstack([s.h2[ih], s.v2[iv]])
-        candidates = list(_robust_refit(x1n, x2n, scorer)) if rnd < 2 else []
+        candidates = list(_robust_refit(x1n, x2n, scorer, lmeds_iters)) if rnd < lmeds_rounds else []
         linear = essential_least_squares(x1n, x2n)
         if linear is not None:
             candidates.append(linear)

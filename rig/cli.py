@@ -254,13 +254,19 @@ def calibrate_cmd(images, board, square_mm, out_file) -> None:
 @click.option("--no-priors", is_flag=True, help="Ignore the pose tags of a stack.")
 @click.option("--max-image-px", type=int, help="Downscale images so that their longer side is at most this.")
 @click.option("--workers", type=int, default=2, show_default=True, help="Processes for features and matching.")
-def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_px, workers) -> None:
+@click.option("--hand-eye/--no-hand-eye", default=None,
+              help="Estimate a shared camera-mount offset against the pose tags (default: when the stack asks for it, e.g. a ROMI import).")
+def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_px, workers, hand_eye) -> None:
     """Structure from motion on a stack or a folder of photos: PLY, cameras, COLMAP model, report."""
     from reconstruct.pipeline import run_reconstruct
 
     out = Path(out_dir) if out_dir else Path(input_path) / "reconstruction"
-    result = run_reconstruct(input_path, out, intrinsics_file, no_priors, max_image_px, workers)
+    result = run_reconstruct(input_path, out, intrinsics_file, no_priors, max_image_px, workers, hand_eye)
     click.echo(f"registered {result.num_registered} of {len(result.model.image_names)} images; outputs in {out}")
+    rounds = result.report.get("reconstruction", {}).get("bundle_rounds") or []
+    if rounds and rounds[-1].get("hand_eye_translation_mm") is not None:
+        click.echo(f"  camera mount offset (hand-eye, tag_T_cam): {rounds[-1]['hand_eye_translation_mm']:.1f} mm, "
+                   f"{rounds[-1]['hand_eye_rotation_deg']:.2f} deg")
     for kind, path in sorted(result.files.items()):
         click.echo(f"  {kind}: {path}")
 

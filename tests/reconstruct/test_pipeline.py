@@ -10,7 +10,8 @@ import pytest
 from capture.stack import StackWriter
 from reconstruct.geometry import umeyama_similarity
 from reconstruct.inputs import load_dataset, read_strecha_camera
-from reconstruct.pipeline import PipelineConfig, reconstruct, run_reconstruct, select_pairs, self_calibrate_focal
+from reconstruct.focal import focal_from_fundamentals
+from reconstruct.pipeline import PipelineConfig, reconstruct, run_reconstruct, select_pairs
 
 pytestmark = pytest.mark.realdata
 SUBSET = ["0003.jpg", "0004.jpg", "0005.jpg", "0006.jpg"]
@@ -133,5 +134,5 @@ def test_select_pairs_and_focal_cost_unit():
         t = rng.normal(size=3)
         tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
         Fs.append(np.linalg.inv(K).T @ tx @ R @ np.linalg.inv(K))
-    f, cost = self_calibrate_focal(Fs, [1] * 5, K[:2, 2], 640, (0.3, 3.0))
+    f, cost = focal_from_fundamentals(Fs, [1] * 5, K[:2, 2], 640, (0.3, 3.0))
     assert f == pytest.approx(700, rel=0.005) and cost < 1e-3
