@@ -353,6 +353,9 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
     params.setRelativeErrorTol(config.relative_error_tol)
     params.setAbsoluteErrorTol(config.absolute_error_tol)
     params.setDiagonalDamping(True)  # damping scaled to the Hessian (pixel Jacobians are ~1e3/m)
+    # Nielsen's lambda update (as Ceres): with the fixed factor of 10 lambda swings down after
+    # every accepted step and the next one is rejected, two linear solves per iteration
+    params.setUseFixedLambdaFactor(False)
     params.setlambdaUpperBound(1e12)
     params.setOrdering(_schur_ordering(n, num_points, config))
     optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)

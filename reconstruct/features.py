@@ -30,6 +30,13 @@ class SiftConfig:
     n_octave_layers, contrast_threshold, edge_threshold, sigma: passed to `cv2.SIFT_create`.
     root_sift: replace each descriptor d by sqrt(d / |d|_1) (Arandjelovic & Zisserman 2012);
         RootSIFT descriptors have unit L2 norm.
+    precise_upscale: OpenCV's `enable_precise_upscale`: the doubled first octave maps pixel x
+        to 2x exactly; without it (OpenCV's default) every keypoint is shifted by a quarter pixel
+        to the bottom right, the same in every image, which a pinhole model absorbs into the
+        principal point. Off by default: on the simulated lettuce pairs its sharper first octave
+        gives more look-alike leaf features and the unguided two-set RANSAC loses the pose
+        (tests/reconstruct/test_two_view.py); on fountain-P11 it gives 3.0 instead of 3.4 mm,
+        on herz-jesus-P8 4.5 instead of 3.5 mm.
     """
 
     max_features: int = 0
@@ -38,6 +45,7 @@ class SiftConfig:
     edge_threshold: float = 10.0
     sigma: float = 1.6
     root_sift: bool = False
+    precise_upscale: bool = False
 
     def __post_init__(self) -> None:
         if self.max_features < 0:
@@ -112,6 +120,7 @@ def detect_sift(image_bgr: np.ndarray, config: SiftConfig = SiftConfig(),
         contrastThreshold=config.contrast_threshold,
         edgeThreshold=config.edge_threshold,
         sigma=config.sigma,
+        enable_precise_upscale=config.precise_upscale,
     )
     keypoints, descriptors = sift.detectAndCompute(gray, mask)
     if descriptors is None or len(keypoints) == 0:

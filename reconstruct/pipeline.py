@@ -64,6 +64,13 @@ class PipelineConfig:
     """Pipeline settings (stage configs are the stages' own).
 
     max_image_px: downscale so that max(w, h) <= this (None: full size).
+    prior_contrast_threshold: SIFT contrast threshold used instead of `sift`'s when the dataset
+        has pose priors (None: always `sift`'s). 0.02 is COLMAP's default peak threshold in
+        OpenCV's units and keeps about twice the features of OpenCV's 0.04: on ROMI's scan 2.6
+        instead of 3.5 mm centre error, on the simulated circle15deg stack 0.34 instead of
+        0.64 mm. The weak features lower the inlier ratio on repeated texture; the prior-guided
+        sampling copes with that, the unguided RANSAC of photos without priors does not (the
+        simulated lettuce pairs of test_two_view fail at 0.02), so they keep 0.04.
     workers: processes for per-image and per-pair work (1 = serial, in this process).
     texture_filter: None disables the DBSCAN pre-filter.
     pairing: "auto" (priors when present, else exhaustive), "priors", "exhaustive", "sequential".
@@ -92,6 +99,7 @@ class PipelineConfig:
     max_image_px: int | None = 2000
     workers: int = 2
     sift: SiftConfig = SiftConfig(max_features=8000)
+    prior_contrast_threshold: float | None = 0.02
     texture_filter: TextureFilterConfig | None = TextureFilterConfig()
     ratio_test: RatioTestConfig = RatioTestConfig()
     ransac: TwoSetRansacConfig = TwoSetRansacConfig()
@@ -361,18 +369,23 @@ def _with_priors(tracks: list[Track], feats: list[Features], intr: list[Intrinsi
     sections["triangulation_initial"] = _tri_summary(rep0)
     poses, intr_now, lm = list(priors), list(intr), lm0
     rounds = []
+    mount = None
     for rnd in range(2):
         if lm.points_world.shape[0] == 0:
             break
         with timer.lap("bundle"):
-            problem = problem_from_landmarks(lm, feats, intr_now, poses, priors)
-            res = bundle_adjust(problem, bconf if rnd else replace(bconf, max_iterations=min(
+            # hand-eye: the first round estimates the mount offset with everything else; the
+            # second holds it (priors = tag * offset): the shared variable couples every camera
+            # and made each iteration 2.5x slower on ROMI, for no change of the final poses
+            pri = priors if mount is None else [T @ mount for T in priors]
+            problem = problem_from_landmarks(lm, feats, intr_now, poses, pri)
+            res = bundle_adjust(problem, replace(bconf, hand_eye=False) if rnd else replace(bconf, max_iterations=min(
                 bconf.max_iterations, config.initial_bundle_max_iterations)))
             lm = landmarks_after_bundle(lm, problem, res)
         poses = [res.world_T_cams[k] for k in range(len(poses))]
         intr_now = list(res.intrinsics)
         if res.tag_T_cam is not None:
-            sections["hand_eye_tag_T_cam"] = res.tag_T_cam
+            sections["hand_eye_tag_T_cam"] = mount = res.tag_T_cam
         rounds.append(_bundle_summary(res))
         if rnd == 0:  # re-triangulate every track with the refined cameras, strict gate
             with timer.lap("triangulation"):
@@ -451,7 +464,10 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
                               "priors": dataset.has_priors, "max_image_px": config.max_image_px,
                               "workers": config.workers}}
     with timer.lap("features"):
-        extracted = _run_map(_extract, [(v, config.max_image_px, config.sift, config.texture_filter) for v in views],
+        sift = config.sift if config.prior_contrast_threshold is None or not dataset.has_priors else \
+            replace(config.sift, contrast_threshold=config.prior_contrast_threshold)
+        report["input"]["sift_contrast_threshold"] = sift.contrast_threshold
+        extracted = _run_map(_extract, [(v, config.max_image_px, sift, config.texture_filter) for v in views],
                              config.workers)
     failures = {i: e.reason for i, e in enumerate(extracted) if e.features is None}
     report["images"] = images_section(

@@ -263,8 +263,9 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
     out = Path(out_dir) if out_dir else Path(input_path) / "reconstruction"
     result = run_reconstruct(input_path, out, intrinsics_file, no_priors, max_image_px, workers, hand_eye)
     click.echo(f"registered {result.num_registered} of {len(result.model.image_names)} images; outputs in {out}")
-    rounds = result.report.get("reconstruction", {}).get("bundle_rounds") or []
-    if rounds and rounds[-1].get("hand_eye_translation_mm") is not None:
+    rounds = [r for r in result.report.get("reconstruction", {}).get("bundle_rounds") or []
+              if r.get("hand_eye_translation_mm") is not None]
+    if rounds:
         click.echo(f"  camera mount offset (hand-eye, tag_T_cam): {rounds[-1]['hand_eye_translation_mm']:.1f} mm, "
                    f"{rounds[-1]['hand_eye_rotation_deg']:.2f} deg")
     for kind, path in sorted(result.files.items()):

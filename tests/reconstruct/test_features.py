@@ -64,3 +64,24 @@ def test_mask_grey_and_empty():
         detect_sift(img.astype(np.float32))
     with pytest.raises(ValueError):
         SiftConfig(max_features=-1)
+
+
+def _mirror_offset_px(config: SiftConfig) -> np.ndarray:
+    """Median (x, y) offset between keypoints of an image and those of its 180-degree turn mapped
+    back: twice any constant localisation bias of the detector."""
+    rng = np.random.default_rng(5)
+    img = cv2.GaussianBlur((rng.random((240, 320)) * 255).astype(np.uint8), (0, 0), 2.0)
+    h, w = img.shape
+    a = detect_sift(img, config).points_px
+    b = detect_sift(cv2.flip(img, -1), config).points_px
+    b = np.column_stack([w - 1 - b[:, 0], h - 1 - b[:, 1]])
+    d = np.linalg.norm(a[:, None] - b[None], axis=2)
+    j = d.argmin(axis=1)
+    close = d[np.arange(len(a)), j] < 1.0
+    assert close.sum() > 50
+    return np.median(a[close] - b[j[close]], axis=0)
+
+
+def test_precise_upscale_removes_the_quarter_pixel_bias():
+    np.testing.assert_allclose(_mirror_offset_px(SiftConfig(precise_upscale=True)), [0.0, 0.0], atol=0.02)
+    np.testing.assert_allclose(_mirror_offset_px(SiftConfig()), [0.5, 0.5], atol=0.05)
