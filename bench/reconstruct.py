@@ -1,7 +1,7 @@
 """Benchmark: rig's reconstruction against pycolmap on the same (downscaled) images.
 
     python bench/reconstruct.py [--data ../shared/data] [--max-px 1000] [--sets fountain,herz,romi]
-                                [--sim STACK_DIR] [--engines rig,colmap]
+                                [--sim STACK_DIR | --sim-plan circle15deg] [--engines rig,colmap]
 
 Each set's images are downscaled once into a temporary folder (INTER_AREA) with the matching
 intrinsics; both engines read those files. Every engine run is a child process (this script
@@ -9,7 +9,9 @@ with --child), so its wall time and peak RSS (os.wait4 rusage) are its own. pyco
 extraction with one fixed PINHOLE camera (when known), exhaustive matching, incremental mapping
 (focal refined only when unknown). rig: Strecha sets as image folders + K, ROMI as an imported
 stack with its pose tags. Pose error: camera centres aligned to the ground truth (Strecha
-gt_dense_cameras; ROMI: the approximate tags) by a similarity (Umeyama), median distance (m).
+gt_dense_cameras; ROMI: the approximate tags; a stack given by --sim: its encoder tags; one
+captured here by --sim-plan on the simulated rig: the true rendering poses) by a similarity
+(Umeyama), median distance (m).
 """
 
 from __future__ import annotations
@@ -142,6 +144,25 @@ def prepare_sim(stack_dir: Path) -> dict:
             "gt_kind": "stack encoder tags"}
 
 
+def prepare_sim_plan(plan: str, work: Path) -> dict:
+    """Capture `plan` on the shipped simulated rig (real drivers, sped-up simulated time) and use
+    the true rendering poses as the ground truth."""
+    from dataclasses import replace
+
+    from capture.simulated import capture_sim_stack
+    from capture.stack import read_stack
+    from rig.config import default_rig_config
+
+    cfg = default_rig_config()
+    cfg = replace(cfg, sim=replace(cfg.sim, time_scale=400.0))
+    sim = capture_sim_stack(cfg, plan, work / "sim_stack")
+    prep = prepare_sim(sim.path)
+    prep["gt"] = {Path(im.file).name: sim.truth_world_T_cam[im.index][:3, 3].tolist()
+                  for im in read_stack(sim.path).images}
+    prep["gt_kind"] = "true rendering poses"
+    return prep
+
+
 def centre_error_m(centres: dict, gt: dict) -> float | None:
     from reconstruct.geometry import umeyama_similarity
 
@@ -184,7 +205,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
     ap.add_argument("--sets", default="fountain,herz,romi")
-    ap.add_argument("--sim", default=None, help="a simulated rig stack to add")
+    ap.add_argument("--sim", default=None, help="a simulated rig stack to add (its encoder tags as ground truth)")
+    ap.add_argument("--sim-plan", default=None, help="capture this plan on the simulated rig and add it (true poses)")
     ap.add_argument("--engines", default="rig,colmap")
     ap.add_argument("--max-px", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=2)
@@ -204,9 +226,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="rig-bench-") as tmp:
         work = Path(tmp)
         todo = [s for s in args.sets.split(",") if s]
-        for name in todo + (["sim"] if args.sim else []):
+        for name in todo + (["sim"] if args.sim else []) + (["sim-plan"] if args.sim_plan else []):
             if name == "sim":
                 prep = prepare_sim(Path(args.sim))
+            elif name == "sim-plan":
+                prep = prepare_sim_plan(args.sim_plan, work)
             elif not (data / SETS[name]).is_dir():
                 sys.stdout.write(f"{name}: {data / SETS[name]} not found, skipped\n")
                 continue

@@ -69,8 +69,8 @@ class PipelineConfig:
         OpenCV's units and keeps about twice the features of OpenCV's 0.04: on ROMI's scan 2.6
         instead of 3.5 mm centre error, on the simulated circle15deg stack 0.34 instead of
         0.64 mm. The weak features lower the inlier ratio on repeated texture; the prior-guided
-        sampling copes with that, the unguided RANSAC of photos without priors does not (the
-        simulated lettuce pairs of test_two_view fail at 0.02), so they keep 0.04.
+        sampling copes with that, the unguided RANSAC of photos without priors does not (at 0.02
+        one of test_two_view's three simulated lettuce pairs loses its pose), so they keep 0.04.
     workers: processes for per-image and per-pair work (1 = serial, in this process).
     texture_filter: None disables the DBSCAN pre-filter.
     pairing: "auto" (priors when present, else exhaustive), "priors", "exhaustive", "sequential".

@@ -1,8 +1,8 @@
 """Simulated stacks with exact ground truth for the reconstruction acceptance tests.
 
-`capture_sim_stack` runs a plan on the simulated rig (real drivers against the pty emulators)
-with a scene built here, so the test knows the true surface (`Scene.distance_to_surface_m`) and
-records the true rendering pose of every shot (`SimCamera.last_world_T_cam`).
+`capture_sim_stack` (capture.simulated) runs a plan on the simulated rig (real drivers against
+the pty emulators) with a known scene and records the true rendering pose of every shot;
+`sim_config` is the shipped sim rig sped up for tests.
 
 `perturb_stack` writes a copy of a stack (images symlinked) whose `world_T_cam` tags carry seeded
 isotropic Gaussian noise of a given RMS magnitude: "1 cm / 1 degree" means E|dc|^2 = (1 cm)^2 for
@@ -22,24 +22,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from capture.engine import CaptureEngine
-from capture.plans import load_plan_params, make_plan
-from capture.run import stack_header
-from capture.stack import StackWriter, read_stack
-from rig.camera.scene import Scene
+from capture.simulated import SimStack, capture_sim_stack  # noqa: F401 (the tests' import point)
+from capture.stack import read_stack
 from rig.config import RigConfig, default_rig_config
-from rig.sim import make_bed_scene, open_sim_rig
 from rig.transforms import rotation_angle_deg
-
-
-@dataclass(frozen=True, slots=True)
-class SimStack:
-    """A captured stack. truth_world_T_cam: shot index -> (4, 4) float64 true rendering pose."""
-
-    path: Path
-    truth_world_T_cam: dict[int, np.ndarray]
-    scene: Scene
-    cfg: RigConfig
 
 
 def sim_config(width_px: int | None = None, prior_sigmas: tuple[float, float] | None = None, **sim) -> RigConfig:
@@ -60,22 +46,6 @@ def sim_config(width_px: int | None = None, prior_sigmas: tuple[float, float] | 
                                   K=tuple(tuple(float(v) for v in row) for row in K))
         cfg = dataclasses.replace(cfg, camera=cam)
     return cfg
-
-
-def capture_sim_stack(cfg: RigConfig, plan: str, out: Path, plant_id: str = "plant1", scene_seed: int = 0) -> SimStack:
-    """Capture `plan` (preset name or YAML path) around `plant_id` into `out`."""
-    plant = cfg.plant(plant_id)
-    p = make_plan(load_plan_params(plan), plant.id, plant.xyz_m)
-    scene = make_bed_scene(cfg, np.random.default_rng(scene_seed))
-    writer = StackWriter.create(out, stack_header(cfg, p, plant.xyz_m), cfg.capture.image_format)
-    truth: dict[int, np.ndarray] = {}
-    with open_sim_rig(cfg, scene=scene) as (hw, sims):
-        def progress(done: int, total: int) -> None:
-            if done > 0:
-                truth[max(writer.done_indices)] = sims.camera.last_world_T_cam.copy()
-
-        CaptureEngine(hw, progress=progress).run(p, writer)
-    return SimStack(Path(out), truth, scene, cfg)
 
 
 def _rotvec_matrix(w_rad: np.ndarray) -> np.ndarray:
