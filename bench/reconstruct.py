@@ -244,7 +244,7 @@ def main() -> None:
                         f"wall {res['wall_s']:7.1f} s  peak {res['peak_rss_mb']:7.0f} MB  registered "
                         f"{res['registered']:3d}  points {res['points']:6d}  reproj "
                         f"{res['reprojection_px'] if res['reprojection_px'] is None else round(res['reprojection_px'], 3)} px  "
-                        f"centre err {'n/a' if err is None else f'{err:.4f} m'} ({prep['gt_kind']})"))
+                        f"centre err {'n/a' if err is None else f'{1000 * err:.2f} mm'} ({prep['gt_kind']})"))
                 sys.stdout.write(line + "\n")
                 sys.stdout.flush()
 

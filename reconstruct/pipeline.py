@@ -93,6 +93,7 @@ class PipelineConfig:
         priors): its landmarks are re-triangulated and adjusted again, so it only has to bring
         the cameras and the calibration close (on ROMI's scan 15 iterations gave the same final
         poses as 100).
+    initial_bundle_max_points: landmarks of that first adjustment (`landmark_subset`; 0 = all).
     min_landmark_observations: an image observing fewer landmarks is reported unregistered.
     """
 
@@ -110,6 +111,7 @@ class PipelineConfig:
     triangulation: TriangulationConfig = TriangulationConfig()
     initial_triangulation_px: float = 10.0
     initial_bundle_max_iterations: int = 15
+    initial_bundle_max_points: int = 3000
     bundle: BundleConfig = BundleConfig()
     incremental: IncrementalConfig = IncrementalConfig()
     calibrate: bool | None = None
@@ -355,6 +357,26 @@ class _BackEnd:
     unregistered: dict[int, str]
 
 
+def landmark_subset(landmarks: Landmarks, num_images: int, max_points: int) -> Landmarks:
+    """At most about `max_points` landmarks for a coarse adjustment: the longest tracks first,
+    then any further landmark seen by an image that has fewer than its share
+    (2 * max_points / num_images observations) so that every image keeps its constraints."""
+    if max_points <= 0 or len(landmarks.tracks) <= max_points:
+        return landmarks
+    lengths = np.array([len(t.observations) for t in landmarks.tracks])
+    order = np.argsort(-lengths, kind="stable")
+    quota = max(1, 2 * max_points // max(1, num_images))
+    counts = np.zeros(num_images, np.int64)
+    chosen = []
+    for p in order:
+        cams = landmarks.tracks[p].observations[:, 0]
+        if len(chosen) < max_points or np.any(counts[cams] < quota):
+            chosen.append(p)
+            counts[cams] += 1
+    idx = np.sort(np.asarray(chosen, dtype=np.int64))
+    return Landmarks(landmarks.points_world[idx], landmarks.colors_rgb[idx], tuple(landmarks.tracks[i] for i in idx))
+
+
 def _with_priors(tracks: list[Track], feats: list[Features], intr: list[Intrinsics], priors: list[np.ndarray],
                  dataset: Dataset, calibrate: bool, config: PipelineConfig, timer: LapTimer) -> _BackEnd:
     hand_eye = config.hand_eye if config.hand_eye is not None else dataset.estimate_mount_offset
@@ -378,10 +400,13 @@ def _with_priors(tracks: list[Track], feats: list[Features], intr: list[Intrinsi
             # second holds it (priors = tag * offset): the shared variable couples every camera
             # and made each iteration 2.5x slower on ROMI, for no change of the final poses
             pri = priors if mount is None else [T @ mount for T in priors]
-            problem = problem_from_landmarks(lm, feats, intr_now, poses, pri)
+            # the first round only has to bring cameras and calibration close: a subset will do,
+            # every track is re-triangulated after it
+            sub = lm if rnd else landmark_subset(lm, len(feats), config.initial_bundle_max_points)
+            problem = problem_from_landmarks(sub, feats, intr_now, poses, pri)
             res = bundle_adjust(problem, replace(bconf, hand_eye=False) if rnd else replace(bconf, max_iterations=min(
                 bconf.max_iterations, config.initial_bundle_max_iterations)))
-            lm = landmarks_after_bundle(lm, problem, res)
+            lm = landmarks_after_bundle(sub, problem, res)
         poses = [res.world_T_cams[k] for k in range(len(poses))]
         intr_now = list(res.intrinsics)
         if res.tag_T_cam is not None:

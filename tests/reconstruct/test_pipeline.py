@@ -136,3 +136,24 @@ def test_select_pairs_and_focal_cost_unit():
         Fs.append(np.linalg.inv(K).T @ tx @ R @ np.linalg.inv(K))
     f, cost = focal_from_fundamentals(Fs, [1] * 5, K[:2, 2], 640, (0.3, 3.0))
     assert f == pytest.approx(700, rel=0.005) and cost < 1e-3
+
+
+def test_landmark_subset_keeps_the_longest_tracks_and_every_image():
+    from reconstruct.pipeline import landmark_subset
+    from reconstruct.types import Landmarks, Track
+
+    rng = np.random.default_rng(2)
+    tracks = []
+    for p in range(400):  # images 0-8 see long tracks; image 9 only short ones
+        cams = rng.choice(9, size=int(rng.integers(2, 6)), replace=False) if p < 380 else np.array([8, 9])
+        tracks.append(Track(np.column_stack([np.sort(cams), np.full(len(cams), p)]).astype(np.int64)))
+    lm = Landmarks(rng.normal(size=(400, 3)), np.zeros((400, 3), np.uint8), tuple(tracks))
+    sub = landmark_subset(lm, 10, 100)
+    lengths = sorted((len(t.observations) for t in lm.tracks), reverse=True)
+    assert 100 <= len(sub.tracks) < 140
+    for point, track in zip(sub.points_world, sub.tracks):  # points stay with their tracks
+        np.testing.assert_array_equal(point, lm.points_world[track.observations[0, 1]])
+    assert sum(len(t.observations) for t in sub.tracks) >= sum(lengths[:100])  # the 100 longest are in
+    seen = np.bincount(np.concatenate([t.observations[:, 0] for t in sub.tracks]), minlength=10)
+    assert seen[9] >= 2 * 100 // 10  # the short-track image keeps its share
+    assert landmark_subset(lm, 10, 0) is lm and landmark_subset(lm, 10, 1000) is lm
