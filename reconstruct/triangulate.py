@@ -66,12 +66,21 @@ class TriangulationReport:
 
 @dataclass(frozen=True, slots=True)
 class _Cameras:
-    """Posed cameras prepared for triangulation (P' = cam_T_world @ conditioning)."""
+    """Posed cameras prepared for triangulation (P' = cam_T_world @ conditioning), as arrays over
+    all N images (unposed images: NaN rows, `posed` False) so that observations gather by index.
 
-    proj: list[np.ndarray | None]  # (3, 4) in the conditioned world frame
-    centers: list[np.ndarray | None]  # (3,) conditioned
-    focal_px: list[np.ndarray | None]  # (2,) fx, fy
-    norm_xy: list[np.ndarray | None]  # (N_i, 2) normalised feature coordinates
+    proj: (N, 3, 4) in the conditioned world frame. centers: (N, 3) conditioned. focal_px: (N, 2)
+    fx, fy. norm_xy: (F, 2) normalised coordinates of every image's features, image i's rows at
+    offsets[i]:offsets[i + 1]. colors_rgb: (F, 3) their colours.
+    """
+
+    posed: np.ndarray
+    proj: np.ndarray
+    centers: np.ndarray
+    focal_px: np.ndarray
+    norm_xy: np.ndarray
+    colors_rgb: np.ndarray
+    offsets: np.ndarray
     origin: np.ndarray
     scale: float
 
@@ -88,18 +97,25 @@ def _prepare(features, intrinsics, world_T_cams) -> _Cameras:
     cond = np.eye(4)
     cond[:3, :3] *= scale
     cond[:3, 3] = origin
-    proj, cs, foc, xy = [], [], [], []
+    n = len(features)
+    posed = np.array([T is not None for T in world_T_cams], dtype=bool)
+    proj = np.full((n, 3, 4), np.nan)
+    cs = np.full((n, 3), np.nan)
+    foc = np.full((n, 2), np.nan)
+    xy = []
     for i, (T, K, f) in enumerate(zip(world_T_cams, intrinsics, features)):
         if T is None:
-            proj.append(None), cs.append(None), foc.append(None), xy.append(None)
+            xy.append(np.full((len(f), 2), np.nan))
             continue
         if T.shape != (4, 4):
             raise InputError(f"world_T_cams[{i}] must be (4, 4), got {T.shape}")
-        proj.append((invert_transform(T) @ cond)[:3])
-        cs.append((T[:3, 3] - origin) / scale)
-        foc.append(np.array([K.K[0, 0], K.K[1, 1]]))
-        xy.append(normalized_points(f.points_px, K.K, K.dist))
-    return _Cameras(proj, cs, foc, xy, origin, scale)
+        proj[i] = (invert_transform(T) @ cond)[:3]
+        cs[i] = (T[:3, 3] - origin) / scale
+        foc[i] = [K.K[0, 0], K.K[1, 1]]
+        xy.append(normalized_points(f.points_px, K.K, K.dist).reshape(-1, 2))
+    offsets = np.concatenate([[0], np.cumsum([len(f) for f in features])]).astype(np.int64)
+    colors = np.concatenate([f.colors_rgb for f in features]).reshape(-1, 3) if n else np.zeros((0, 3), np.uint8)
+    return _Cameras(posed, proj, cs, foc, np.concatenate(xy).reshape(-1, 2), colors, offsets, origin, scale)
 
 
 def _dlt(P: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -149,12 +165,16 @@ def triangulate_tracks(
     counts = dict(too_few=0, cheirality=0, reprojection=0, small_angle=0, removed=0)
     obs_kept: list[np.ndarray] = [np.zeros((0, 2), np.int64)] * len(tracks)
     by_length: dict[int, list[int]] = {}
+    num_features = np.diff(cams.offsets)
     for t, track in enumerate(tracks):
         ob = track.observations
         if ob.size and (ob[:, 0].max() >= len(features) or ob[:, 0].min() < 0):
             raise InputError(f"track {t} observes image {int(ob[:, 0].max())}, only {len(features)} images given")
-        posed = np.array([cams.proj[i] is not None for i in ob[:, 0]], dtype=bool)
-        ob = ob[posed]
+        if ob.size and ((ob[:, 1] < 0).any() or (ob[:, 1] >= num_features[ob[:, 0]]).any()):
+            bad = int(np.flatnonzero((ob[:, 1] < 0) | (ob[:, 1] >= num_features[ob[:, 0]]))[0])
+            raise InputError(f"track {t} observes feature {int(ob[bad, 1])} of image {int(ob[bad, 0])}, "
+                             f"which has {int(num_features[ob[bad, 0]])} features")
+        ob = ob[cams.posed[ob[:, 0]]]
         if ob.shape[0] < config.min_measurements:
             counts["too_few"] += 1
             continue
@@ -183,7 +203,7 @@ def triangulate_tracks(
     if keep_idx.size and config.min_triangulation_angle_deg > 0:
         for length in np.unique([obs_kept[t].shape[0] for t in keep_idx]):
             sel = [t for t in keep_idx if obs_kept[t].shape[0] == length]
-            C = np.array([[cams.centers[i] for i in obs_kept[t][:, 0]] for t in sel])
+            C = cams.centers[np.array([obs_kept[t][:, 0] for t in sel])]
             ang = _max_angle_deg(C, points[sel])
             for t, a in zip(sel, ang):
                 if a < config.min_triangulation_angle_deg:
@@ -195,7 +215,7 @@ def triangulate_tracks(
     out_tracks = []
     for k, t in enumerate(keep_idx):
         ob = obs_kept[t]
-        cols = np.array([features[i].colors_rgb[j] for i, j in ob], dtype=np.float64)
+        cols = cams.colors_rgb[cams.offsets[ob[:, 0]] + ob[:, 1]].astype(np.float64)
         colors[k] = np.clip(np.rint(cols.mean(axis=0)), 0, 255).astype(np.uint8)
         out_tracks.append(Track(ob.copy()))
     landmarks = Landmarks(np.ascontiguousarray(pts_world, dtype=np.float64), colors, tuple(out_tracks))
@@ -210,12 +230,11 @@ def triangulate_tracks(
 
 
 def _gather(cams: _Cameras, obs: list[np.ndarray]) -> tuple[np.ndarray, ...]:
-    """Stack projection matrices (B, T, 3, 4), coordinates (B, T, 2), focal (B, T, 2), centres."""
-    P = np.array([[cams.proj[i] for i in ob[:, 0]] for ob in obs])
-    xy = np.array([[cams.norm_xy[i][j] for i, j in ob] for ob in obs])
-    f = np.array([[cams.focal_px[i] for i in ob[:, 0]] for ob in obs])
-    C = np.array([[cams.centers[i] for i in ob[:, 0]] for ob in obs])
-    return P, xy, f, C
+    """B observation lists of one length T (each (T, 2) image, feature) -> projection matrices
+    (B, T, 3, 4), normalised coordinates (B, T, 2), focal (B, T, 2), centres (B, T, 3)."""
+    O = np.stack(obs)
+    img = O[..., 0]
+    return cams.proj[img], cams.norm_xy[cams.offsets[img] + O[..., 1]], cams.focal_px[img], cams.centers[img]
 
 
 def _repair(cams, ob, err, depth, config, counts) -> tuple[np.ndarray, np.ndarray | None]:

@@ -82,3 +82,17 @@ def test_input_errors(scene):
         triangulate_tracks([], scene.features, [scene.intrinsics], scene.world_T_cams)
     with pytest.raises(InputError, match="min_measurements"):
         TriangulationConfig(min_measurements=1)
+
+
+def test_track_with_a_feature_index_out_of_range_is_refused():
+    from reconstruct.features import empty_features
+    from reconstruct.types import Features, Intrinsics
+
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    feats = [Features(np.zeros((3, 2)), np.zeros((3, 128), np.float32), np.zeros((3, 3), np.uint8)), empty_features()]
+    intr = [Intrinsics(K, np.zeros(5), 640, 480)] * 2
+    poses = [np.eye(4), np.eye(4)]
+    poses[1] = poses[1].copy()
+    poses[1][0, 3] = 0.1
+    with pytest.raises(InputError, match="feature 0 of image 1, which has 0 features"):
+        triangulate_tracks([Track(np.array([[0, 1], [1, 0]]))], feats, intr, poses)
