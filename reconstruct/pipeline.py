@@ -75,7 +75,10 @@ class PipelineConfig:
     texture_filter: None disables the DBSCAN pre-filter.
     pairing: "auto" (priors when present, else exhaustive), "priors", "exhaustive", "sequential".
     sequential_window: image i is paired with i+1 .. i+window ("sequential").
-    prior_pair_max_angle_deg / prior_pair_neighbours: prior-based pair selection.
+    prior_pair_max_angle_deg / prior_pair_neighbours: prior-based pair selection. 6 neighbours
+        rather than 8: the farther pairs add more wrong matches than views (their tracks turn
+        inconsistent and are dropped): ROMI 2.4 -> 2.0 mm and 10 % faster, simulated circle15deg
+        with 1 cm / 1 degree tag noise 1.66 -> 1.59 mm median, 17334 instead of 15961 landmarks.
     calibrate: estimate focal and radial distortion in the BA; None = when intrinsics estimated.
     hand_eye: estimate one shared camera-mount offset (tag_T_cam) with the pose priors; None =
         when the dataset says its tags are commanded kinematics (`Dataset.estimate_mount_offset`,
@@ -107,7 +110,7 @@ class PipelineConfig:
     pairing: Literal["auto", "priors", "exhaustive", "sequential"] = "auto"
     sequential_window: int = 5
     prior_pair_max_angle_deg: float = 60.0
-    prior_pair_neighbours: int = 8
+    prior_pair_neighbours: int = 6
     triangulation: TriangulationConfig = TriangulationConfig()
     initial_triangulation_px: float = 10.0
     initial_bundle_max_iterations: int = 15
