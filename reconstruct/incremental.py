@@ -53,8 +53,8 @@ class IncrementalConfig:
     """Settings of the incremental engine (thresholds in pixels of the input images).
 
     refine_gates_px: reprojection gates of the final re-triangulation + adjustment rounds.
-    bundle: the adjustments' settings; relative_error_tol 1e-5 (1e-7 took twice the iterations
-        for the same cameras on the Strecha sets: the next round re-filters anyway).
+    bundle: the adjustments' settings (BundleConfig's relative_error_tol 1e-5: 1e-7 took twice
+        the iterations for the same cameras on the Strecha sets; the next round re-filters anyway).
     hypothesis_tracks: the pipeline builds the tracks from each pair's inliers among its
         ratio-test (hypothesis) matches only (`reconstruct.tracks.restrict_inliers`); this
         engine itself uses whatever pairs it is given.
@@ -72,7 +72,7 @@ class IncrementalConfig:
     hypothesis_tracks: bool = True
     seed: int = 0
     triangulation: TriangulationConfig = TriangulationConfig(max_reprojection_error_px=4.0)
-    bundle: BundleConfig = BundleConfig(relative_error_tol=1e-5)
+    bundle: BundleConfig = BundleConfig()
 
     def __post_init__(self) -> None:
         if self.min_pnp_inliers < 4 or self.min_pnp_correspondences < self.min_pnp_inliers:

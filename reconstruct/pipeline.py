@@ -11,11 +11,12 @@ Stages (each timed in the report):
    the tags'; without, Mendonca-Cipolla);
 5. verification: two-set RANSAC per pair (pool); failed pairs are reported with their reason;
 6. tracks (union-find);
-7. with priors: triangulation at the tag poses, bundle adjustment with pose priors (+ focal and
-   radial distortion when the intrinsics were estimated, + optional hand-eye), re-triangulation
-   with the refined cameras and a second adjustment; without priors: incremental reconstruction
-   (best pair + PnP) with a gauge, then a calibrating adjustment when the intrinsics were
-   estimated;
+7. with priors: triangulation at the tag poses, a coarse bundle adjustment with pose priors on
+   a subset of the landmarks (+ focal and radial distortion when the intrinsics were estimated,
+   + the hand-eye mount offset when asked for), re-triangulation of every track with the
+   refined cameras and a second adjustment (the mount offset held); without priors:
+   incremental reconstruction (best pair + PnP) with a gauge, then a calibrating adjustment
+   when the intrinsics were estimated;
 8. outputs: PLY, COLMAP text model, cameras.json, camera plot, report.json.
 
 Expected failures are report data. Whatever could be reconstructed is kept and written.
@@ -303,6 +304,10 @@ def _fundamental(p1: np.ndarray, p2: np.ndarray, threshold_px: float, seed: int)
     if F is None or F.shape != (3, 3):
         return None, 0
     return F, int(mask.sum())
+
+
+# ----------------------------------------------------------------------------------------------
+# Back end helpers
 
 
 def landmark_errors_px(landmarks: Landmarks, features: Sequence[Features], intrinsics: Sequence[Intrinsics],
