@@ -575,9 +575,8 @@ def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: 
     if config.refit:
         # a winner that agrees with the prior is near the right geometry: its inliers are mostly
         # right, and the least-median refit needs far fewer samples to hit an all-inlier one
-        best_E, _ = _refit(best_E, best.score, scorer,
-                           config.prior_refit_lmeds_iters if guided else config.refit_lmeds_iters,
-                           1 if guided else 2)
+        best_E = _refit(best_E, scorer, config.prior_refit_lmeds_iters if guided else config.refit_lmeds_iters,
+                        1 if guided else 2)
     best_score, in_h, in_v = scorer.score_full(best_E[None])
     logger.debug("pair (%d, %d): %d iterations, score %.2f, %d + %d inliers", matches.i1, matches.i2,
                  iterations, float(best_score[0]), in_h.sum(), in_v.sum())
@@ -601,8 +600,7 @@ def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer, lmeds_iters
     return unstack_solutions(E)
 
 
-def _refit(E: np.ndarray, score: float, scorer: _Scorer, lmeds_iters: int, lmeds_rounds: int = 2,
-          rounds: int = 10) -> tuple[np.ndarray, float]:
+def _refit(E: np.ndarray, scorer: _Scorer, lmeds_iters: int, lmeds_rounds: int = 2, rounds: int = 10) -> np.ndarray:
     """Candidates from the current inliers - OpenCV's 5-point LMedS over them
     (`_robust_refit`, `lmeds_iters` samples), linear least squares (`essential_least_squares`) and the
     Sampson refinement of the current E - kept while the truncated cost improves (the inlier set
@@ -627,7 +625,7 @@ def _refit(E: np.ndarray, score: float, scorer: _Scorer, lmeds_iters: int, lmeds
         if k == len(cand) - 1:
             break
         E = cand[k]
-    return E, float(scorer.score_full(E[None])[0][0])
+    return E
 
 
 def plain_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: np.ndarray, K2: np.ndarray,
