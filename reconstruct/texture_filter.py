@@ -15,8 +15,8 @@ tile it rejects most of them (tests/reconstruct/test_texture_filter.py). min_sam
 at least three times to be rejected, so a pair of coincidentally similar features survives.
 
 Speed: descriptors are reduced to float32 unit vectors. The default implementation
-(`algorithm="gram"`) is DBSCAN written over blocked Gram-matrix products (one BLAS call per
-block of rows, no per-point Python work): core points are those with at least `min_samples`
+(`algorithm="gram"`) is DBSCAN written over blocked Gram-matrix products (one pass, one BLAS
+call per block of rows, no per-point Python work): core points are those with at least `min_samples`
 neighbours within eps (the point itself included, as in sklearn), clusters are the connected
 components of the core points' eps-graph (scipy.sparse.csgraph), border points take the label of
 a core neighbour, everything else is noise (-1). It gives sklearn's kept set exactly (border
@@ -118,36 +118,34 @@ def _eps_blocks(x: np.ndarray, eps: float, block_rows: int):
 def dbscan_gram(x: np.ndarray, eps: float, min_samples: int, block_rows: int = 1024) -> np.ndarray:
     """DBSCAN labels (N,) int64 of (N, D) points under the Euclidean metric (-1 = noise).
 
-    Two passes of blocked Gram products: neighbour counts (core points), then the core-core
-    eps-graph (connected components = clusters) and one core neighbour per border point."""
+    One pass of blocked Gram products collects the within-eps pairs; from them the neighbour
+    counts (core points), the core-core eps-graph (connected components = clusters) and, for each
+    border point, its first core neighbour."""
     x = np.ascontiguousarray(x, dtype=np.float32)
     n = x.shape[0]
-    counts = np.zeros(n, np.int64)
+    rows, cols = [], []
     for start, within in _eps_blocks(x, eps, block_rows):
-        counts[start:start + within.shape[0]] = within.sum(axis=1)
-    core = counts >= min_samples
+        r, c = np.nonzero(within)                    # row-major: each row's columns ascending
+        rows.append(start + r)
+        cols.append(c)
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    core = np.bincount(r, minlength=n) >= min_samples
     labels = np.full(n, -1, np.int64)
     if not core.any():
         return labels
     core_idx = np.flatnonzero(core)
     position = np.full(n, -1, np.int64)
     position[core_idx] = np.arange(core_idx.size)
-    rows, cols, border, border_core = [], [], [], []
-    for start, within in _eps_blocks(x, eps, block_rows):
-        block_core = core[start:start + within.shape[0]]
-        to_core = within[:, core]                    # (B, C)
-        r, c = np.nonzero(to_core[block_core])
-        rows.append(position[start + np.flatnonzero(block_core)[r]])
-        cols.append(c)
-        reach = to_core[~block_core]
-        has = reach.any(axis=1)
-        border.append(start + np.flatnonzero(~block_core)[has])
-        border_core.append(np.argmax(reach[has], axis=1))
-    r, c = np.concatenate(rows), np.concatenate(cols)
-    graph = coo_matrix((np.ones(r.size, np.int8), (r, c)), shape=(core_idx.size, core_idx.size)).tocsr()
+    both = core[r] & core[c]
+    graph = coo_matrix((np.ones(int(both.sum()), np.int8), (position[r[both]], position[c[both]])),
+                       shape=(core_idx.size, core_idx.size)).tocsr()
     _, comp = connected_components(graph, directed=False)
     labels[core_idx] = comp
-    labels[np.concatenate(border)] = comp[np.concatenate(border_core)]
+    reach = ~core[r] & core[c]                       # border point -> core neighbour
+    br, bc = r[reach], c[reach]
+    first = np.ones(br.size, bool)                   # the lowest-index core neighbour of each
+    first[1:] = br[1:] != br[:-1]
+    labels[br[first]] = comp[position[bc[first]]]
     return labels
 
 
