@@ -81,6 +81,9 @@ def prepare(name: str, data: Path, work: Path, max_px: int) -> dict:
 
 
 def child_rig(args) -> dict:
+    from reconstruct.workers import start_forkserver
+
+    start_forkserver()  # as `rig reconstruct` does
     from reconstruct.pipeline import run_reconstruct
 
     res = run_reconstruct(args.input, args.out, args.intrinsics, max_image_px=None, workers=args.workers)

@@ -13,9 +13,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import gtsam
 import numpy as np
 from plyfile import PlyData, PlyElement
-from scipy.spatial.transform import Rotation
 
 from reconstruct.errors import InputError
 from reconstruct.geometry import invert_transform
@@ -146,7 +146,8 @@ def write_colmap_text(model: SparseModel, sparse_dir: str | Path) -> Path:
     img_lines = []
     for i in reg:
         cam_T_world = invert_transform(model.world_T_cams[i])
-        qx, qy, qz, qw = Rotation.from_matrix(cam_T_world[:3, :3]).as_quat()
+        q = gtsam.Rot3(cam_T_world[:3, :3]).toQuaternion()
+        qw, qx, qy, qz = q.w(), q.x(), q.y(), q.z()
         img_lines.append(f"{i + 1} {_fmt([qw, qx, qy, qz])} {_fmt(cam_T_world[:3, 3])} {image_cam[i]} "
                          f"{model.image_names[i]}")
         xy = model.features_px[i] + COLMAP_PIXEL_OFFSET
@@ -200,14 +201,39 @@ def write_cameras_json(model: SparseModel, path: str | Path, priors: tuple[np.nd
 # Plot
 
 
+def prepare_plotting() -> None:
+    """Import matplotlib with its file-only backend (what `plot_cameras` needs; about 0.5 s, so
+    a pipeline runs it early in a spare process)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot  # noqa: F401
+
+
 def _draw(ax, poses: list[np.ndarray], points: np.ndarray, title: str, size_m: float) -> None:
-    if points.size:
+    """Landmarks as grey dots and each camera's axes as red/green/blue segments, one artist per
+    colour (an artist per segment made the plot 3x slower). The box holds every camera and the
+    2-98 % range of the landmarks on each axis; landmarks outside it are left out."""
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    T = np.asarray(poses).reshape(-1, 4, 4)
+    centres = T[:, :3, 3]
+    points = points.reshape(-1, 3)
+    extent = [centres] + ([np.percentile(points, [2, 98], axis=0)] if points.shape[0] else [])
+    if T.shape[0] or points.shape[0]:
+        lo, hi = np.vstack(extent).min(axis=0), np.vstack(extent).max(axis=0)
+        pad = 0.05 * float(np.max(hi - lo)) + size_m
+        lo, hi = lo - pad, hi + pad
+        points = points[np.all((points >= lo) & (points <= hi), axis=1)]
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+    if points.shape[0]:
         ax.scatter(points[:, 0], points[:, 1], points[:, 2], s=0.5, c="0.4", depthshade=False)
-    for T in poses:
-        c = T[:3, 3]
-        for k, colour in enumerate(("r", "g", "b")):
-            e = c + size_m * T[:3, k]
-            ax.plot([c[0], e[0]], [c[1], e[1]], [c[2], e[2]], colour, linewidth=0.8)
+    for k, colour in enumerate(("r", "g", "b")):
+        if T.shape[0]:
+            ends = centres + size_m * T[:, :3, k]
+            ax.add_collection3d(Line3DCollection(np.stack([centres, ends], axis=1), colors=colour, linewidths=0.8))
     ax.set_title(title)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -217,12 +243,11 @@ def _draw(ax, poses: list[np.ndarray], points: np.ndarray, title: str, size_m: f
 def plot_cameras(model: SparseModel, path: str | Path, max_points: int = 20000) -> Path:
     """PNG with two 3D views: initial cameras and landmarks (top), optimised (bottom); camera axes
     drawn red/green/blue for x/y/z (z = optical axis)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+    prepare_plotting()
     from matplotlib import pyplot as plt
 
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     after = [T for T in model.world_T_cams if T is not None]
     before = [T for T in model.initial_world_T_cams if T is not None]
     centres = np.array([T[:3, 3] for T in after + before]).reshape(-1, 3)
@@ -239,7 +264,7 @@ def plot_cameras(model: SparseModel, path: str | Path, max_points: int = 20000) 
           f"initial: {len(before)} cameras", size_m)
     _draw(fig.add_subplot(2, 1, 2, projection="3d"), after, subsample(model.landmarks.points_world),
           f"optimised: {len(after)} cameras, {model.landmarks.points_world.shape[0]} landmarks", size_m)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.02, right=0.95, bottom=0.03, top=0.97, hspace=0.08)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)

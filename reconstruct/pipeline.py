@@ -21,17 +21,17 @@ Stages (each timed in the report):
 
 Expected failures are report data. Whatever could be reconstructed is kept and written.
 
-Workers are started with the "forkserver" method: a script that calls `reconstruct` with
-workers > 1 needs the usual `if __name__ == "__main__":` guard.
+Stages 1-5 share one pool of `workers` processes (`reconstruct.workers`); while the back end
+runs, one more process imports matplotlib and then draws the camera plot beside the other
+exports. Workers are started with the "forkserver" method: a script that calls `reconstruct`
+with workers > 1 needs the usual `if __name__ == "__main__":` guard.
 """
 
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import tempfile
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
@@ -43,7 +43,7 @@ from threadpoolctl import threadpool_limits
 from reconstruct.allocator import keep_large_blocks_in_heap
 from reconstruct.bundle import BundleConfig, BundleResult, bundle_adjust, landmarks_after_bundle, problem_from_landmarks
 from reconstruct.errors import InputError, ReconstructError
-from reconstruct.export import SparseModel, export_model
+from reconstruct.export import SparseModel, export_model, plot_cameras, prepare_plotting
 from reconstruct.features import SiftConfig, detect_sift
 from reconstruct.focal import focal_from_fundamentals, focal_from_prior_rotations
 from reconstruct.geometry import invert_transform, rotation_angle_deg, undistorted_pixels
@@ -56,6 +56,7 @@ from reconstruct.tracks import build_tracks_with_report, restrict_inliers
 from reconstruct.triangulate import TriangulationConfig, triangulate_tracks
 from reconstruct.two_view import TwoSetRansacConfig, estimate_two_set_ransac
 from reconstruct.types import Features, Intrinsics, Landmarks, PairMatches, Track, TwoViewResult, ViewInput
+from reconstruct.workers import WorkerPool
 
 logger = logging.getLogger(__name__)
 
@@ -198,14 +199,13 @@ def share_pair_data(folder: Path, features: Sequence[Features], undistorted_px: 
     return str(folder)
 
 
-def _init_worker(folder: str | None) -> None:
+def _init_worker() -> None:
     """Pool initialiser: single-threaded OpenCV, BLAS and OpenMP (the pool is the parallelism:
     nested thread pools oversubscribe the cores), large blocks kept in the heap
-    (`reconstruct.allocator`), memory-mapped pair data from `folder`."""
+    (`reconstruct.allocator`)."""
     cv2.setNumThreads(1)
     keep_large_blocks_in_heap()
     threadpool_limits(1)
-    _load_pair_data(folder)
 
 
 def _load_pair_data(folder: str | None) -> None:
@@ -219,9 +219,25 @@ def _load_pair_data(folder: str | None) -> None:
     pts = np.load(root / "points_px.npy", mmap_mode="r")
     und = np.load(root / "undistorted_px.npy", mmap_mode="r")
     n = off.size - 1
+    _PAIR_DATA["folder"] = folder
     _PAIR_DATA["features"] = [Features(np.asarray(pts[off[i]:off[i + 1]]), np.asarray(desc[off[i]:off[i + 1]]),
                                        np.zeros((off[i + 1] - off[i], 3), np.uint8)) for i in range(n)]
     _PAIR_DATA["undistorted_px"] = [np.asarray(und[off[i]:off[i + 1]]) for i in range(n)]
+
+
+def _with_pair_data(folder: str, fn: Callable, *args):
+    """fn(*args) with the pair data of `folder` loaded in this process (once per folder)."""
+    if _PAIR_DATA.get("folder") != folder:
+        _load_pair_data(folder)
+    return fn(*args)
+
+
+def _run_map(pool: WorkerPool, fn: Callable, args: Sequence[tuple], data_folder: str | None = None) -> list:
+    """fn(*a) for a in args, in order, over `pool`; with `data_folder`, the pair data saved
+    there by `share_pair_data` is loaded wherever fn runs."""
+    if data_folder is None:
+        return pool.map(fn, args)
+    return pool.map(_with_pair_data, [(data_folder, fn, *a) for a in args])
 
 
 def _match(i1: int, i2: int, config: RatioTestConfig) -> PairMatches:
@@ -238,23 +254,6 @@ def _verify(matches: PairMatches, K1: np.ndarray, K2: np.ndarray, config: TwoSet
 def _pair_fundamental(matches: PairMatches, threshold_px: float, seed: int) -> tuple[np.ndarray | None, int]:
     p, h = _PAIR_DATA["undistorted_px"], matches.hypothesis
     return _fundamental(p[matches.i1][h[:, 0]], p[matches.i2][h[:, 1]], threshold_px, seed)
-
-
-def _run_map(fn: Callable, args: Sequence[tuple], workers: int, data_folder: str | None = None) -> list:
-    """fn(*a) for a in args, in order; in a process pool when workers > 1.
-
-    The pool uses the "forkserver" start method: children are forked from a clean server
-    process, never from this one, whose OpenCV / TBB thread pools would deadlock a forked child.
-    """
-    if workers <= 1 or len(args) <= 1:
-        if data_folder is not None:
-            _load_pair_data(data_folder)
-        return [fn(*a) for a in args]
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["reconstruct.pipeline"])
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(data_folder,)) as pool:
-        return list(pool.map(fn, *zip(*args), chunksize=max(1, len(args) // (8 * workers))))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -488,20 +487,46 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
                 out_dir: str | Path | None = None) -> ReconstructionResult:
     """Run the whole pipeline on `dataset`; write outputs to `out_dir` when given."""
     timer = LapTimer()
-    views = list(dataset.views)
-    names = [v.name for v in views]
-    n_all = len(views)
-    report: dict = {"input": {"source": dataset.source, "kind": dataset.kind, "num_views": n_all,
+    report: dict = {"input": {"source": dataset.source, "kind": dataset.kind, "num_views": len(dataset.views),
                               "intrinsics_source": dataset.intrinsics_source,
                               "intrinsics_estimated": dataset.intrinsics_estimated,
                               "priors": dataset.has_priors, "max_image_px": config.max_image_px,
                               "workers": config.workers}}
+    with WorkerPool(config.workers, _init_worker) as pool:
+        front = _front_end(dataset, config, timer, report, pool)
+    plotting = out_dir is not None and config.write_outputs and config.plot
+    with WorkerPool(1 if config.workers > 1 else 0) as plot_pool:
+        if plotting:  # matplotlib's import runs beside the back end
+            plot_pool.submit(prepare_plotting)
+        return _back_end(dataset, config, timer, report, front, out_dir, plot_pool if plotting else None)
+
+
+@dataclass(frozen=True, slots=True)
+class _FrontEnd:
+    """What the front end (stages 1-6) hands the back end; lists are over the loaded images `ok`."""
+
+    extracted: list
+    failures: dict
+    ok: list
+    feats: list
+    intr: list
+    priors: list | None
+    matches: list
+    results: list
+    tracks: list
+
+
+def _front_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, report: dict,
+               pool: WorkerPool) -> _FrontEnd:
+    """Stages 1-6: features, pairs, matching, self-calibration, verification, tracks."""
+    views = list(dataset.views)
+    names = [v.name for v in views]
+    n_all = len(views)
     with timer.lap("features"):
         sift = config.sift if config.prior_contrast_threshold is None or not dataset.has_priors else \
             replace(config.sift, contrast_threshold=config.prior_contrast_threshold)
         report["input"]["sift_contrast_threshold"] = sift.contrast_threshold
-        extracted = _run_map(_extract, [(v, config.max_image_px, sift, config.texture_filter) for v in views],
-                             config.workers)
+        extracted = _run_map(pool, _extract, [(v, config.max_image_px, sift, config.texture_filter) for v in views])
     failures = {i: e.reason for i, e in enumerate(extracted) if e.features is None}
     report["images"] = images_section(
         names, [e.num_detected for e in extracted], [None if e.features is None else len(e.features) for e in extracted],
@@ -512,25 +537,23 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
     sub_names = _subset(names, ok)
     priors = [views[i].prior_world_T_cam for i in ok] if dataset.has_priors else None
     estimated = dataset.intrinsics_estimated
-    calibrate = estimated if config.calibrate is None else config.calibrate
-    stage_errors: list[str] = []
 
     pairs, selection = select_pairs(len(ok), priors, config.pairing, config) if len(ok) >= 2 else ([], "none")
     undist = [undistorted_pixels(f.points_px, k.K, k.dist) for f, k in zip(feats, intr)]
     scratch = tempfile.TemporaryDirectory(prefix="rig-pairs-")
     data = share_pair_data(Path(scratch.name), feats, undist) if pairs else None
     with timer.lap("matching"):
-        matches = _run_map(_match, [(a, b, config.ratio_test) for a, b in pairs], config.workers, data)
+        matches = _run_map(pool, _match, [(a, b, config.ratio_test) for a, b in pairs], data)
 
     if estimated and config.self_calibrate_focal and matches:
         with timer.lap("self_calibration"):
-            intr, report["self_calibration"] = _self_calibrate(intr, matches, priors, config, data)
+            intr, report["self_calibration"] = _self_calibrate(intr, matches, priors, config, pool, data)
 
     with timer.lap("verification"):
         args = [(pm, intr[pm.i1].K, intr[pm.i2].K, replace(config.ransac, seed=config.ransac.seed + k),
                  None if priors is None else invert_transform(priors[pm.i2]) @ priors[pm.i1])
                 for k, pm in enumerate(matches)]
-        results = _run_map(_verify, args, config.workers, data)
+        results = _run_map(pool, _verify, args, data)
     _PAIR_DATA.clear()
     scratch.cleanup()
     report["pairs"] = pairs_section(sub_names, selection, matches, results)
@@ -540,7 +563,23 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
     report["tracks"] = {"num_tracks": trep.num_tracks, "num_matches": trep.num_matches,
                         "inconsistent_dropped": trep.num_inconsistent, "too_short": trep.num_too_short,
                         "mean_length": float(np.mean([len(t.observations) for t in tracks])) if tracks else None}
+    return _FrontEnd(extracted, failures, ok, feats, intr, priors, matches, results, tracks)
 
+
+def _back_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, report: dict, front: _FrontEnd,
+              out_dir: str | Path | None, plot_pool: WorkerPool | None) -> ReconstructionResult:
+    """Stages 7-8: poses and landmarks, then the model, the report and the outputs (the camera
+    plot in `plot_pool` when given, beside the other files)."""
+    views = list(dataset.views)
+    names = [v.name for v in views]
+    n_all = len(views)
+    extracted, failures, ok, feats, intr = front.extracted, front.failures, front.ok, front.feats, front.intr
+    priors, matches, results, tracks = front.priors, front.matches, front.results, front.tracks
+    verified = [r for r in results if r.valid()]
+    sub_names = _subset(names, ok)
+    estimated = dataset.intrinsics_estimated
+    calibrate = estimated if config.calibrate is None else config.calibrate
+    stage_errors: list[str] = []
     backend = None
     try:
         if priors is not None and len(ok) >= 2:
@@ -593,7 +632,10 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
     if out_dir is not None and config.write_outputs:
         with timer.lap("export"):
             prior_all = tuple(v.prior_world_T_cam for v in views)
-            files = export_model(model, out_dir, prior_all, plot=config.plot)
+            plot = None if plot_pool is None else plot_pool.submit(plot_cameras, model, Path(out_dir) / "cameras.png")
+            files = export_model(model, out_dir, prior_all, plot=config.plot and plot is None)
+            if plot is not None:
+                files["plot"] = str(plot.result())
     report["laps_s"] = dict(timer.laps_s)
     if out_dir is not None and config.write_outputs:
         files["report"] = str(write_report(Path(out_dir) / "report.json", report))
@@ -602,7 +644,7 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
 
 
 def _self_calibrate(intr: list[Intrinsics], matches: list[PairMatches], priors: list[np.ndarray] | None,
-                    config: PipelineConfig, data_folder: str | None) -> tuple[list[Intrinsics], dict]:
+                    config: PipelineConfig, pool: WorkerPool, data_folder: str | None) -> tuple[list[Intrinsics], dict]:
     """Shared focal from fundamental matrices of the pairs (all images must share one size):
     with pose priors by the pairs' rotation angles against the tags' (`focal_from_prior_rotations`),
     else by Mendonca-Cipolla (`focal_from_fundamentals`). The per-pair RANSAC runs in the pool
@@ -610,8 +652,8 @@ def _self_calibrate(intr: list[Intrinsics], matches: list[PairMatches], priors: 
     sizes = {(k.width_px, k.height_px) for k in intr}
     if len(sizes) != 1:
         return intr, {"used": False, "reason": f"images of {len(sizes)} different sizes"}
-    fits = _run_map(_pair_fundamental, [(pm, config.ransac.threshold_px, config.ransac.seed + k)
-                                        for k, pm in enumerate(matches)], config.workers, data_folder)
+    fits = _run_map(pool, _pair_fundamental, [(pm, config.ransac.threshold_px, config.ransac.seed + k)
+                                              for k, pm in enumerate(matches)], data_folder)
     keep = [k for k, (F, n_in) in enumerate(fits) if F is not None and n_in >= config.self_calibration_min_inliers]
     w, h = next(iter(sizes))
     principal = intr[0].K[:2, 2]

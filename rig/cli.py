@@ -258,6 +258,10 @@ def calibrate_cmd(images, board, square_mm, out_file) -> None:
               help="Estimate a shared camera-mount offset against the pose tags (default: when the stack asks for it, e.g. a ROMI import).")
 def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_px, workers, hand_eye) -> None:
     """Structure from motion on a stack or a folder of photos: PLY, cameras, COLMAP model, report."""
+    if workers > 1:  # the workers' server imports the engine while this process does the same
+        from reconstruct.workers import start_forkserver
+
+        start_forkserver()
     from reconstruct.pipeline import run_reconstruct
 
     out = Path(out_dir) if out_dir else Path(input_path) / "reconstruction"

@@ -1,0 +1,84 @@
+"""Worker processes of the reconstruction (only multiprocessing here: cheap to import).
+
+Children are forked from a "forkserver": a clean server process, never from the caller, whose
+OpenCV / TBB thread pools would deadlock a forked child. The server imports `PRELOAD` once and
+every worker is forked from it ready to run. `start_forkserver()` launches it without waiting;
+a command line calls it before its own imports, so the server's imports and the caller's run on
+both cores at once (about 0.7 s of start-up on a 2-core board).
+
+`WorkerPool` is one pool for a sequence of parallel stages (`map`, in the calling process when
+`workers <= 1`); it also runs background jobs (`submit`, in the calling process when
+`workers == 0`).
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from multiprocessing import forkserver
+
+logger = logging.getLogger(__name__)
+
+PRELOAD = ["reconstruct.pipeline"]
+
+
+def start_forkserver() -> None:
+    """Start the forkserver (preloading `PRELOAD`) now, without waiting for its imports.
+    Idempotent; a no-op where the platform has no forkserver."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)
+    forkserver.ensure_running()
+
+
+class WorkerPool:
+    """A lazily started process pool of `workers` processes, each set up by `initializer(*initargs)`.
+
+    Use as a context manager; `close()` shuts the processes down (their memory goes back to the
+    system). `map` keeps the order of its arguments.
+    """
+
+    def __init__(self, workers: int, initializer: Callable | None = None, initargs: tuple = ()):
+        self.workers = workers
+        self._initializer, self._initargs = initializer, initargs
+        self._executor: ProcessPoolExecutor | None = None
+
+    def _pool(self) -> ProcessPoolExecutor:
+        if self._executor is None:
+            start_forkserver()
+            ctx = multiprocessing.get_context("forkserver")
+            self._executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                                 initializer=self._initializer, initargs=self._initargs)
+        return self._executor
+
+    def map(self, fn: Callable, args: Sequence[tuple]) -> list:
+        """[fn(*a) for a in args], spread over the workers when there are more than one of each."""
+        if self.workers <= 1 or len(args) <= 1:
+            return [fn(*a) for a in args]
+        chunk = max(1, len(args) // (8 * self.workers))
+        return list(self._pool().map(fn, *zip(*args), chunksize=chunk))
+
+    def submit(self, fn: Callable, *args) -> Future:
+        """fn(*args) in a worker process (with workers = 0: in this process, done on return)."""
+        if self.workers >= 1:
+            return self._pool().submit(fn, *args)
+        future: Future = Future()
+        try:
+            future.set_result(fn(*args))
+        except Exception as exc:  # handed to the caller through the future, as a pool would
+            future.set_exception(exc)
+        return future
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+    def __enter__(self) -> WorkerPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
