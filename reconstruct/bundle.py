@@ -190,6 +190,11 @@ def _pose_sigmas(rotation_deg: float, position_m: float) -> gtsam.noiseModel.Dia
     return gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, np.radians(rotation_deg)), np.full(3, position_m)])
 
 
+def _stacked(noise: gtsam.noiseModel.Diagonal, copies: int) -> gtsam.noiseModel.Diagonal:
+    """The diagonal noise model of `copies` stacked errors that each have `noise`."""
+    return gtsam.noiseModel.Diagonal.Sigmas(np.tile(noise.sigmas(), copies))
+
+
 def _pixel_noise(config: BundleConfig):
     base = gtsam.noiseModel.Isotropic.Sigma(2, config.pixel_sigma_px)
     if config.robust_loss == "huber":
@@ -199,21 +204,39 @@ def _pixel_noise(config: BundleConfig):
     return base
 
 
-def _tag_error(world_T_tag_inv: gtsam.Pose3, this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
-    """Hand-eye tag factor: e = Log(world_T_tag^-1 * world_T_cam * tag_T_cam^-1).
+def _tag_errors(world_T_tag_invs: Sequence[gtsam.Pose3], this: gtsam.CustomFactor, values: gtsam.Values,
+                H) -> np.ndarray:
+    """Hand-eye tag factor of all tagged cameras at once (keys x_1 .. x_n, then m): the stacked
+    (6n,) errors e_i = Log(world_T_tag_i^-1 * world_T_cam_i * tag_T_cam^-1).
 
-    Right perturbations x -> x Exp(a), m -> m Exp(b) give E -> E Exp(Ad_m a) and E Exp(-Ad_m b).
+    Right perturbations x_i -> x_i Exp(a), m -> m Exp(b) give E_i -> E_i Exp(Ad_m a) and
+    E_i Exp(-Ad_m b). One factor rather than one per camera: GTSAM hands a Python factor a copy
+    of the optimiser's whole Values on every call, so 60 separate factors made each iteration
+    of a 3000-landmark adjustment about 3x slower (the errors are Gaussian, so the stacked
+    factor is the same cost function).
     """
-    cam = values.atPose3(this.keys()[0])
-    mount = values.atPose3(this.keys()[1])
-    E = world_T_tag_inv.compose(cam).compose(mount.inverse())
-    if H is None:
-        return gtsam.Pose3.Logmap(E)
-    H_log = np.zeros((6, 6), order="F")
-    e = gtsam.Pose3.Logmap(E, H_log)
-    J = H_log @ mount.AdjointMap()
-    H[0] = J
-    H[1] = -J
+    keys = this.keys()
+    mount = values.atPose3(keys[-1])
+    mount_inv = mount.inverse()
+    n = len(world_T_tag_invs)
+    e = np.empty(6 * n)
+    if H is not None:
+        Ad = mount.AdjointMap()
+        H_m = np.zeros((6 * n, 6), order="F")
+    for i, tag_inv in enumerate(world_T_tag_invs):
+        E = tag_inv.compose(values.atPose3(keys[i])).compose(mount_inv)
+        if H is None:
+            e[6 * i:6 * i + 6] = gtsam.Pose3.Logmap(E)
+            continue
+        H_log = np.zeros((6, 6), order="F")
+        e[6 * i:6 * i + 6] = gtsam.Pose3.Logmap(E, H_log)
+        J = H_log @ Ad
+        H_i = np.zeros((6 * n, 6), order="F")
+        H_i[6 * i:6 * i + 6] = J
+        H[i] = H_i
+        H_m[6 * i:6 * i + 6] = -J
+    if H is not None:
+        H[n] = H_m
     return e
 
 
@@ -320,9 +343,9 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
         values.insert(KEY_M(0), _pose3(mount0))
         graph.add(gtsam.PriorFactorPose3(KEY_M(0), _pose3(mount0), _pose_sigmas(
             config.hand_eye_prior_rotation_sigma_deg, config.hand_eye_prior_position_sigma_m)))
-        for i in tags:
-            inv = _pose3(problem.prior_world_T_cams[i]).inverse()
-            graph.add(gtsam.CustomFactor(prior_noise, [KEY_X(i), KEY_M(0)], partial(_tag_error, inv)))
+        invs = [_pose3(problem.prior_world_T_cams[i]).inverse() for i in tags]
+        graph.add(gtsam.CustomFactor(_stacked(prior_noise, len(tags)), [KEY_X(i) for i in tags] + [KEY_M(0)],
+                                     partial(_tag_errors, invs)))
     else:
         for i in tags:
             graph.add(gtsam.PriorFactorPose3(KEY_X(i), _pose3(problem.prior_world_T_cams[i]), prior_noise))

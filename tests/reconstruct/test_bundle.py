@@ -20,7 +20,7 @@ from sfm_scene import K_TRUE, make_scene, perturb_pose, verified_pairs
 from reconstruct.bundle import (
     BundleConfig,
     BundleProblem,
-    _tag_error,
+    _tag_errors,
     bundle_adjust,
     landmarks_after_bundle,
     problem_from_landmarks,
@@ -160,21 +160,28 @@ def test_hand_eye_recovers_mount_offset():
 
 
 def test_hand_eye_factor_jacobians_match_numerical():
+    """The stacked tag factor of three cameras: its Jacobians against central differences, and
+    each camera's block of the error is that camera's Log(tag^-1 * cam * mount^-1)."""
     rng = np.random.default_rng(6)
 
     def pose(scale):
         return gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, scale, 3)), rng.normal(0, 1, 3))
 
-    tag, cam, mount = pose(1.0), pose(1.0), pose(0.3)
-    noise = gtsam.noiseModel.Unit.Create(6)
-    factor = gtsam.CustomFactor(noise, [0, 1], lambda f, v, H: _tag_error(tag.inverse(), f, v, H))
+    tags, cams, mount = [pose(1.0) for _ in range(3)], [pose(1.0) for _ in range(3)], pose(0.3)
+    keys = [0, 1, 2, 3]
+    noise = gtsam.noiseModel.Unit.Create(18)
+    factor = gtsam.CustomFactor(noise, keys, lambda f, v, H: _tag_errors([t.inverse() for t in tags], f, v, H))
     values = gtsam.Values()
-    values.insert(0, cam)
-    values.insert(1, mount)
+    for key, p in zip(keys, cams + [mount]):
+        values.insert(key, p)
+    e = factor.unwhitenedError(values)
+    for i in range(3):
+        np.testing.assert_allclose(e[6 * i:6 * i + 6],
+                                   gtsam.Pose3.Logmap(tags[i].inverse() * cams[i] * mount.inverse()), atol=1e-12)
     lin = factor.linearize(values)
     A, b = lin.jacobian()
     eps = 1e-6
-    for k, key in enumerate((0, 1)):
+    for k, key in enumerate(keys):
         for d in range(6):
             delta = np.zeros(6)
             delta[d] = eps
