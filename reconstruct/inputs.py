@@ -156,7 +156,14 @@ def exif_focal_px(path: str | Path, width_px: int, height_px: int) -> float | No
 
     try:
         with Image.open(path) as im:
-            exif = im.getexif()
+            if im.format == "PNG":
+                # PIL's getexif() decodes a whole PNG to look for an eXIf chunk after the pixels
+                # (60 ms per 1000 px image); only one before them, in the header, is read here
+                exif = Image.Exif()
+                if im.info.get("exif"):
+                    exif.load(im.info["exif"])
+            else:
+                exif = im.getexif()
     except (OSError, UnidentifiedImageError, ValueError):
         return None
     sub = exif.get_ifd(_EXIF_IFD) if exif else {}

@@ -92,6 +92,9 @@ def test_no_intrinsics_guess_and_exif(tmp_path):
     assert by["f35.jpg"].intrinsics.K[0, 0] == pytest.approx(80.0)
     assert ds.intrinsics_source == "exif+guess" and ds.intrinsics_estimated
     assert exif_focal_px(folder / "00.png", 80, 60) is None
+    # PNG: the eXIf chunk ahead of the pixel data (where PIL writes it) is read from the header
+    Image.fromarray(noise_image(7, 80, 60)).save(folder / "exif.png", exif=exif.tobytes())
+    assert exif_focal_px(folder / "exif.png", 80, 60) == pytest.approx(4.0 * 100.0 * 80 / 800)
 
 
 def test_real_exif_lund(shared_data):
