@@ -163,62 +163,80 @@ def triangulate_tracks(
     """
     cams = _prepare(features, intrinsics, world_T_cams)
     counts = dict(too_few=0, cheirality=0, reprojection=0, small_angle=0, removed=0)
+    lengths = np.array([len(t.observations) for t in tracks], dtype=np.int64)
+    all_obs = (np.concatenate([t.observations for t in tracks]).reshape(-1, 2).astype(np.int64) if tracks
+               else np.zeros((0, 2), np.int64))
+    owner = np.repeat(np.arange(len(tracks)), lengths)
+    num_features = np.diff(cams.offsets)
+    bad_image = (all_obs[:, 0] < 0) | (all_obs[:, 0] >= len(features))
+    if bad_image.any():
+        t = int(owner[np.flatnonzero(bad_image)[0]])
+        ob = tracks[t].observations
+        raise InputError(f"track {t} observes image {int(ob[:, 0].max())}, only {len(features)} images given")
+    bad_feature = (all_obs[:, 1] < 0) | (all_obs[:, 1] >= num_features[all_obs[:, 0]])
+    if bad_feature.any():
+        k = int(np.flatnonzero(bad_feature)[0])
+        raise InputError(f"track {int(owner[k])} observes feature {int(all_obs[k, 1])} of image {int(all_obs[k, 0])}, "
+                         f"which has {int(num_features[all_obs[k, 0]])} features")
+    posed_obs = cams.posed[all_obs[:, 0]]
+    posed_count = np.bincount(owner[posed_obs], minlength=len(tracks))
+    counts["too_few"] = int((posed_count < config.min_measurements).sum())
+    starts = np.concatenate([[0], np.cumsum(lengths)])
     obs_kept: list[np.ndarray] = [np.zeros((0, 2), np.int64)] * len(tracks)
     by_length: dict[int, list[int]] = {}
-    num_features = np.diff(cams.offsets)
-    for t, track in enumerate(tracks):
-        ob = track.observations
-        if ob.size and (ob[:, 0].max() >= len(features) or ob[:, 0].min() < 0):
-            raise InputError(f"track {t} observes image {int(ob[:, 0].max())}, only {len(features)} images given")
-        if ob.size and ((ob[:, 1] < 0).any() or (ob[:, 1] >= num_features[ob[:, 0]]).any()):
-            bad = int(np.flatnonzero((ob[:, 1] < 0) | (ob[:, 1] >= num_features[ob[:, 0]]))[0])
-            raise InputError(f"track {t} observes feature {int(ob[bad, 1])} of image {int(ob[bad, 0])}, "
-                             f"which has {int(num_features[ob[bad, 0]])} features")
-        ob = ob[cams.posed[ob[:, 0]]]
-        if ob.shape[0] < config.min_measurements:
-            counts["too_few"] += 1
-            continue
-        obs_kept[t] = ob
-        by_length.setdefault(ob.shape[0], []).append(t)
+    for t in np.flatnonzero(posed_count >= config.min_measurements):
+        ob = all_obs[starts[t]:starts[t + 1]]
+        obs_kept[t] = ob if posed_count[t] == lengths[t] else ob[posed_obs[starts[t]:starts[t + 1]]]
+        by_length.setdefault(int(posed_count[t]), []).append(int(t))
 
     points = np.full((len(tracks), 3), np.nan)
     ok = np.zeros(len(tracks), dtype=bool)
-    for length, idx in sorted(by_length.items()):
-        P, xy, f, _ = _gather(cams, [obs_kept[t] for t in idx])
-        X_h = _dlt(P, xy)
-        err, depth = _residuals(P, xy, f, X_h)
-        good = (depth > 0).all(axis=1) & (err <= config.max_reprojection_error_px).all(axis=1)
-        for b, t in enumerate(idx):
-            if good[b]:
-                points[t] = X_h[b, :3] / X_h[b, 3]
-                ok[t] = True
+    # rounds over every track still failing: one length at a time, batched; a failing track
+    # loses its worst observation (negative depth counts as the worst) and comes back shorter
+    pending = by_length
+    while pending:
+        shorter: dict[int, list[int]] = {}
+        for length, idx in sorted(pending.items()):
+            P, xy, f, _ = _gather(cams, [obs_kept[t] for t in idx])
+            X_h = _dlt(P, xy)
+            err, depth = _residuals(P, xy, f, X_h)
+            bad_depth = (depth <= 0).any(axis=1)
+            good = ~bad_depth & (err <= config.max_reprojection_error_px).all(axis=1)
+            idx = np.asarray(idx)
+            points[idx[good]] = X_h[good, :3] / X_h[good, 3:4]
+            ok[idx[good]] = True
+            failing = ~good
+            if not config.drop_bad_observations or length <= config.min_measurements:
+                counts["cheirality"] += int((failing & bad_depth).sum())
+                counts["reprojection"] += int((failing & ~bad_depth).sum())
                 continue
-            ob, X = _repair(cams, obs_kept[t], err[b], depth[b], config, counts)
-            obs_kept[t] = ob
-            if X is not None:
-                points[t] = X
-                ok[t] = True
+            worst = np.argmax(np.where(depth <= 0, np.inf, err), axis=1)
+            for b in np.flatnonzero(failing):
+                t = int(idx[b])
+                obs_kept[t] = np.delete(obs_kept[t], worst[b], axis=0)
+                shorter.setdefault(length - 1, []).append(t)
+            counts["removed"] += int(failing.sum())
+        pending = shorter
     # parallax test on the survivors
     keep_idx = np.flatnonzero(ok)
+    kept_len = np.array([obs_kept[t].shape[0] for t in keep_idx], dtype=np.int64)
     if keep_idx.size and config.min_triangulation_angle_deg > 0:
-        for length in np.unique([obs_kept[t].shape[0] for t in keep_idx]):
-            sel = [t for t in keep_idx if obs_kept[t].shape[0] == length]
-            C = cams.centers[np.array([obs_kept[t][:, 0] for t in sel])]
-            ang = _max_angle_deg(C, points[sel])
-            for t, a in zip(sel, ang):
-                if a < config.min_triangulation_angle_deg:
-                    ok[t] = False
-                    counts["small_angle"] += 1
+        for length in np.unique(kept_len):
+            sel = keep_idx[kept_len == length]
+            C = cams.centers[np.stack([obs_kept[t][:, 0] for t in sel])]
+            small = _max_angle_deg(C, points[sel]) < config.min_triangulation_angle_deg
+            ok[sel[small]] = False
+            counts["small_angle"] += int(small.sum())
     keep_idx = np.flatnonzero(ok)
     pts_world = points[keep_idx] * cams.scale + cams.origin if keep_idx.size else np.zeros((0, 3))
-    colors = np.zeros((keep_idx.size, 3), dtype=np.uint8)
-    out_tracks = []
-    for k, t in enumerate(keep_idx):
-        ob = obs_kept[t]
-        cols = cams.colors_rgb[cams.offsets[ob[:, 0]] + ob[:, 1]].astype(np.float64)
-        colors[k] = np.clip(np.rint(cols.mean(axis=0)), 0, 255).astype(np.uint8)
-        out_tracks.append(Track(ob.copy()))
-    landmarks = Landmarks(np.ascontiguousarray(pts_world, dtype=np.float64), colors, tuple(out_tracks))
+    out_tracks = tuple(Track(obs_kept[t].copy()) for t in keep_idx)
+    kept_obs = np.concatenate([t.observations for t in out_tracks]) if out_tracks else np.zeros((0, 2), np.int64)
+    kept_owner = np.repeat(np.arange(keep_idx.size), [len(t.observations) for t in out_tracks])
+    cols = cams.colors_rgb[cams.offsets[kept_obs[:, 0]] + kept_obs[:, 1]].astype(np.float64)
+    sums = np.stack([np.bincount(kept_owner, cols[:, c], minlength=keep_idx.size) for c in range(3)], axis=1)
+    n_obs = np.bincount(kept_owner, minlength=keep_idx.size).astype(np.float64)[:, None]
+    colors = np.clip(np.rint(sums / np.maximum(n_obs, 1.0)), 0, 255).astype(np.uint8).reshape(-1, 3)
+    landmarks = Landmarks(np.ascontiguousarray(pts_world, dtype=np.float64), colors, out_tracks)
     report = TriangulationReport(
         num_tracks=len(tracks), num_landmarks=int(keep_idx.size), too_few_measurements=counts["too_few"],
         cheirality=counts["cheirality"], reprojection=counts["reprojection"], small_angle=counts["small_angle"],
@@ -235,22 +253,3 @@ def _gather(cams: _Cameras, obs: list[np.ndarray]) -> tuple[np.ndarray, ...]:
     O = np.stack(obs)
     img = O[..., 0]
     return cams.proj[img], cams.norm_xy[cams.offsets[img] + O[..., 1]], cams.focal_px[img], cams.centers[img]
-
-
-def _repair(cams, ob, err, depth, config, counts) -> tuple[np.ndarray, np.ndarray | None]:
-    """Drop worst observations of a failing track until it passes or is too short."""
-    while True:
-        bad_depth = bool((depth <= 0).any())
-        if not config.drop_bad_observations or ob.shape[0] <= config.min_measurements:
-            counts["cheirality" if bad_depth else "reprojection"] += 1
-            return ob, None
-        score = np.where(depth <= 0, np.inf, err)
-        worst = int(np.argmax(score))
-        ob = np.delete(ob, worst, axis=0)
-        counts["removed"] += 1
-        P, xy, f, _ = _gather(cams, [ob])
-        X_h = _dlt(P, xy)
-        e, d = _residuals(P, xy, f, X_h)
-        err, depth = e[0], d[0]
-        if (depth > 0).all() and (err <= config.max_reprojection_error_px).all():
-            return ob, X_h[0, :3] / X_h[0, 3]
