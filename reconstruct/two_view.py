@@ -11,10 +11,12 @@ Modified RANSAC:
   where e is the Sampson distance in pixels of the candidate's fundamental matrix K2^-T E K1^-1;
 - the iteration count adapts to the hypothesis inlier ratio (confidence `confidence`); when the
   hypothesis set is so small that all C(M, 5) samples fit in the budget, every sample is tried;
-- the winner is refitted from all its inliers (OpenCV's 5-point LMedS over them, linear
-  eight-point least squares projected onto the essential manifold, and Levenberg-Marquardt on
-  the pixel Sampson error; a candidate is kept when the truncated cost drops), R and t are recovered with the cheirality check (`cv2.recoverPose`), and a
-  median rotation-compensated parallax below `min_parallax_deg` is reported as degenerate.
+- the winner is refitted from all its inliers (a 5-point least-median-of-squares fit over them,
+  its samples solved together by `reconstruct.five_point`; linear eight-point least squares
+  projected onto the essential manifold; Levenberg-Marquardt on the pixel Sampson error; a
+  candidate is kept when the truncated cost drops), R and t are recovered with the cheirality
+  check (`cv2.recoverPose`), and a median rotation-compensated parallax below
+  `min_parallax_deg` is reported as degenerate.
 
 Addition to the paper's method, used only when the pair carries a pose prior (`prior_i2_T_i1`,
 e.g. from the robot's pose tags): the prior's essential matrix is scored as one extra candidate,
@@ -48,14 +50,14 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
+from reconstruct.five_point import essential_five_point
 from reconstruct.types import PairMatches, TwoViewReport, TwoViewResult
 
 logger = logging.getLogger(__name__)
 
 MIN_SAMPLE = 5
+LMEDS_OUTLIER_RATIO = 0.45
 
 
 @dataclass(frozen=True, slots=True)
@@ -467,7 +469,7 @@ def _refine_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1, K2, max_i
     step = 1e-7
 
     def models(X: np.ndarray) -> np.ndarray:              # (S, 5) -> (S, 3, 3) essential matrices
-        R = Rotation.from_rotvec(X[:, :3]).as_matrix() @ R0
+        R = np.array([cv2.Rodrigues(w)[0] for w in X[:, :3]]) @ R0
         t = t0 + X[:, 3:] @ B.T
         return skew_stack(t / np.linalg.norm(t, axis=1, keepdims=True)) @ R
 
@@ -584,24 +586,37 @@ def estimate_two_set_ransac(points1_px: np.ndarray, points2_px: np.ndarray, K1: 
                    config.min_parallax_deg)
 
 
+def lmeds_iterations(confidence: float, cap: int) -> int:
+    """Samples of the least-median refit: enough to draw one all-inlier 5-sample with
+    probability `confidence` when 45 % of the points are outliers (the assumption of OpenCV's
+    LMedS, whose count this is), at most `cap`, at least 3."""
+    p_good = (1.0 - LMEDS_OUTLIER_RATIO) ** MIN_SAMPLE
+    return max(3, min(cap, round(math.log(1.0 - confidence) / math.log(1.0 - p_good))))
+
+
 def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer, lmeds_iters: int) -> np.ndarray:
-    """(C, 3, 3) candidates of OpenCV's 5-point least-median-of-squares fit over the current
-    inliers of both sets (`lmeds_iters` samples, cv2's RNG seeded with `seed`). It escapes
-    a wrong winner whose inliers are partly matches of the right geometry (repeated texture; few
-    hypothesis matches, section 4.1.2's extreme case)."""
-    if len(x1n) <= MIN_SAMPLE:
+    """(C, 3, 3) candidates (C <= 1) of a least-median-of-squares fit over the current inliers of
+    both sets: `lmeds_iterations` random 5-samples (seeded with `seed`), all solved at once by
+    `essential_five_point`; the candidate with the smallest median squared Sampson distance
+    (normalised coordinates) wins. It escapes a wrong winner whose inliers are partly matches
+    of the right geometry (repeated texture; few hypothesis matches, section 4.1.2's extreme
+    case)."""
+    n = len(x1n)
+    if n <= MIN_SAMPLE:
         return np.zeros((0, 3, 3))
-    cv2.setRNGSeed(scorer.config.seed)
-    try:
-        E, _ = cv2.findEssentialMat(x1n, x2n, np.eye(3), method=cv2.LMEDS, prob=scorer.config.confidence,
-                                    maxIters=lmeds_iters)
-    except cv2.error:
+    rng = np.random.default_rng(scorer.config.seed)
+    samples = lmeds_iterations(scorer.config.confidence, lmeds_iters)
+    idx = np.argpartition(rng.random((samples, n)), MIN_SAMPLE, axis=1)[:, :MIN_SAMPLE]
+    Es, _ = essential_five_point(x1n[idx], x2n[idx])
+    if len(Es) == 0:
         return np.zeros((0, 3, 3))
-    return unstack_solutions(E)
+    err = sampson_sq_h(Es, homogeneous_t(x1n), homogeneous_t(x2n))
+    median = np.partition(err, n // 2, axis=1)[:, n // 2]
+    return Es[[int(np.argmin(median))]]
 
 
 def _refit(E: np.ndarray, scorer: _Scorer, lmeds_iters: int, lmeds_rounds: int = 2, rounds: int = 10) -> np.ndarray:
-    """Candidates from the current inliers - OpenCV's 5-point LMedS over them
+    """Candidates from the current inliers - the 5-point LMedS over them
     (`_robust_refit`, `lmeds_iters` samples), linear least squares (`essential_least_squares`) and the
     Sampson refinement of the current E - kept while the truncated cost improves (the inlier set
     is re-selected each round; the LMedS candidate only in the first `lmeds_rounds` rounds,
