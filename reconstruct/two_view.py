@@ -4,8 +4,8 @@ The ratio test splits nearest-neighbour matches into a *hypothesis* set (passes)
 *validation* set (fails; on repeated texture most matches land here, many of them still correct).
 Modified RANSAC:
 - minimal samples of 5 matches are drawn ONLY from the hypothesis set; each gives up to 10
-  essential-matrix candidates (Nister's 5-point solver, `cv2.findEssentialMat(method=0)` on
-  normalised coordinates) and every candidate is scored;
+  essential-matrix candidates (the 5-point solver of `reconstruct.five_point` on normalised
+  coordinates, `SAMPLE_BATCH` samples at a time) and every candidate is scored;
 - score = inliers(hypothesis) + w * inliers(validation) ("ransac"), or the MSAC truncated cost
   sum(min(e^2, T^2)) over the hypothesis set plus w times that over the validation set ("msac"),
   where e is the Sampson distance in pixels of the candidate's fundamental matrix K2^-T E K1^-1;
@@ -58,6 +58,7 @@ logger = logging.getLogger(__name__)
 
 MIN_SAMPLE = 5
 LMEDS_OUTLIER_RATIO = 0.45
+SAMPLE_BATCH = 8  # minimal samples solved and scored together (the adaptive count is checked per batch)
 
 
 @dataclass(frozen=True, slots=True)
@@ -240,20 +241,6 @@ def median_parallax_deg(R: np.ndarray, x1n: np.ndarray, x2n: np.ndarray) -> floa
     return float(np.degrees(np.median(np.arccos(np.clip((r1 * r2).sum(axis=1), -1.0, 1.0)))))
 
 
-def five_point_candidates(x1n: np.ndarray, x2n: np.ndarray) -> np.ndarray:
-    """(C, 3, 3) essential-matrix candidates of >= 5 normalised correspondences (C may be 0).
-
-    cv2.findEssentialMat without RANSAC (method=0) returns the up to 10 real solutions of the
-    5-point problem stacked as a (3C, 3) array; with more than five points it solves the
-    least-squares null space of all of them.
-    """
-    try:
-        E, _ = cv2.findEssentialMat(x1n, x2n, np.eye(3), method=0)
-    except cv2.error:
-        return np.zeros((0, 3, 3))
-    return unstack_solutions(E)
-
-
 def essential_least_squares(x1n: np.ndarray, x2n: np.ndarray) -> np.ndarray | None:
     """(3, 3) linear least-squares essential matrix of >= 8 normalised correspondences (N, 2):
     the eight-point null vector (isotropically conditioned), projected onto the essential
@@ -367,15 +354,16 @@ class _Scorer:
         return np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
 
 
-def _sample_stream(m: int, cap: int, rng: np.random.Generator):
-    """Yield index samples of size 5 from range(m): every combination when at most `cap`, else
-    random draws."""
+def _sample_batches(m: int, cap: int, rng: np.random.Generator):
+    """Yield (B, 5) index samples from range(m), `SAMPLE_BATCH` at a time: every combination
+    when there are at most `cap` of them, else random draws (without repetition in a sample)."""
     if math.comb(m, MIN_SAMPLE) <= cap:
-        for combo in combinations(range(m), MIN_SAMPLE):
-            yield np.array(combo)
+        combos = np.array(list(combinations(range(m), MIN_SAMPLE)), dtype=np.int64).reshape(-1, MIN_SAMPLE)
+        for k in range(0, len(combos), SAMPLE_BATCH):
+            yield combos[k:k + SAMPLE_BATCH]
         return
     while True:
-        yield rng.choice(m, MIN_SAMPLE, replace=False)
+        yield np.array([rng.choice(m, MIN_SAMPLE, replace=False) for _ in range(SAMPLE_BATCH)])
 
 
 @dataclass(slots=True)
@@ -412,12 +400,13 @@ def _sample_loop(pool: np.ndarray, best: _Best, scorer: _Scorer, config: TwoSetR
     exhaustive = math.comb(n, MIN_SAMPLE) <= cap
     needed = adaptive_iterations(best.ratio(pool), MIN_SAMPLE, config.confidence, config.max_iters + 1)
     iterations = 0
-    for sample in _sample_stream(n, cap, rng):
+    for batch in _sample_batches(n, cap, rng):
         if iterations >= cap or (not exhaustive and iterations >= max(needed, min_iters)):
             break
-        iterations += 1
-        idx = pool[sample]
-        Es = five_point_candidates(s.h1n[idx], s.h2n[idx])
+        batch = batch[: cap - iterations]
+        iterations += len(batch)
+        idx = pool[batch]
+        Es, _ = essential_five_point(s.h1n[idx], s.h2n[idx])
         if len(Es) and best.offer(Es, scorer):
             needed = adaptive_iterations(best.ratio(pool), MIN_SAMPLE, config.confidence, config.max_iters + 1)
     return iterations, exhaustive or needed <= iterations

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from reconstruct.five_point import essential_five_point
-from reconstruct.two_view import five_point_candidates, lmeds_iterations, skew
+from reconstruct.two_view import lmeds_iterations, skew, unstack_solutions
 
 
 def _samples(rng, count):
@@ -21,6 +21,12 @@ def _samples(rng, count):
         E = skew(t) @ R
         E_true.append(E / np.linalg.norm(E))
     return np.array(x1), np.array(x2), E_true
+
+
+def five_point_candidates(x1n, x2n):
+    """OpenCV's five-point solver (cv2.findEssentialMat without RANSAC): (C, 3, 3)."""
+    E, _ = cv2.findEssentialMat(x1n, x2n, np.eye(3), method=0)
+    return unstack_solutions(E)
 
 
 def _distance(E, F):
