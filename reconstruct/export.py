@@ -202,12 +202,21 @@ def write_cameras_json(model: SparseModel, path: str | Path, priors: tuple[np.nd
 
 
 def prepare_plotting() -> None:
-    """Import matplotlib with its file-only backend (what `plot_cameras` needs; about 0.5 s, so
-    a pipeline runs it early in a spare process)."""
+    """Import matplotlib with its file-only backend and render one small 3D figure in memory,
+    which loads the fonts and the 3D toolkit: what makes a first `plot_cameras` slow (about
+    0.7 s), so a pipeline runs this early in a spare process."""
+    import io
+
     import matplotlib
 
     matplotlib.use("Agg")
-    from matplotlib import pyplot  # noqa: F401
+    from matplotlib import pyplot as plt
+
+    fig = plt.figure(figsize=(1, 1))
+    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    ax.set_title("x")
+    fig.savefig(io.BytesIO(), format="png", dpi=20)
+    plt.close(fig)
 
 
 def _draw(ax, poses: list[np.ndarray], points: np.ndarray, title: str, size_m: float) -> None:
