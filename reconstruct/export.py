@@ -252,14 +252,21 @@ def _draw(ax, poses: list[np.ndarray], points: np.ndarray, title: str, size_m: f
 def plot_cameras(model: SparseModel, path: str | Path, max_points: int = 20000) -> Path:
     """PNG with two 3D views: initial cameras and landmarks (top), optimised (bottom); camera axes
     drawn red/green/blue for x/y/z (z = optical axis)."""
+    return plot_camera_sets([T for T in model.initial_world_T_cams if T is not None], model.initial_points_world,
+                            [T for T in model.world_T_cams if T is not None], model.landmarks.points_world, path,
+                            max_points)
+
+
+def plot_camera_sets(before: list[np.ndarray], before_points: np.ndarray | None, after: list[np.ndarray],
+                     after_points: np.ndarray, path: str | Path, max_points: int = 20000) -> Path:
+    """`plot_cameras` from its arrays: (4, 4) world_T_cam poses and (P, 3) points before and
+    after the optimisation (what a pipeline hands a spare process without the whole model)."""
     prepare_plotting()
     from matplotlib import pyplot as plt
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    after = [T for T in model.world_T_cams if T is not None]
-    before = [T for T in model.initial_world_T_cams if T is not None]
-    centres = np.array([T[:3, 3] for T in after + before]).reshape(-1, 3)
+    centres = np.array([T[:3, 3] for T in list(after) + list(before)]).reshape(-1, 3)
     span = float(np.ptp(centres, axis=0).max()) if centres.shape[0] > 1 else 1.0
     size_m = 0.08 * span if span > 0 else 0.05
     rng = np.random.default_rng(0)
@@ -269,10 +276,10 @@ def plot_cameras(model: SparseModel, path: str | Path, max_points: int = 20000) 
         return p[rng.choice(p.shape[0], max_points, replace=False)] if p.shape[0] > max_points else p
 
     fig = plt.figure(figsize=(7, 11))
-    _draw(fig.add_subplot(2, 1, 1, projection="3d"), before, subsample(model.initial_points_world),
+    _draw(fig.add_subplot(2, 1, 1, projection="3d"), before, subsample(before_points),
           f"initial: {len(before)} cameras", size_m)
-    _draw(fig.add_subplot(2, 1, 2, projection="3d"), after, subsample(model.landmarks.points_world),
-          f"optimised: {len(after)} cameras, {model.landmarks.points_world.shape[0]} landmarks", size_m)
+    _draw(fig.add_subplot(2, 1, 2, projection="3d"), after, subsample(after_points),
+          f"optimised: {len(after)} cameras, {after_points.shape[0]} landmarks", size_m)
     fig.subplots_adjust(left=0.02, right=0.95, bottom=0.03, top=0.97, hspace=0.08)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)

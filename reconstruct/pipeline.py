@@ -43,7 +43,7 @@ from threadpoolctl import threadpool_limits
 from reconstruct.allocator import keep_large_blocks_in_heap
 from reconstruct.bundle import BundleConfig, BundleResult, bundle_adjust, landmarks_after_bundle, problem_from_landmarks
 from reconstruct.errors import InputError, ReconstructError
-from reconstruct.export import SparseModel, export_model, plot_cameras, prepare_plotting
+from reconstruct.export import SparseModel, export_model, plot_camera_sets, prepare_plotting
 from reconstruct.features import SiftConfig, detect_sift
 from reconstruct.focal import focal_from_fundamentals, focal_from_prior_rotations
 from reconstruct.geometry import invert_transform, rotation_angle_deg, undistorted_pixels
@@ -597,6 +597,13 @@ def _back_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, report:
         backend = _BackEnd([None] * len(ok), [None] * len(ok), np.zeros((0, 3)), empty, intr,
                            {"mode": "none"}, {i: reason for i in range(len(ok))})
 
+    plot = None
+    if plot_pool is not None:  # drawn while the model, the report and the other files are made
+        registered_k = [k for k in range(len(ok)) if k not in backend.unregistered]
+        plot = plot_pool.submit(plot_camera_sets, [T for T in backend.initial_world_T_cams if T is not None],
+                                backend.initial_points, [backend.world_T_cams[k] for k in registered_k],
+                                backend.landmarks.points_world, Path(out_dir) / "cameras.png")
+
     # back to all dataset views
     poses_all: list[np.ndarray | None] = [None] * n_all
     init_all: list[np.ndarray | None] = [None] * n_all
@@ -632,7 +639,6 @@ def _back_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, report:
     if out_dir is not None and config.write_outputs:
         with timer.lap("export"):
             prior_all = tuple(v.prior_world_T_cam for v in views)
-            plot = None if plot_pool is None else plot_pool.submit(plot_cameras, model, Path(out_dir) / "cameras.png")
             files = export_model(model, out_dir, prior_all, plot=config.plot and plot is None)
             if plot is not None:
                 files["plot"] = str(plot.result())
