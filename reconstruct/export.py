@@ -133,16 +133,22 @@ def write_colmap_text(model: SparseModel, sparse_dir: str | Path) -> Path:
             cam_lines.append(f"{cam_ids[key]} {name} {intr.width_px} {intr.height_px} {_fmt(params)}")
         image_cam[i] = cam_ids[key]
     point3d_of = {i: np.full(model.features_px[i].shape[0], -1, np.int64) for i in reg}
+    tracks = model.landmarks.tracks
+    lengths = [len(t.observations) for t in tracks]
+    obs = np.concatenate([t.observations for t in tracks]).reshape(-1, 2) if tracks else np.zeros((0, 2), np.int64)
+    owner = np.repeat(np.arange(len(tracks)), lengths)
+    in_model = np.isin(obs[:, 0], reg)
+    obs, owner = obs[in_model], owner[in_model]
+    for i in reg:
+        sel = obs[:, 0] == i
+        point3d_of[i][obs[sel, 1]] = owner[sel] + 1
+    elems: list[list[str]] = [[] for _ in tracks]
+    for p, (img, feat) in zip(owner.tolist(), obs.tolist()):
+        elems[p].append(f"{img + 1} {feat}")
     track_lines = []
-    for p, track in enumerate(model.landmarks.tracks):
-        elems = []
-        for img, feat in track.observations:
-            if img in point3d_of:
-                point3d_of[img][feat] = p + 1
-                elems.append(f"{img + 1} {feat}")
-        X = model.landmarks.points_world[p]
-        c = model.landmarks.colors_rgb[p]
-        track_lines.append(f"{p + 1} {_fmt(X)} {c[0]} {c[1]} {c[2]} {float(model.point_errors_px[p])!r} {' '.join(elems)}")
+    for p, (X, c, err) in enumerate(zip(model.landmarks.points_world.tolist(), model.landmarks.colors_rgb.tolist(),
+                                        np.asarray(model.point_errors_px, dtype=np.float64).tolist())):
+        track_lines.append(f"{p + 1} {_fmt(X)} {c[0]} {c[1]} {c[2]} {err!r} {' '.join(elems[p])}")
     img_lines = []
     for i in reg:
         cam_T_world = invert_transform(model.world_T_cams[i])
