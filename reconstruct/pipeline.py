@@ -77,10 +77,12 @@ class PipelineConfig:
     texture_filter: None disables the DBSCAN pre-filter.
     pairing: "auto" (priors when present, else exhaustive), "priors", "exhaustive", "sequential".
     sequential_window: image i is paired with i+1 .. i+window ("sequential").
-    prior_pair_max_angle_deg / prior_pair_neighbours: prior-based pair selection. 6 neighbours
-        rather than 8: the farther pairs add more wrong matches than views (their tracks turn
-        inconsistent and are dropped): ROMI 2.4 -> 2.0 mm and 10 % faster, simulated circle15deg
-        with 1 cm / 1 degree tag noise 1.66 -> 1.59 mm median, 17334 instead of 15961 landmarks.
+    prior_pair_max_angle_deg / prior_pair_neighbours: prior-based pair selection. 5 neighbours:
+        farther pairs add more wrong matches than views (their tracks turn inconsistent and are
+        dropped). Measured on the simulated circle15deg stack with 1 cm / 1 degree tag noise:
+        8 -> 6 -> 5 neighbours gave 1.66 / 1.62 / 1.69 mm median centre error, 12.5 mm (6) and
+        4.7 mm (5) for the worst camera, landmark p75 2.31 / 2.14 mm (6 / 5); ROMI's scan 2.4 /
+        2.0 / 1.9 mm; 4 neighbours lose ROMI (3.1 mm).
     calibrate: estimate focal and radial distortion in the BA; None = when intrinsics estimated.
     hand_eye: estimate one shared camera-mount offset (tag_T_cam) with the pose priors; None =
         when the dataset says its tags are commanded kinematics (`Dataset.estimate_mount_offset`,
@@ -112,7 +114,7 @@ class PipelineConfig:
     pairing: Literal["auto", "priors", "exhaustive", "sequential"] = "auto"
     sequential_window: int = 5
     prior_pair_max_angle_deg: float = 60.0
-    prior_pair_neighbours: int = 6
+    prior_pair_neighbours: int = 5
     triangulation: TriangulationConfig = TriangulationConfig()
     initial_triangulation_px: float = 10.0
     initial_bundle_max_iterations: int = 15
