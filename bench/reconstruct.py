@@ -2,6 +2,7 @@
 
     python bench/reconstruct.py [--data ../shared/data] [--max-px 1000] [--sets fountain,herz,romi]
                                 [--sim STACK_DIR | --sim-plan circle15deg] [--engines rig,colmap]
+                                [--repeat N]
 
 Each set's images are downscaled once into a temporary folder (INTER_AREA) with the matching
 intrinsics; both engines read those files. Every engine run is a child process (this script
@@ -11,7 +12,9 @@ extraction with one fixed PINHOLE camera (when known), exhaustive matching, incr
 stack with its pose tags. Pose error: camera centres aligned to the ground truth (Strecha
 gt_dense_cameras; ROMI: the approximate tags; a stack given by --sim: its encoder tags; one
 captured here by --sim-plan on the simulated rig: the true rendering poses) by a similarity
-(Umeyama), median distance (m).
+(Umeyama), median distance (m). With --repeat N each engine runs N times per set and the
+median wall time is printed with the range (the machine's speed drifts between runs); the
+other figures are the first run's.
 """
 
 from __future__ import annotations
@@ -213,6 +216,8 @@ def main() -> None:
     ap.add_argument("--engines", default="rig,colmap")
     ap.add_argument("--max-px", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs per engine and set: the median wall time is printed with the range")
     ap.add_argument("--child", default=None)
     ap.add_argument("--input")
     ap.add_argument("--out")
@@ -239,12 +244,20 @@ def main() -> None:
                 continue
             else:
                 prep = prepare(name, data, work, args.max_px)
+            os.sync()  # the prepared images are on disk before anything is timed
             for engine in args.engines.split(","):
-                res = run_child(engine, prep, work / f"{name}-{engine}", args.workers)
+                runs = [run_child(engine, prep, work / f"{name}-{engine}-{k}", args.workers)
+                        for k in range(max(1, args.repeat))]
+                res = runs[0]
+                walls = sorted(r["wall_s"] for r in runs)
+                if "error" not in res:
+                    res["wall_s"] = walls[len(walls) // 2]
+                    res["peak_rss_mb"] = max(r.get("peak_rss_mb", 0.0) for r in runs)
+                spread = f" ({len(runs)} runs {walls[0]:.1f}-{walls[-1]:.1f})" if len(runs) > 1 else ""
                 err = centre_error_m(res.get("centres", {}), prep["gt"])
                 rows.append((name, engine, res, err))
                 line = (f"{name:9s} {engine:7s} " + (f"ERROR {res['error']}" if "error" in res else
-                        f"wall {res['wall_s']:7.1f} s  peak {res['peak_rss_mb']:7.0f} MB  registered "
+                        f"wall {res['wall_s']:7.1f} s{spread}  peak {res['peak_rss_mb']:7.0f} MB  registered "
                         f"{res['registered']:3d}  points {res['points']:6d}  reproj "
                         f"{res['reprojection_px'] if res['reprojection_px'] is None else round(res['reprojection_px'], 3)} px  "
                         f"centre err {'n/a' if err is None else f'{1000 * err:.2f} mm'} ({prep['gt_kind']})"))

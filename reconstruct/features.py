@@ -20,6 +20,7 @@ from reconstruct.types import Features
 logger = logging.getLogger(__name__)
 
 DESCRIPTOR_SIZE = 128
+CROP_ALIGN_PX = 32
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,6 +38,14 @@ class SiftConfig:
         gives more look-alike leaf features and the unguided two-set RANSAC loses the pose
         (tests/reconstruct/test_two_view.py); on fountain-P11 it gives 3.0 instead of 3.4 mm,
         on herz-jesus-P8 4.5 instead of 3.5 mm.
+    crop_constant_borders: detect in the image without its constant-colour bars (the pillarbox
+        of ROMI's scans, the black surround of undistorted photos: `content_box`), keeping
+        `border_margin_px` of them. No feature can lie in such a bar, but SIFT's pyramid costs
+        its area (a quarter of every ROMI image). A keypoint's descriptor reaches about 10.6
+        sigma from it, so with 48 px of bar kept every feature up to sigma 4.5 px (OpenCV size
+        9 px) is computed from the same pixels as in the whole image; coarser ones near a bar
+        no longer see its edge (which is fixed in the image, not in the scene). Keypoints are
+        reported in full-image pixels.
     """
 
     max_features: int = 0
@@ -46,12 +55,16 @@ class SiftConfig:
     sigma: float = 1.6
     root_sift: bool = False
     precise_upscale: bool = False
+    crop_constant_borders: bool = True
+    border_margin_px: int = 48
 
     def __post_init__(self) -> None:
         if self.max_features < 0:
             raise ValueError(f"SiftConfig.max_features must be >= 0, got {self.max_features}")
         if self.n_octave_layers < 1:
             raise ValueError(f"SiftConfig.n_octave_layers must be >= 1, got {self.n_octave_layers}")
+        if self.border_margin_px < 0:
+            raise ValueError(f"SiftConfig.border_margin_px must be >= 0, got {self.border_margin_px}")
         if self.contrast_threshold <= 0 or self.edge_threshold <= 0 or self.sigma <= 0:
             raise ValueError(
                 "SiftConfig thresholds and sigma must be > 0, got "
@@ -101,6 +114,33 @@ def root_sift(descriptors: np.ndarray) -> np.ndarray:
     return np.sqrt(np.abs(d) / l1).astype(np.float32)
 
 
+def _bar_width(lo: np.ndarray, hi: np.ndarray, tolerance: int) -> int:
+    """Leading lines whose (min, max) grey values `lo`, `hi` lie within `tolerance` of the first
+    line's value (0 when the first line itself is not constant)."""
+    if hi[0] - lo[0] > tolerance:
+        return 0
+    inside = (lo >= int(lo[0]) - tolerance) & (hi <= int(lo[0]) + tolerance)
+    return len(lo) if inside.all() else int(np.argmin(inside))
+
+
+def content_box(gray: np.ndarray, margin_px: int = 48, tolerance: int = 3) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the (H, W) uint8 image without its constant bars, grown by `margin_px`
+    (and the origin down to a multiple of `CROP_ALIGN_PX`), clamped to the image. A bar is a run of border columns (rows) whose pixels all lie within
+    `tolerance` grey levels of the outermost one's value. The whole image when nothing is constant
+    (or everything is)."""
+    h, w = gray.shape
+    col_lo, col_hi = gray.min(axis=0).astype(np.int32), gray.max(axis=0).astype(np.int32)
+    row_lo, row_hi = gray.min(axis=1).astype(np.int32), gray.max(axis=1).astype(np.int32)
+    left, right = _bar_width(col_lo, col_hi, tolerance), _bar_width(col_lo[::-1], col_hi[::-1], tolerance)
+    top, bottom = _bar_width(row_lo, row_hi, tolerance), _bar_width(row_lo[::-1], row_hi[::-1], tolerance)
+    if left + right >= w or top + bottom >= h:
+        return 0, 0, w, h
+    # the origin on a multiple of 32 px: SIFT's coarser octaves sample every 2^k-th pixel from
+    # the origin, so the first five see the same pixels as in the whole image
+    x0, y0 = (max(0, v - margin_px) // CROP_ALIGN_PX * CROP_ALIGN_PX for v in (left, top))
+    return x0, y0, min(w, w - right + margin_px), min(h, h - bottom + margin_px)
+
+
 def detect_sift(image_bgr: np.ndarray, config: SiftConfig = SiftConfig(),
                 mask: np.ndarray | None = None) -> Features:
     """Detect SIFT keypoints in an (H, W, 3) BGR or (H, W) grey uint8 image.
@@ -122,6 +162,12 @@ def detect_sift(image_bgr: np.ndarray, config: SiftConfig = SiftConfig(),
         sigma=config.sigma,
         enable_precise_upscale=config.precise_upscale,
     )
+    h, w = gray.shape
+    x0, y0, x1, y1 = content_box(gray, config.border_margin_px) if config.crop_constant_borders else (0, 0, w, h)
+    crop = (x0, y0, x1, y1) != (0, 0, w, h)
+    if crop:
+        gray = gray[y0:y1, x0:x1]
+        mask = None if mask is None else mask[y0:y1, x0:x1]
     keypoints, descriptors = sift.detectAndCompute(gray, mask)
     if descriptors is None or len(keypoints) == 0:
         logger.debug("no SIFT keypoint in a %dx%d image", gray.shape[1], gray.shape[0])
@@ -132,6 +178,8 @@ def detect_sift(image_bgr: np.ndarray, config: SiftConfig = SiftConfig(),
         keypoints = [keypoints[i] for i in order]
         descriptors = descriptors[order]
     points = np.array([kp.pt for kp in keypoints], dtype=np.float64).reshape(-1, 2)
+    if crop:
+        points += (x0, y0)
     descriptors = np.ascontiguousarray(descriptors, dtype=np.float32)
     if config.root_sift:
         descriptors = root_sift(descriptors)

@@ -77,8 +77,10 @@ class TwoSetRansacConfig:
     min_parallax_deg: median rotation-compensated ray angle of the inliers below this is reported
         as degenerate (pure rotation / tiny baseline).
     refit: refit E on all inliers after RANSAC.
-    refit_lmeds_iters: samples of the least-median-of-squares candidate of each refit round;
-        prior_refit_lmeds_iters: the same when the winner came from a converged guided phase.
+    refit_lmeds_iters: samples of the least-median-of-squares candidate of each refit round, at
+        most (`lmeds_iterations`: never more than enough for 45 % outliers at `confidence`, 134
+        at 0.999, OpenCV's LMedS rule); prior_refit_lmeds_iters: the same when the winner came
+        from a converged guided phase.
     max_validation_scored: while sampling, score the validation set on a seeded random subset of
         at most this many matches (weight scaled up to compensate); 0 = always all. The final
         inliers, refit and report always use the whole set.

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from reconstruct.errors import InputError
-from reconstruct.features import SiftConfig, detect_sift, root_sift
+from reconstruct.features import SiftConfig, content_box, detect_sift, root_sift
 
 
 def blob_image(seed=0, shape=(240, 320)):
@@ -85,3 +85,33 @@ def _mirror_offset_px(config: SiftConfig) -> np.ndarray:
 def test_precise_upscale_removes_the_quarter_pixel_bias():
     np.testing.assert_allclose(_mirror_offset_px(SiftConfig(precise_upscale=True)), [0.0, 0.0], atol=0.02)
     np.testing.assert_allclose(_mirror_offset_px(SiftConfig()), [0.5, 0.5], atol=0.05)
+
+
+def test_content_box_finds_constant_bars():
+    rng = np.random.default_rng(8)
+    img = np.zeros((300, 500), np.uint8)
+    img[:, 150:400] = (rng.random((300, 250)) * 255).astype(np.uint8)  # black pillarbox 150 | 100 px
+    img[:, 148:150] = 2                                               # compression noise at the edge
+    assert content_box(img, margin_px=48) == (96, 0, 448, 300)        # origin 150 - 48 down to 96
+    assert content_box(img, margin_px=0) == (128, 0, 400, 300)
+    white_top = img.copy()
+    white_top[:40] = 255
+    assert content_box(white_top, margin_px=0) == (0, 32, 500, 300)   # rows 0-39; columns no longer constant
+    noise = (rng.random((120, 160)) * 255).astype(np.uint8)
+    assert content_box(noise) == (0, 0, 160, 120)
+    assert content_box(np.full((50, 60), 7, np.uint8)) == (0, 0, 60, 50)  # all constant: keep all
+
+
+def test_cropping_the_bars_keeps_sift_features():
+    """The same keypoints and descriptors, in full-image pixels, as SIFT on the whole image."""
+    rng = np.random.default_rng(9)
+    content = cv2.GaussianBlur((rng.random((360, 420)) * 255).astype(np.uint8), (0, 0), 2.0)
+    img = np.zeros((360, 700), np.uint8)
+    img[:, 150:570] = content
+    whole = detect_sift(img, SiftConfig(crop_constant_borders=False))
+    cropped = detect_sift(img, SiftConfig())
+    assert len(cropped) == len(whole) > 100
+    at = np.linalg.norm(whole.points_px[:, None] - cropped.points_px[None], axis=2) < 1e-3  # float32 positions
+    same = at & np.all(whole.descriptors[:, None] == cropped.descriptors[None], axis=2)
+    assert same.any(axis=1).all()
+    assert cropped.points_px[:, 0].min() > 140 and cropped.points_px[:, 0].max() < 580
