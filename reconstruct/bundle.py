@@ -210,10 +210,11 @@ def _tag_errors(world_T_tag_invs: Sequence[gtsam.Pose3], this: gtsam.CustomFacto
     (6n,) errors e_i = Log(world_T_tag_i^-1 * world_T_cam_i * tag_T_cam^-1).
 
     Right perturbations x_i -> x_i Exp(a), m -> m Exp(b) give E_i -> E_i Exp(Ad_m a) and
-    E_i Exp(-Ad_m b). One factor rather than one per camera: GTSAM hands a Python factor a copy
-    of the optimiser's whole Values on every call, so 60 separate factors made each iteration
-    of a 3000-landmark adjustment about 3x slower (the errors are Gaussian, so the stacked
-    factor is the same cost function).
+    E_i Exp(-Ad_m b). One factor rather than one per camera: inside GTSAM's optimiser every call
+    into a Python factor costs time that grows with the number of variables (about 0.25 ms at
+    3000 landmarks), so 60 separate factors made each linearisation of ROMI's first adjustment
+    30-50 ms instead of 8-12 ms. The errors are Gaussian, so the stacked factor is the same cost
+    function.
     """
     keys = this.keys()
     mount = values.atPose3(keys[-1])
