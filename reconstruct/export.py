@@ -19,7 +19,7 @@ from plyfile import PlyData, PlyElement
 
 from reconstruct.errors import InputError
 from reconstruct.geometry import invert_transform
-from reconstruct.types import Intrinsics, Landmarks
+from reconstruct.types import Intrinsics, Landmarks, stack_observations
 
 logger = logging.getLogger(__name__)
 
@@ -134,9 +134,7 @@ def write_colmap_text(model: SparseModel, sparse_dir: str | Path) -> Path:
         image_cam[i] = cam_ids[key]
     point3d_of = {i: np.full(model.features_px[i].shape[0], -1, np.int64) for i in reg}
     tracks = model.landmarks.tracks
-    lengths = [len(t.observations) for t in tracks]
-    obs = np.concatenate([t.observations for t in tracks]).reshape(-1, 2) if tracks else np.zeros((0, 2), np.int64)
-    owner = np.repeat(np.arange(len(tracks)), lengths)
+    obs, owner = stack_observations(tracks)
     in_model = np.isin(obs[:, 0], reg)
     obs, owner = obs[in_model], owner[in_model]
     for i in reg:

@@ -26,7 +26,7 @@ import numpy as np
 
 from reconstruct.errors import InputError
 from reconstruct.geometry import invert_transform, normalized_points
-from reconstruct.types import Features, Intrinsics, Landmarks, Track
+from reconstruct.types import Features, Intrinsics, Landmarks, Track, stack_observations
 
 logger = logging.getLogger(__name__)
 
@@ -164,9 +164,7 @@ def triangulate_tracks(
     cams = _prepare(features, intrinsics, world_T_cams)
     counts = dict(too_few=0, cheirality=0, reprojection=0, small_angle=0, removed=0)
     lengths = np.array([len(t.observations) for t in tracks], dtype=np.int64)
-    all_obs = (np.concatenate([t.observations for t in tracks]).reshape(-1, 2).astype(np.int64) if tracks
-               else np.zeros((0, 2), np.int64))
-    owner = np.repeat(np.arange(len(tracks)), lengths)
+    all_obs, owner = stack_observations(tracks)
     num_features = np.diff(cams.offsets)
     bad_image = (all_obs[:, 0] < 0) | (all_obs[:, 0] >= len(features))
     if bad_image.any():
@@ -230,8 +228,7 @@ def triangulate_tracks(
     keep_idx = np.flatnonzero(ok)
     pts_world = points[keep_idx] * cams.scale + cams.origin if keep_idx.size else np.zeros((0, 3))
     out_tracks = tuple(Track(obs_kept[t].copy()) for t in keep_idx)
-    kept_obs = np.concatenate([t.observations for t in out_tracks]) if out_tracks else np.zeros((0, 2), np.int64)
-    kept_owner = np.repeat(np.arange(keep_idx.size), [len(t.observations) for t in out_tracks])
+    kept_obs, kept_owner = stack_observations(out_tracks)
     cols = cams.colors_rgb[cams.offsets[kept_obs[:, 0]] + kept_obs[:, 1]].astype(np.float64)
     sums = np.stack([np.bincount(kept_owner, cols[:, c], minlength=keep_idx.size) for c in range(3)], axis=1)
     n_obs = np.bincount(kept_owner, minlength=keep_idx.size).astype(np.float64)[:, None]

@@ -12,6 +12,7 @@ Conventions (all stages):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -163,6 +164,15 @@ class Track:
 
     def __post_init__(self) -> None:
         _check("observations", self.observations, (None, 2), np.int64)
+
+
+def stack_observations(tracks: Sequence[Track]) -> tuple[np.ndarray, np.ndarray]:
+    """All tracks' observations in one array: ((M, 2) int64 (image, feature) rows, track by
+    track, and (M,) int64 the index of the track each row belongs to)."""
+    if not tracks:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    observations = np.concatenate([t.observations for t in tracks])
+    return observations, np.repeat(np.arange(len(tracks), dtype=np.int64), [len(t.observations) for t in tracks])
 
 
 @dataclass(frozen=True, slots=True)

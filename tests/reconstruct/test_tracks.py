@@ -7,7 +7,7 @@ import pytest
 
 from reconstruct.errors import InputError
 from reconstruct.tracks import build_tracks, build_tracks_with_report, restrict_inliers, track_lookup
-from reconstruct.types import TwoViewReport, TwoViewResult
+from reconstruct.types import Track, TwoViewReport, TwoViewResult, stack_observations
 
 
 def _pair(i1, i2, rows):
@@ -84,3 +84,14 @@ def test_restrict_inliers_keeps_only_allowed_matches():
     assert [2, 7] not in out[0].inliers.tolist()
     with pytest.raises(InputError, match="2 allowed sets"):
         restrict_inliers(results, allowed[:2])
+
+
+def test_stack_observations_keeps_order_and_owner():
+    tracks = [Track(np.array([[0, 3], [2, 1]], np.int64)), Track(np.zeros((0, 2), np.int64)),
+              Track(np.array([[1, 7]], np.int64))]
+    obs, owner = stack_observations(tracks)
+    np.testing.assert_array_equal(obs, [[0, 3], [2, 1], [1, 7]])
+    np.testing.assert_array_equal(owner, [0, 0, 2])
+    assert obs.dtype == owner.dtype == np.int64
+    empty_obs, empty_owner = stack_observations([])
+    assert empty_obs.shape == (0, 2) and empty_owner.shape == (0,)
