@@ -232,9 +232,9 @@ def _draw(ax, poses: list[np.ndarray], points: np.ndarray, title: str, size_m: f
     T = np.asarray(poses).reshape(-1, 4, 4)
     centres = T[:, :3, 3]
     points = points.reshape(-1, 3)
-    extent = [centres] + ([np.percentile(points, [2, 98], axis=0)] if points.shape[0] else [])
-    if T.shape[0] or points.shape[0]:
-        lo, hi = np.vstack(extent).min(axis=0), np.vstack(extent).max(axis=0)
+    extent = np.vstack([centres] + ([np.percentile(points, [2, 98], axis=0)] if points.shape[0] else []))
+    if extent.shape[0]:
+        lo, hi = extent.min(axis=0), extent.max(axis=0)
         pad = 0.05 * float(np.max(hi - lo)) + size_m
         lo, hi = lo - pad, hi + pad
         points = points[np.all((points >= lo) & (points <= hi), axis=1)]
@@ -243,10 +243,9 @@ def _draw(ax, poses: list[np.ndarray], points: np.ndarray, title: str, size_m: f
         ax.set_zlim(lo[2], hi[2])
     if points.shape[0]:
         ax.scatter(points[:, 0], points[:, 1], points[:, 2], s=0.5, c="0.4", depthshade=False)
-    for k, colour in enumerate(("r", "g", "b")):
-        if T.shape[0]:
-            ends = centres + size_m * T[:, :3, k]
-            ax.add_collection3d(Line3DCollection(np.stack([centres, ends], axis=1), colors=colour, linewidths=0.8))
+    for k, colour in enumerate(("r", "g", "b") if T.shape[0] else ()):
+        ends = centres + size_m * T[:, :3, k]
+        ax.add_collection3d(Line3DCollection(np.stack([centres, ends], axis=1), colors=colour, linewidths=0.8))
     ax.set_title(title)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

@@ -125,9 +125,9 @@ def _bar_width(lo: np.ndarray, hi: np.ndarray, tolerance: int) -> int:
 
 def content_box(gray: np.ndarray, margin_px: int = 48, tolerance: int = 3) -> tuple[int, int, int, int]:
     """(x0, y0, x1, y1): the (H, W) uint8 image without its constant bars, grown by `margin_px`
-    (and the origin down to a multiple of `CROP_ALIGN_PX`), clamped to the image. A bar is a run of border columns (rows) whose pixels all lie within
-    `tolerance` grey levels of the outermost one's value. The whole image when nothing is constant
-    (or everything is)."""
+    (and the origin down to a multiple of `CROP_ALIGN_PX`), clamped to the image. A bar is a run
+    of border columns (rows) whose pixels all lie within `tolerance` grey levels of the outermost
+    one's value. The whole image when nothing is constant (or everything is)."""
     h, w = gray.shape
     col_lo, col_hi = gray.min(axis=0).astype(np.int32), gray.max(axis=0).astype(np.int32)
     row_lo, row_hi = gray.min(axis=1).astype(np.int32), gray.max(axis=1).astype(np.int32)

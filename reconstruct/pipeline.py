@@ -641,7 +641,7 @@ def _back_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, report:
     if out_dir is not None and config.write_outputs:
         with timer.lap("export"):
             prior_all = tuple(v.prior_world_T_cam for v in views)
-            files = export_model(model, out_dir, prior_all, plot=config.plot and plot is None)
+            files = export_model(model, out_dir, prior_all, plot=False)  # the plot is `plot_pool`'s
             if plot is not None:
                 files["plot"] = str(plot.result())
     report["laps_s"] = dict(timer.laps_s)
@@ -668,8 +668,8 @@ def _self_calibrate(intr: list[Intrinsics], matches: list[PairMatches], priors: 
     if priors is not None:
         angles = np.array([rotation_angle_deg(priors[matches[k].i1][:3, :3], priors[matches[k].i2][:3, :3])
                            for k in keep])
-        keep = [k for k, a in zip(keep, angles) if a >= config.self_calibration_min_rotation_deg]
-        angles = angles[angles >= config.self_calibration_min_rotation_deg]
+        turned = angles >= config.self_calibration_min_rotation_deg
+        keep, angles = [k for k, t in zip(keep, turned) if t], angles[turned]
         method = "prior rotation angles"
         focal, cost = focal_from_prior_rotations([fits[k][0] for k in keep], angles, [fits[k][1] for k in keep],
                                                  principal, max(w, h), config.focal_search_range)
