@@ -11,13 +11,25 @@
    re-triangulate all tracks with the registered cameras, and run a global bundle adjustment
    every `bundle_every` registrations. An image that fails is retried after more cameras are
    registered; its last failure reason is reported.
-5. Final refinement, one round per gate in `refine_gates_px` (decreasing): re-triangulate every
+5. Refinement, one round per gate in `refine_gates_px` (decreasing): re-triangulate every
    track with all registered cameras, rejecting observations that reproject further than the
    gate, then a global bundle adjustment whose post-filter uses the same gate. Measured on the
    Strecha sets (1000 px, tracks from ratio-test inliers): observations 1-4 px off the
    ground-truth projection are a few percent of all, but a single adjustment at a 3-4 px gate
    lets them bend the cameras (herz-jesus: 8.7 mm median centre error after one adjustment,
    3.3 mm after the 2 and 1 px rounds; fountain: 3.8 -> 3.5 mm).
+6. Re-verification (when the putative matches are given and `reverify_px` is set): every
+   image pair's putative matches, ratio-test passes and failures alike, are tested against the
+   epipolar geometry of the refined cameras (Sampson distance), the tracks are rebuilt from the
+   matches within `reverify_px`, and one more refinement round runs at the last gate. A pair's
+   own RANSAC saw only its two images: on herz-jesus-P8 some wide-baseline pairs (images 0-6,
+   0-7) come out of it 1-21 degrees wrong with 160-220 inliers, depending on the seed, and
+   their matches join the tracks; the whole reconstruction knows better. The rebuilt tracks
+   also take the true matches of those pairs, the geometrically consistent matches the ratio
+   test rejected (the first paper's validation set) and pairs whose RANSAC failed. Strecha
+   sets at 1000 px, SIFT contrast 0.02, mean of 3 RANSAC seeds: fountain-P11 2.4 -> 2.0 mm,
+   herz-jesus-P8 3.5 -> 3.1 mm. With the cameras of step 4 instead of step 5's refined ones
+   herz gets worse (4.4 mm): the 1 px test needs the refined geometry.
 
 Failures are report data: an image without enough correspondences is returned unregistered with
 its reason, and no usable initial pair gives a result with no registered camera.
@@ -43,7 +55,8 @@ from reconstruct.errors import InputError
 from reconstruct.geometry import invert_transform, make_transform, normalized_points, rotation_from_rotvec
 from reconstruct.tracks import PairInliers, build_tracks, track_lookup
 from reconstruct.triangulate import TriangulationConfig, TriangulationReport, triangulate_tracks
-from reconstruct.types import Features, Intrinsics, Landmarks, TwoViewResult
+from reconstruct.two_view import essential_from_pose, fundamental_from_essential, homogeneous_t, sampson_sq_h
+from reconstruct.types import Features, Intrinsics, Landmarks, PairMatches, TwoViewResult
 
 logger = logging.getLogger(__name__)
 
@@ -52,6 +65,9 @@ logger = logging.getLogger(__name__)
 class IncrementalConfig:
     """Settings of the incremental engine (thresholds in pixels of the input images).
 
+    reverify_px: Sampson distance (pixels) within which a putative match agrees with the
+        registered cameras in the re-verification (None: the tracks of the verified pairs are
+        kept). 1 px, about the last refinement gate.
     refine_gates_px: reprojection gates of the final re-triangulation + adjustment rounds.
     bundle: the adjustments' settings (BundleConfig's relative_error_tol 1e-5: 1e-7 took twice
         the iterations for the same cameras on the Strecha sets; the next round re-filters anyway).
@@ -68,6 +84,7 @@ class IncrementalConfig:
     pnp_reprojection_px: float = 4.0
     pnp_iterations: int = 500
     bundle_every: int = 4
+    reverify_px: float | None = 1.0
     refine_gates_px: tuple[float, ...] = (2.0, 1.0)
     hypothesis_tracks: bool = True
     seed: int = 0
@@ -81,6 +98,8 @@ class IncrementalConfig:
         if self.bundle_every < 1 or self.num_candidate_pairs < 1:
             raise InputError(f"bundle_every ({self.bundle_every}) and num_candidate_pairs "
                              f"({self.num_candidate_pairs}) must be >= 1")
+        if self.reverify_px is not None and not self.reverify_px > 0:
+            raise InputError(f"reverify_px must be > 0 or None, got {self.reverify_px}")
         if not all(g > 0 for g in self.refine_gates_px):
             raise InputError(f"refine_gates_px must all be > 0, got {self.refine_gates_px}")
 
@@ -102,7 +121,8 @@ class Registration:
 class IncrementalResult:
     """world_T_cams: one (4, 4) per image or None (unregistered); frame of the initial pair's
     first camera, unit distance between the pair's centres. landmarks: final, after the global
-    bundle adjustment. initial_pair: (i1, i2) or None."""
+    bundle adjustment. initial_pair: (i1, i2) or None. reverified_tracks: tracks rebuilt by the
+    re-verification (None when it did not run)."""
 
     world_T_cams: tuple[np.ndarray | None, ...]
     landmarks: Landmarks
@@ -111,6 +131,7 @@ class IncrementalResult:
     bundle_reports: tuple[BundleReport, ...] = ()
     triangulation_report: TriangulationReport | None = None
     log: tuple[str, ...] = field(default_factory=tuple)
+    reverified_tracks: int | None = None
 
 
 def _pair_items(verified) -> list[tuple[int, int, np.ndarray, np.ndarray | None]]:
@@ -198,14 +219,38 @@ def _register(px, Xw, intr: Intrinsics, config: IncrementalConfig) -> tuple[np.n
     return invert_transform(cam_T_world), n_in, None
 
 
+def pose_consistent_matches(putative: Sequence[PairMatches], undistorted_px: Sequence[np.ndarray],
+                            intrinsics: Sequence[Intrinsics], world_T_cams: Sequence[np.ndarray | None],
+                            max_px: float) -> list[PairInliers]:
+    """Per pair of posed images, the putative matches (hypothesis and validation sets) whose
+    Sampson distance under the cameras' relative pose is at most `max_px`. undistorted_px: one
+    (N_i, 2) array of undistorted feature pixels per image."""
+    out: list[PairInliers] = []
+    for pm in putative:
+        T1, T2 = world_T_cams[pm.i1], world_T_cams[pm.i2]
+        if T1 is None or T2 is None:
+            continue
+        E = essential_from_pose(invert_transform(T2) @ T1)
+        both = np.vstack([pm.hypothesis, pm.validation])
+        if E is None or not both.size:
+            continue
+        F = fundamental_from_essential(E, intrinsics[pm.i1].K, intrinsics[pm.i2].K)
+        d_sq = sampson_sq_h(F, homogeneous_t(undistorted_px[pm.i1][both[:, 0]]),
+                            homogeneous_t(undistorted_px[pm.i2][both[:, 1]]))
+        out.append((pm.i1, pm.i2, both[d_sq <= max_px ** 2]))
+    return out
+
+
 def incremental_reconstruct(
     features: Sequence[Features],
     verified_pairs: Sequence[TwoViewResult | PairInliers],
     intrinsics: Sequence[Intrinsics],
     config: IncrementalConfig = IncrementalConfig(),
     names: Sequence[str] | None = None,
+    putative: Sequence[PairMatches] | None = None,
 ) -> IncrementalResult:
-    """Reconstruct unordered images with known intrinsics (see the module docstring)."""
+    """Reconstruct unordered images with known intrinsics (see the module docstring).
+    `putative`: every pair's ratio-test split, for the re-verification (step 5; skipped when None)."""
     n = len(features)
     if len(intrinsics) != n:
         raise InputError(f"{len(intrinsics)} intrinsics for {n} images")
@@ -287,13 +332,25 @@ def incremental_reconstruct(
             lm, point_of_track, tri_rep = triangulate()
             since_ba = 0
 
-    final = lm
-    for gate in config.refine_gates_px or (None,):
-        lm, point_of_track, tri_rep = triangulate(gate)
-        if not tri_rep.num_landmarks:
-            final = lm
-            break
-        final = adjust(lm, gate)
+    def refine(gates) -> tuple[Landmarks, TriangulationReport]:
+        final, rep = lm, tri_rep
+        for gate in gates or (None,):
+            out, _, rep = triangulate(gate)
+            if not rep.num_landmarks:
+                return out, rep
+            final = adjust(out, gate)
+        return final, rep
+
+    final, tri_rep = refine(config.refine_gates_px)
+    reverified = None
+    if putative is not None and config.reverify_px is not None:
+        undist = [xy @ k.K[:2, :2].T + k.K[:2, 2] for xy, k in zip(norm_xy, intrinsics)]
+        rebuilt = build_tracks(pose_consistent_matches(putative, undist, intrinsics, poses, config.reverify_px))
+        log.append(f"re-verification: {len(rebuilt)} tracks from the putative matches within {config.reverify_px} px")
+        reverified = len(rebuilt)
+        if rebuilt:
+            tracks = rebuilt
+            final, tri_rep = refine(config.refine_gates_px[-1:])
     regs = []
     for i in range(n):
         if i in order:
@@ -303,4 +360,5 @@ def incremental_reconstruct(
             regs.append(Registration(i, names[i], False, None, c, k, reason))
             logger.warning("incremental: %s not registered: %s", names[i], reason)
     logger.info("incremental: %d of %d images registered, %d landmarks", len(order), n, len(final.tracks))
-    return IncrementalResult(tuple(poses), final, tuple(regs), (i1, i2), tuple(bundle_reports), tri_rep, tuple(log))
+    return IncrementalResult(tuple(poses), final, tuple(regs), (i1, i2), tuple(bundle_reports), tri_rep, tuple(log),
+                             reverified)

@@ -66,15 +66,19 @@ class PipelineConfig:
     """Pipeline settings (stage configs are the stages' own).
 
     max_image_px: downscale so that max(w, h) <= this (None: full size).
-    prior_contrast_threshold: SIFT contrast threshold used instead of `sift`'s when the dataset
-        has pose priors (None: always `sift`'s). 0.02 is COLMAP's default peak threshold in
-        OpenCV's units and keeps about twice the features of OpenCV's 0.04: on ROMI's scan 2.6
-        instead of 3.5 mm centre error, on the simulated circle15deg stack 0.34 instead of
-        0.64 mm. The weak features lower the inlier ratio on repeated texture; the prior-guided
-        sampling copes with that, the unguided RANSAC of photos without priors does not (at 0.02
-        one of test_two_view's three simulated lettuce pairs loses its pose), so they keep 0.04.
+    sift: contrast threshold 0.02, COLMAP's default peak threshold in OpenCV's units: about
+        twice the features of OpenCV's 0.04. With priors: on ROMI's scan 2.6 instead of 3.5 mm
+        centre error, on the simulated circle15deg stack 0.34 instead of 0.64 mm. Without (the
+        Strecha sets at 1000 px, the incremental engine's re-verification on, texture filter off,
+        mean of 3 RANSAC seeds): fountain-P11 2.0 instead of 2.7 mm, herz-jesus-P8 3.0 instead
+        of 3.8 mm.
     workers: processes for per-image and per-pair work (1 = serial, in this process).
-    texture_filter: None disables the DBSCAN pre-filter.
+    texture_filter: the DBSCAN pre-filter (None disables it). texture_filter_without_priors:
+        also run it on datasets without pose priors. Off by default: there the pairs are
+        exhaustive and the incremental engine re-verifies every match against the registered
+        cameras, and on the Strecha facades (5 % of the features rejected: repeated windows and
+        ornaments) the filter costs accuracy: herz-jesus-P8 3.8 instead of 3.0 mm, fountain-P11
+        the same 2.0 mm (1000 px, mean of 3 RANSAC seeds).
     pairing: "auto" (priors when present, else exhaustive), "priors", "exhaustive", "sequential".
     sequential_window: image i is paired with i+1 .. i+window ("sequential").
     prior_pair_max_angle_deg / prior_pair_neighbours: prior-based pair selection. 5 neighbours:
@@ -106,9 +110,9 @@ class PipelineConfig:
 
     max_image_px: int | None = 2000
     workers: int = 2
-    sift: SiftConfig = SiftConfig(max_features=8000)
-    prior_contrast_threshold: float | None = 0.02
+    sift: SiftConfig = SiftConfig(max_features=8000, contrast_threshold=0.02)
     texture_filter: TextureFilterConfig | None = TextureFilterConfig()
+    texture_filter_without_priors: bool = False
     ratio_test: RatioTestConfig = RatioTestConfig()
     ransac: TwoSetRansacConfig = TwoSetRansacConfig()
     pairing: Literal["auto", "priors", "exhaustive", "sequential"] = "auto"
@@ -442,13 +446,15 @@ def _incremental_pairs(results: Sequence[TwoViewResult], matches: Sequence[PairM
     return [r for r in results if r.valid()]
 
 
-def _without_priors(tracks_results: list[TwoViewResult], feats: list[Features], intr: list[Intrinsics],
-                    names: list[str], calibrate: bool, config: PipelineConfig, timer: LapTimer) -> _BackEnd:
+def _without_priors(tracks_results: list[TwoViewResult], matches: list[PairMatches], feats: list[Features],
+                    intr: list[Intrinsics], names: list[str], calibrate: bool, config: PipelineConfig,
+                    timer: LapTimer) -> _BackEnd:
     with timer.lap("incremental"):
-        inc = incremental_reconstruct(feats, tracks_results, intr, config.incremental, names)
+        inc = incremental_reconstruct(feats, tracks_results, intr, config.incremental, names, matches)
     sections: dict = {"mode": "incremental", "initial_pair": None if inc.initial_pair is None else
                       [names[inc.initial_pair[0]], names[inc.initial_pair[1]]],
                       "frame": "camera of the initial pair's first image, unit baseline (scale arbitrary)",
+                      "reverified_tracks": inc.reverified_tracks,
                       "bundle_rounds": [_bundle_summary_from_report(r) for r in inc.bundle_reports]}
     if inc.triangulation_report is not None:
         sections["triangulation"] = _tri_summary(inc.triangulation_report)
@@ -525,10 +531,10 @@ def _front_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, report
     names = [v.name for v in views]
     n_all = len(views)
     with timer.lap("features"):
-        sift = config.sift if config.prior_contrast_threshold is None or not dataset.has_priors else \
-            replace(config.sift, contrast_threshold=config.prior_contrast_threshold)
-        report["input"]["sift_contrast_threshold"] = sift.contrast_threshold
-        extracted = _run_map(pool, _extract, [(v, config.max_image_px, sift, config.texture_filter) for v in views])
+        texture = config.texture_filter if dataset.has_priors or config.texture_filter_without_priors else None
+        report["input"]["sift_contrast_threshold"] = config.sift.contrast_threshold
+        report["input"]["texture_filter"] = texture is not None
+        extracted = _run_map(pool, _extract, [(v, config.max_image_px, config.sift, texture) for v in views])
     failures = {i: e.reason for i, e in enumerate(extracted) if e.features is None}
     report["images"] = images_section(
         names, [e.num_detected for e in extracted], [None if e.features is None else len(e.features) for e in extracted],
@@ -587,8 +593,8 @@ def _back_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, report:
         if priors is not None and len(ok) >= 2:
             backend = _with_priors(tracks, feats, intr, priors, dataset, calibrate, config, timer)
         elif len(ok) >= 2 and verified:
-            backend = _without_priors(_incremental_pairs(results, matches, config), feats, intr, sub_names,
-                                      calibrate, config, timer)
+            backend = _without_priors(_incremental_pairs(results, matches, config), matches, feats, intr,
+                                      sub_names, calibrate, config, timer)
     except ReconstructError as exc:
         logger.error("reconstruction back end failed: %s", exc)
         stage_errors.append(f"back end: {exc}")

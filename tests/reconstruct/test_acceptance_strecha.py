@@ -62,9 +62,9 @@ def test_five_fountain_images_register_within_6mm(tmp_path, shared_data):
     result = _run(tmp_path, data, names, 640)
     assert result.num_registered == 5
     err = _centre_errors_m(data, result)
-    # five cameras (0003-0007) over a ~3 m arc, 640 px: measured 2.7 mm median (1.2-3.6 mm),
-    # 1058 points; a wrong pose or a broken refinement shows up as centimetres
+    # five cameras (0003-0007) over a ~3 m arc, 640 px: measured 2.1 mm median (1.2-3.3 mm),
+    # 2891 points; a wrong pose or a broken refinement shows up as centimetres
     assert np.median(err) < 0.006, f"median centre error {np.median(err):.4f} m, per camera {np.round(err, 4)}"
     assert err.max() < 0.015
-    assert result.report["landmarks"]["num_points"] > 800
+    assert result.report["landmarks"]["num_points"] > 2000
     assert result.report["landmarks"]["mean_reprojection_error_px"] < 0.5

@@ -8,8 +8,9 @@ from sfm_scene import make_scene, pair_inliers, verified_pairs
 
 from reconstruct.errors import InputError
 from reconstruct.geometry import apply_similarity, umeyama_similarity
-from reconstruct.incremental import IncrementalConfig, incremental_reconstruct
-from reconstruct.types import Features
+from reconstruct.geometry import undistorted_pixels
+from reconstruct.incremental import IncrementalConfig, incremental_reconstruct, pose_consistent_matches
+from reconstruct.types import Features, PairMatches
 
 
 def _aligned_error(result, scene, images):
@@ -118,6 +119,74 @@ def test_refinement_rounds_drop_observations_off_by_a_few_pixels():
     assert obs_three >= obs_one - moved_one - 30  # the good observations stay
 
 
+def _split_matches(scene, rng, pairs_of):
+    """Per pair: 60 % of the true matches pass the 'ratio test' (hypothesis set), the other 40 %
+    and as many random wrong matches fail it (validation set)."""
+    out = []
+    for a, b in pairs_of:
+        true = pair_inliers(scene, a, b)
+        true = true[rng.permutation(len(true))]
+        k = int(0.6 * len(true))
+        wrong = np.column_stack([rng.integers(0, len(scene.features[a]), len(true)),
+                                 rng.integers(0, len(scene.features[b]), len(true))])
+        out.append(PairMatches(a, b, true[:k].copy(), np.vstack([true[k:], wrong]).astype(np.int64)))
+    return out
+
+
+def test_pose_consistent_matches_keep_true_matches_of_both_sets():
+    scene = make_scene(22, num_cameras=6, num_points=300, noise_px=0.2)
+    rng = np.random.default_rng(5)
+    n = len(scene.features)
+    putative = _split_matches(scene, rng, [(a, b) for a in range(n) for b in range(a + 1, n)])
+    und = [undistorted_pixels(f.points_px, scene.intrinsics.K, scene.intrinsics.dist) for f in scene.features]
+    poses = list(scene.world_T_cams)
+    poses[5] = None  # unposed: its pairs are skipped
+    kept = pose_consistent_matches(putative, und, [scene.intrinsics] * n, poses, 1.0)
+    assert [(a, b) for a, b, _ in kept] == [(a, b) for a in range(5) for b in range(a + 1, 5)]
+    for (a, b, rows), pm in zip(kept, putative):
+        truth = {tuple(r) for r in pair_inliers(scene, a, b).tolist()}
+        got = {tuple(r) for r in rows.tolist()}
+        assert len(got & truth) >= 0.98 * len(truth)  # 0.2 px noise, 1 px gate
+        wrong = got - truth
+        # a random wrong match lies within 1 px of its epipolar line by chance only
+        assert len(wrong) <= 0.05 * len(truth)
+
+
+def test_reverification_takes_the_validation_matches_and_drops_a_wrong_pair():
+    """Tracks from the verified pairs hold only the ratio-test passes, and one pair's 'RANSAC'
+    accepted wrong matches; re-verified against the registered cameras, the tracks gain the
+    true validation-set matches and lose the wrong ones."""
+    scene = make_scene(23, num_cameras=8, num_points=300, noise_px=0.2)
+    rng = np.random.default_rng(6)
+    n = len(scene.features)
+    pair_list = [(a, b) for a in range(n) for b in range(a + 1, n)]
+    putative = _split_matches(scene, rng, pair_list)
+    verified = []
+    for pm in putative:
+        inl = pm.hypothesis
+        if (pm.i1, pm.i2) == (0, 3):  # accepted look-alikes: image 3's side shuffled
+            inl = np.column_stack([inl[:, 0], rng.permutation(inl[:, 1])])
+        verified.append((pm.i1, pm.i2, inl))
+
+    def run(putative_or_none):
+        res = incremental_reconstruct(scene.features, verified, [scene.intrinsics] * n, IncrementalConfig(),
+                                      putative=putative_or_none)
+        assert all(r.registered for r in res.registrations)
+        tracks = res.landmarks.tracks
+        pure = sum(len({int(scene.feature_point[i][f]) for i, f in t.observations}) == 1 for t in tracks)
+        return res, sum(len(t.observations) for t in tracks), pure / len(tracks)
+
+    _, obs_plain, _ = run(None)
+    rever, obs_rever, pure = run(putative)
+    assert obs_rever > 1.3 * obs_plain
+    assert pure == 1.0
+    err, _ = _aligned_error(rever, scene, range(n))
+    assert np.median(err) < 2e-4  # 0.2 mm on a 0.6 m camera circle at 0.2 px noise (measured 0.08 mm)
+    assert any("re-verification" in line for line in rever.log)
+
+
 def test_refine_gates_must_be_positive():
     with pytest.raises(InputError, match="refine_gates_px"):
         IncrementalConfig(refine_gates_px=(4.0, 0.0))
+    with pytest.raises(InputError, match="reverify_px"):
+        IncrementalConfig(reverify_px=0.0)

@@ -46,7 +46,10 @@ def test_folder_no_priors_with_corrupt_image(tmp_path, fountain):
     assert rep["reconstruction"]["mode"] == "incremental"
     assert set(rep["laps_s"]) >= {"features", "matching", "verification", "tracks", "incremental", "export"}
     per = rep["images"]["per_image"][0]
-    assert per["features_detected"] == per["features_kept"] + per["dbscan_rejected"] > 0
+    # photos without priors skip the DBSCAN filter (PipelineConfig.texture_filter_without_priors)
+    assert rep["input"]["texture_filter"] is False
+    assert per["features_detected"] == per["features_kept"] > 0 and not per["dbscan_rejected"]
+    assert rep["reconstruction"]["reverified_tracks"] > 300
     for f in ("points.ply", "cameras.json", "cameras.png", "sparse/images.txt", "sparse/points3D.txt"):
         assert (out / f).is_file(), f
     # poses against the ground truth, up to a similarity
@@ -86,6 +89,7 @@ def test_stack_with_priors(tmp_path, fountain):
     result = reconstruct(ds, PipelineConfig(workers=1, max_image_px=None), tmp_path / "out")
     rep = result.report
     assert rep["reconstruction"]["mode"] == "priors"
+    assert rep["input"]["texture_filter"] is True
     assert rep["pairs"]["selection"].startswith("priors")
     assert rep["registration"]["num_registered"] == 4
     rounds = rep["reconstruction"]["bundle_rounds"]
