@@ -21,15 +21,18 @@
 6. Re-verification (when the putative matches are given and `reverify_px` is set): every
    image pair's putative matches, ratio-test passes and failures alike, are tested against the
    epipolar geometry of the refined cameras (Sampson distance), the tracks are rebuilt from the
-   matches within `reverify_px`, and one more refinement round runs at the last gate. A pair's
+   matches within `reverify_px`, and one more refinement round runs at the last gate; twice
+   (`reverify_rounds`), the second time with the cameras the first one refined. A pair's
    own RANSAC saw only its two images: on herz-jesus-P8 some wide-baseline pairs (images 0-6,
    0-7) come out of it 1-21 degrees wrong with 160-220 inliers, depending on the seed, and
    their matches join the tracks; the whole reconstruction knows better. The rebuilt tracks
    also take the true matches of those pairs, the geometrically consistent matches the ratio
    test rejected (the first paper's validation set) and pairs whose RANSAC failed. Strecha
    sets at 1000 px, SIFT contrast 0.02, mean of 3 RANSAC seeds: fountain-P11 2.4 -> 2.0 mm,
-   herz-jesus-P8 3.5 -> 3.1 mm. With the cameras of step 4 instead of step 5's refined ones
-   herz gets worse (4.4 mm): the 1 px test needs the refined geometry.
+   herz-jesus-P8 3.5 -> 3.1 mm after one round; the second takes herz's worst seed from 3.26
+   to 3.03 mm (2.87 / 2.86 -> 2.84 / 2.87 for the others, fountain unchanged). With the
+   cameras of step 4 instead of step 5's refined ones herz gets worse (4.4 mm): the 1 px test
+   needs the refined geometry.
 
 Failures are report data: an image without enough correspondences is returned unregistered with
 its reason, and no usable initial pair gives a result with no registered camera.
@@ -67,7 +70,8 @@ class IncrementalConfig:
 
     reverify_px: Sampson distance (pixels) within which a putative match agrees with the
         registered cameras in the re-verification (None: the tracks of the verified pairs are
-        kept). 1 px, about the last refinement gate.
+        kept). 1 px, about the last refinement gate. reverify_rounds: re-verifications, each
+        followed by a refinement round at the last gate.
     refine_gates_px: reprojection gates of the final re-triangulation + adjustment rounds.
     bundle: the adjustments' settings (BundleConfig's relative_error_tol 1e-5: 1e-7 took twice
         the iterations for the same cameras on the Strecha sets; the next round re-filters anyway).
@@ -85,6 +89,7 @@ class IncrementalConfig:
     pnp_iterations: int = 500
     bundle_every: int = 4
     reverify_px: float | None = 1.0
+    reverify_rounds: int = 2
     refine_gates_px: tuple[float, ...] = (2.0, 1.0)
     hypothesis_tracks: bool = True
     seed: int = 0
@@ -100,6 +105,8 @@ class IncrementalConfig:
                              f"({self.num_candidate_pairs}) must be >= 1")
         if self.reverify_px is not None and not self.reverify_px > 0:
             raise InputError(f"reverify_px must be > 0 or None, got {self.reverify_px}")
+        if self.reverify_rounds < 1:
+            raise InputError(f"reverify_rounds must be >= 1, got {self.reverify_rounds}")
         if not all(g > 0 for g in self.refine_gates_px):
             raise InputError(f"refine_gates_px must all be > 0, got {self.refine_gates_px}")
 
@@ -345,10 +352,12 @@ def incremental_reconstruct(
     reverified = None
     if putative is not None and config.reverify_px is not None:
         undist = [xy @ k.K[:2, :2].T + k.K[:2, 2] for xy, k in zip(norm_xy, intrinsics)]
-        rebuilt = build_tracks(pose_consistent_matches(putative, undist, intrinsics, poses, config.reverify_px))
-        log.append(f"re-verification: {len(rebuilt)} tracks from the putative matches within {config.reverify_px} px")
-        reverified = len(rebuilt)
-        if rebuilt:
+        for _ in range(config.reverify_rounds):
+            rebuilt = build_tracks(pose_consistent_matches(putative, undist, intrinsics, poses, config.reverify_px))
+            log.append(f"re-verification: {len(rebuilt)} tracks from the putative matches within {config.reverify_px} px")
+            reverified = len(rebuilt)
+            if not rebuilt:
+                break
             tracks = rebuilt
             final, tri_rep = refine(config.refine_gates_px[-1:])
     regs = []

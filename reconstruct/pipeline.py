@@ -69,16 +69,16 @@ class PipelineConfig:
     sift: contrast threshold 0.02, COLMAP's default peak threshold in OpenCV's units: about
         twice the features of OpenCV's 0.04. With priors: on ROMI's scan 2.6 instead of 3.5 mm
         centre error, on the simulated circle15deg stack 0.34 instead of 0.64 mm. Without (the
-        Strecha sets at 1000 px, the incremental engine's re-verification on, texture filter off,
-        mean of 3 RANSAC seeds): fountain-P11 2.0 instead of 2.7 mm, herz-jesus-P8 3.0 instead
-        of 3.8 mm.
+        Strecha sets at 1000 px, one re-verification round in the incremental engine, texture
+        filter off, mean of 3 RANSAC seeds): fountain-P11 2.0 instead of 2.7 mm, herz-jesus-P8
+        3.0 instead of 3.8 mm.
     workers: processes for per-image and per-pair work (1 = serial, in this process).
     texture_filter: the DBSCAN pre-filter (None disables it). texture_filter_without_priors:
         also run it on datasets without pose priors. Off by default: there the pairs are
         exhaustive and the incremental engine re-verifies every match against the registered
         cameras, and on the Strecha facades (5 % of the features rejected: repeated windows and
         ornaments) the filter costs accuracy: herz-jesus-P8 3.8 instead of 3.0 mm, fountain-P11
-        the same 2.0 mm (1000 px, mean of 3 RANSAC seeds).
+        the same 2.0 mm (1000 px, one re-verification round, mean of 3 RANSAC seeds).
     pairing: "auto" (priors when present, else exhaustive), "priors", "exhaustive", "sequential".
     sequential_window: image i is paired with i+1 .. i+window ("sequential").
     prior_pair_max_angle_deg / prior_pair_neighbours: prior-based pair selection. 5 neighbours:

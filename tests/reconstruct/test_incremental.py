@@ -190,3 +190,5 @@ def test_refine_gates_must_be_positive():
         IncrementalConfig(refine_gates_px=(4.0, 0.0))
     with pytest.raises(InputError, match="reverify_px"):
         IncrementalConfig(reverify_px=0.0)
+    with pytest.raises(InputError, match="reverify_rounds"):
+        IncrementalConfig(reverify_rounds=0)
