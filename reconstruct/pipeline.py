@@ -78,7 +78,10 @@ class PipelineConfig:
         exhaustive and the incremental engine re-verifies every match against the registered
         cameras, and on the Strecha facades (5 % of the features rejected: repeated windows and
         ornaments) the filter costs accuracy: herz-jesus-P8 3.8 instead of 3.0 mm, fountain-P11
-        the same 2.0 mm (1000 px, one re-verification round, mean of 3 RANSAC seeds).
+        the same 2.0 mm (1000 px, one re-verification round, mean of 3 RANSAC seeds). On
+        repeated leaf texture without priors too (the first 40 images of the simulated
+        circle15deg stack, tags ignored): 0.19 mm median centre error without the filter,
+        0.22 mm with it, 0.27 mm with the defaults before the re-verification (0.04, filter).
     pairing: "auto" (priors when present, else exhaustive), "priors", "exhaustive", "sequential".
     sequential_window: image i is paired with i+1 .. i+window ("sequential").
     prior_pair_max_angle_deg / prior_pair_neighbours: prior-based pair selection. 5 neighbours:
