@@ -55,7 +55,13 @@ from reconstruct.bundle import (
     problem_from_landmarks,
 )
 from reconstruct.errors import InputError
-from reconstruct.geometry import invert_transform, make_transform, normalized_points, rotation_from_rotvec
+from reconstruct.geometry import (
+    invert_transform,
+    make_transform,
+    normalized_points,
+    rotation_from_rotvec,
+    undistorted_pixels,
+)
 from reconstruct.tracks import PairInliers, build_tracks, track_lookup
 from reconstruct.triangulate import TriangulationConfig, TriangulationReport, triangulate_tracks
 from reconstruct.two_view import essential_from_pose, fundamental_from_essential, homogeneous_t, sampson_sq_h
@@ -257,7 +263,7 @@ def incremental_reconstruct(
     putative: Sequence[PairMatches] | None = None,
 ) -> IncrementalResult:
     """Reconstruct unordered images with known intrinsics (see the module docstring).
-    `putative`: every pair's ratio-test split, for the re-verification (step 5; skipped when None)."""
+    `putative`: every pair's ratio-test split, for the re-verification (step 6; skipped when None)."""
     n = len(features)
     if len(intrinsics) != n:
         raise InputError(f"{len(intrinsics)} intrinsics for {n} images")
@@ -351,7 +357,7 @@ def incremental_reconstruct(
     final, tri_rep = refine(config.refine_gates_px)
     reverified = None
     if putative is not None and config.reverify_px is not None:
-        undist = [xy @ k.K[:2, :2].T + k.K[:2, 2] for xy, k in zip(norm_xy, intrinsics)]
+        undist = [undistorted_pixels(f.points_px, k.K, k.dist) for f, k in zip(features, intrinsics)]
         for _ in range(config.reverify_rounds):
             rebuilt = build_tracks(pose_consistent_matches(putative, undist, intrinsics, poses, config.reverify_px))
             log.append(f"re-verification: {len(rebuilt)} tracks from the putative matches within {config.reverify_px} px")
