@@ -20,8 +20,9 @@ Factors:
   at its initial pose (when it has no tag) and the scale by a tight range factor holding the
   initial distance between the two gauge cameras.
 
-After Levenberg-Marquardt the observations are re-filtered by reprojection error; landmarks left
-with fewer than `min_measurements` inlier observations are dropped.
+After Levenberg-Marquardt the observations are re-filtered by reprojection error (a fixed gate,
+optionally tightened to a multiple of the residuals' robust sigma, `robust_sigma_px`); landmarks
+left with fewer than `min_measurements` inlier observations are dropped.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ from reconstruct.types import Features, Intrinsics, Landmarks, Track
 
 logger = logging.getLogger(__name__)
 
+RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))  # median of |n| for n ~ N(0, I_2)
+
 
 @dataclass(frozen=True, slots=True)
 class BundleConfig:
@@ -55,7 +58,15 @@ class BundleConfig:
     prior_*: sigmas of the pose-tag priors (also used for the hand-eye tag factors).
     gauge_*: sigmas of the gauge factors used when fewer than two cameras carry tags.
     max_reprojection_error_px / min_measurements: the post-optimisation filter.
+    inlier_gate_sigmas: when > 0, that filter's gate is also at most this many robust sigmas of
+        the final errors (`robust_sigma_px`): observations in the tail that Gaussian pixel noise
+        of the measured spread cannot explain (3 sigmas keep 98.9 % of such noise) are dropped.
+        Used by the pipeline's last full adjustment before a polishing one (`PipelineConfig.
+        final_gate_sigmas`); 0 = the fixed gate only.
     calibrate: estimate a shared (f, k1) in the graph. hand_eye: estimate a shared tag_T_cam.
+    linear_solver: GTSAM's elimination for each Levenberg-Marquardt step. "sequential_cholesky"
+        (a Bayes net) took 15 % less time than "multifrontal_cholesky" (a Bayes tree) with the
+        same result (to 1e-11 m) on ROMI's scan, 8 % less on the simulated circle15deg stack.
     """
 
     pixel_sigma_px: float = 1.0
@@ -71,12 +82,14 @@ class BundleConfig:
     absolute_error_tol: float = 1e-9
     max_reprojection_error_px: float = 3.0
     min_measurements: int = 2
+    inlier_gate_sigmas: float = 0.0
     calibrate: bool = False
     focal_prior_sigma_rel: float = 0.2
     k1_prior_sigma: float = 0.2
     hand_eye: bool = False
     hand_eye_prior_position_sigma_m: float = 0.05
     hand_eye_prior_rotation_sigma_deg: float = 10.0
+    linear_solver: Literal["sequential_cholesky", "multifrontal_cholesky"] = "sequential_cholesky"
 
     def __post_init__(self) -> None:
         for name in ("pixel_sigma_px", "robust_threshold", "prior_position_sigma_m", "prior_rotation_sigma_deg",
@@ -87,6 +100,11 @@ class BundleConfig:
                 raise InputError(f"BundleConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.robust_loss not in ("huber", "cauchy", "none"):
             raise InputError(f"BundleConfig.robust_loss must be huber, cauchy or none, got {self.robust_loss!r}")
+        if self.linear_solver not in ("sequential_cholesky", "multifrontal_cholesky"):
+            raise InputError("BundleConfig.linear_solver must be sequential_cholesky or multifrontal_cholesky, "
+                             f"got {self.linear_solver!r}")
+        if not self.inlier_gate_sigmas >= 0:
+            raise InputError(f"BundleConfig.inlier_gate_sigmas must be >= 0, got {self.inlier_gate_sigmas}")
         if self.max_iterations < 1 or self.min_measurements < 1:
             raise InputError(f"BundleConfig: max_iterations ({self.max_iterations}) and min_measurements "
                              f"({self.min_measurements}) must be >= 1")
@@ -160,6 +178,7 @@ class BundleReport:
     iterations: int
     observations_removed: int
     points_removed: int
+    inlier_gate_px: float
     focal_px: float | None
     k1: float | None
     hand_eye_translation_mm: float | None
@@ -287,6 +306,15 @@ def _reprojection_errors(poses: np.ndarray, points: np.ndarray, obs_cam, obs_poi
     return np.where((z > 0) & np.isfinite(err), err, np.inf)
 
 
+def robust_sigma_px(errors_px: np.ndarray) -> float:
+    """Per-axis sigma of isotropic Gaussian pixel noise from (M,) reprojection error norms (inf
+    = behind the camera, ignored): their median / sqrt(2 ln 2), the median of the Rayleigh
+    distribution such noise gives, so a heavy tail of bad observations does not inflate it.
+    inf when no error is finite."""
+    fin = errors_px[np.isfinite(errors_px)]
+    return float(np.median(fin)) / RAYLEIGH_MEDIAN if fin.size else float("inf")
+
+
 def _rmse(err: np.ndarray) -> float:
     fin = err[np.isfinite(err)]
     return float(np.sqrt(np.mean(fin**2))) if fin.size else float("nan")
@@ -381,6 +409,7 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
     # every accepted step and the next one is rejected, two linear solves per iteration
     params.setUseFixedLambdaFactor(False)
     params.setlambdaUpperBound(1e12)
+    params.setLinearSolverType(config.linear_solver.upper())
     params.setOrdering(_schur_ordering(n, num_points, config))
     optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
     initial_graph_error = float(graph.error(values))
@@ -407,7 +436,10 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
         he_r = rotation_angle_deg(np.eye(3), tag_T_cam[:3, :3])
 
     err = _reprojection_errors(poses, points, *args, K_per_cam, radial)
-    inlier = err <= config.max_reprojection_error_px
+    gate = config.max_reprojection_error_px
+    if config.inlier_gate_sigmas > 0:
+        gate = min(gate, config.inlier_gate_sigmas * robust_sigma_px(err))
+    inlier = err <= gate
     counts = np.bincount(problem.obs_point[inlier], minlength=num_points)
     point_kept = counts >= config.min_measurements
     inlier &= point_kept[problem.obs_point]
@@ -417,7 +449,7 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
         initial_rmse_px=_rmse(err0), final_rmse_px=_rmse(err[inlier]), final_rmse_all_px=_rmse(err),
         initial_graph_error=initial_graph_error, final_graph_error=float(graph.error(result)),
         iterations=int(optimizer.iterations()), observations_removed=int((~inlier).sum()),
-        points_removed=int((~point_kept).sum()), focal_px=focal, k1=k1,
+        points_removed=int((~point_kept).sum()), inlier_gate_px=float(gate), focal_px=focal, k1=k1,
         hand_eye_translation_mm=he_t, hand_eye_rotation_deg=he_r,
         lap_times_s={"build": t_build - t0, "optimize": t_opt - t_build, "filter": t_end - t_opt})
     logger.info("bundle: %d cameras, %d points, %d obs; rmse %.3f -> %.3f px in %d iterations (%.2f s); "

@@ -41,7 +41,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from reconstruct.allocator import keep_large_blocks_in_heap
-from reconstruct.bundle import BundleConfig, BundleResult, bundle_adjust, landmarks_after_bundle, problem_from_landmarks
+from reconstruct.bundle import BundleConfig, BundleReport, bundle_adjust, landmarks_after_bundle, problem_from_landmarks
 from reconstruct.errors import InputError, ReconstructError
 from reconstruct.export import SparseModel, export_model, plot_camera_sets, prepare_plotting
 from reconstruct.features import SiftConfig, detect_sift
@@ -108,6 +108,19 @@ class PipelineConfig:
         the cameras and the calibration close (on ROMI's scan 15 iterations gave the same final
         poses as 100).
     initial_bundle_max_points: landmarks of that first adjustment (`landmark_subset`; 0 = all).
+    final_gate_sigmas: with priors, the full adjustment's filter drops observations beyond this
+        many robust sigmas of its errors (`BundleConfig.inlier_gate_sigmas`) and a third
+        adjustment polishes on the rest; 0 = two adjustments, the fixed gate only. The errors
+        are heavy-tailed (on the simulated circle15deg stack at the true poses: median 0.20 px,
+        robust sigma 0.17 px, but 90th percentile 0.87 px, RMSE 0.49 px; presumably features on
+        leaf edges and occlusions), and with the fixed 3 px gate that tail bends the cameras: with exact
+        tags 0.34 -> 0.17 mm median centre error; with 1 cm / 1 deg tag noise the shape error
+        0.30 -> 0.18 mm, landmarks 1.04 -> 0.94 mm median (p75 2.14 -> 1.41 mm) from the true
+        surface, 18281 -> 15119 landmarks; ROMI's scan 2.35 -> 2.24 mm (gate 0.64 px). Not used
+        without priors: after the incremental engine's 1 px refinement the same gate (0.25-0.28
+        px) made the Strecha facades worse (herz-jesus-P8 3.0 -> 3.5 mm, fountain-P11 2.0 ->
+        2.2 mm), presumably because there the tail holds the coarser features' larger but
+        unbiased errors rather than leaf-edge features.
     min_landmark_observations: an image observing fewer landmarks is reported unregistered.
     """
 
@@ -126,6 +139,7 @@ class PipelineConfig:
     initial_triangulation_px: float = 10.0
     initial_bundle_max_iterations: int = 15
     initial_bundle_max_points: int = 3000
+    final_gate_sigmas: float = 3.0
     bundle: BundleConfig = BundleConfig()
     incremental: IncrementalConfig = IncrementalConfig()
     calibrate: bool | None = None
@@ -146,6 +160,8 @@ class PipelineConfig:
         if self.sequential_window < 1 or self.prior_pair_neighbours < 1:
             raise InputError(f"PipelineConfig: sequential_window ({self.sequential_window}) and "
                              f"prior_pair_neighbours ({self.prior_pair_neighbours}) must be >= 1")
+        if not self.final_gate_sigmas >= 0:
+            raise InputError(f"PipelineConfig.final_gate_sigmas must be >= 0, got {self.final_gate_sigmas}")
         lo, hi = self.focal_search_range
         if not 0 < lo < hi:
             raise InputError(f"PipelineConfig.focal_search_range must be 0 < min < max, got {self.focal_search_range}")
@@ -345,14 +361,14 @@ def landmark_errors_px(landmarks: Landmarks, features: Sequence[Features], intri
         return total / count
 
 
-def _bundle_summary(result: BundleResult) -> dict:
-    r = result.report
+def _bundle_summary(r: BundleReport) -> dict:
     return {"cameras": r.num_cameras, "points": r.num_points, "observations": r.num_observations,
             "priors": r.num_priors, "gauge": r.gauge, "rmse_before_px": r.initial_rmse_px,
             "rmse_after_px": r.final_rmse_px, "rmse_after_all_px": r.final_rmse_all_px,
-            "iterations": r.iterations, "observations_removed": r.observations_removed,
-            "points_removed": r.points_removed, "focal_px": r.focal_px, "k1": r.k1,
-            "hand_eye_translation_mm": r.hand_eye_translation_mm, "hand_eye_rotation_deg": r.hand_eye_rotation_deg}
+            "iterations": r.iterations, "inlier_gate_px": r.inlier_gate_px,
+            "observations_removed": r.observations_removed, "points_removed": r.points_removed,
+            "focal_px": r.focal_px, "k1": r.k1, "hand_eye_translation_mm": r.hand_eye_translation_mm,
+            "hand_eye_rotation_deg": r.hand_eye_rotation_deg}
 
 
 def _tri_summary(rep) -> dict:
@@ -408,26 +424,31 @@ def _with_priors(tracks: list[Track], feats: list[Features], intr: list[Intrinsi
     poses, intr_now, lm = list(priors), list(intr), lm0
     rounds = []
     mount = None
-    for rnd in range(2):
+    # round 0: coarse, on a subset, estimating the mount; 1: every track, re-triangulated, its
+    # filter gated at `final_gate_sigmas` robust sigmas; 2: the polish on what that filter kept
+    for rnd in range(3 if config.final_gate_sigmas > 0 else 2):
         if lm.points_world.shape[0] == 0:
             break
         with timer.lap("bundle"):
             # hand-eye: the first round estimates the mount offset with everything else; the
-            # second holds it (priors = tag * offset): the shared variable couples every camera
+            # later ones hold it (priors = tag * offset): the shared variable couples every camera
             # and made each iteration 2.5x slower on ROMI, for no change of the final poses
             pri = priors if mount is None else [T @ mount for T in priors]
             # the first round only has to bring cameras and calibration close: a subset will do,
             # every track is re-triangulated after it
             sub = lm if rnd else landmark_subset(lm, len(feats), config.initial_bundle_max_points)
             problem = problem_from_landmarks(sub, feats, intr_now, poses, pri)
-            res = bundle_adjust(problem, replace(bconf, hand_eye=False) if rnd else replace(bconf, max_iterations=min(
-                bconf.max_iterations, config.initial_bundle_max_iterations)))
+            if rnd == 0:
+                rconf = replace(bconf, max_iterations=min(bconf.max_iterations, config.initial_bundle_max_iterations))
+            else:
+                rconf = replace(bconf, hand_eye=False, inlier_gate_sigmas=config.final_gate_sigmas if rnd == 1 else 0.0)
+            res = bundle_adjust(problem, rconf)
             lm = landmarks_after_bundle(sub, problem, res)
         poses = [res.world_T_cams[k] for k in range(len(poses))]
         intr_now = list(res.intrinsics)
         if res.tag_T_cam is not None:
             sections["hand_eye_tag_T_cam"] = mount = res.tag_T_cam
-        rounds.append(_bundle_summary(res))
+        rounds.append(_bundle_summary(res.report))
         if rnd == 0:  # re-triangulate every track with the refined cameras, strict gate
             with timer.lap("triangulation"):
                 lm, rep = triangulate_tracks(tracks, feats, intr_now, poses, config.triangulation)
@@ -458,7 +479,7 @@ def _without_priors(tracks_results: list[TwoViewResult], matches: list[PairMatch
                       [names[inc.initial_pair[0]], names[inc.initial_pair[1]]],
                       "frame": "camera of the initial pair's first image, unit baseline (scale arbitrary)",
                       "reverified_tracks": inc.reverified_tracks,
-                      "bundle_rounds": [_bundle_summary_from_report(r) for r in inc.bundle_reports]}
+                      "bundle_rounds": [_bundle_summary(r) for r in inc.bundle_reports]}
     if inc.triangulation_report is not None:
         sections["triangulation"] = _tri_summary(inc.triangulation_report)
     poses = list(inc.world_T_cams)
@@ -473,16 +494,10 @@ def _without_priors(tracks_results: list[TwoViewResult], matches: list[PairMatch
         for k, i in enumerate(reg):
             poses[i] = res.world_T_cams[k]
             intr_now[i] = res.intrinsics[k]
-        sections["bundle_rounds"].append(_bundle_summary(res))
+        sections["bundle_rounds"].append(_bundle_summary(res.report))
     unreg = {r.image: r.reason or "not registered" for r in inc.registrations if not r.registered}
     initial = [T for T in inc.world_T_cams]
     return _BackEnd(poses, initial, inc.landmarks.points_world, lm, intr_now, sections, unreg)
-
-
-def _bundle_summary_from_report(r) -> dict:
-    return {"cameras": r.num_cameras, "points": r.num_points, "observations": r.num_observations,
-            "gauge": r.gauge, "rmse_before_px": r.initial_rmse_px, "rmse_after_px": r.final_rmse_px,
-            "iterations": r.iterations, "points_removed": r.points_removed}
 
 
 # ----------------------------------------------------------------------------------------------

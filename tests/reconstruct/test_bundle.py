@@ -24,6 +24,7 @@ from reconstruct.bundle import (
     bundle_adjust,
     landmarks_after_bundle,
     problem_from_landmarks,
+    robust_sigma_px,
 )
 from reconstruct.errors import InputError
 from reconstruct.geometry import (
@@ -194,6 +195,45 @@ def test_hand_eye_factor_jacobians_match_numerical():
             np.testing.assert_allclose(A[:, 6 * k + d], (e_plus - e_minus) / (2 * eps), atol=1e-5)
 
 
+def test_robust_sigma_ignores_a_heavy_tail():
+    rng = np.random.default_rng(3)
+    noise = np.linalg.norm(rng.normal(0.0, 0.3, (20000, 2)), axis=1)
+    assert robust_sigma_px(noise) == pytest.approx(0.3, rel=0.02)
+    tail = rng.uniform(1.0, 3.0, 2000)  # 9 % bad observations: the RMS grows 1.75x, the estimate 1.1x
+    mixed = np.r_[noise, tail, np.inf, np.inf]
+    assert np.sqrt(np.mean(mixed[np.isfinite(mixed)] ** 2)) > 1.6 * 0.3 * np.sqrt(2)
+    assert robust_sigma_px(mixed) == pytest.approx(0.3, rel=0.15)
+    assert robust_sigma_px(np.array([np.inf])) == np.inf
+
+
+def test_inlier_gate_drops_moderate_outliers_the_fixed_gate_keeps(circle, tags):
+    """10 % of the observations 2-2.8 px off (inside the fixed 3 px gate): the gate at 3 robust
+    sigmas of the 0.5 px noise (about 1.5 px) drops them and keeps the rest."""
+    _, problem = _setup(circle, tags)
+    rng = np.random.default_rng(11)
+    bad = rng.random(problem.obs_px.shape[0]) < 0.10
+    angle = rng.uniform(0, 2 * np.pi, int(bad.sum()))
+    px = problem.obs_px.copy()
+    px[bad] += rng.uniform(2.0, 2.8, angle.size)[:, None] * np.c_[np.cos(angle), np.sin(angle)]
+    corrupted = dataclasses.replace(problem, obs_px=px)
+    fixed = bundle_adjust(corrupted, TAG_CFG)
+    assert fixed.observation_inlier[bad].mean() > 0.8 and fixed.report.inlier_gate_px == 3.0
+    gated = bundle_adjust(corrupted, dataclasses.replace(TAG_CFG, inlier_gate_sigmas=3.0))
+    assert gated.report.inlier_gate_px == pytest.approx(1.5, rel=0.2)
+    assert (~gated.observation_inlier[bad]).mean() > 0.85
+    assert gated.observation_inlier[~bad].mean() > 0.97
+    # the same poses either way: only the filter after the optimisation differs
+    np.testing.assert_allclose(gated.world_T_cams, fixed.world_T_cams, atol=1e-9)
+
+
+def test_linear_solvers_agree(circle, tags):
+    _, problem = _setup(circle, tags)
+    seq = bundle_adjust(problem, TAG_CFG)
+    multi = bundle_adjust(problem, dataclasses.replace(TAG_CFG, linear_solver="multifrontal_cholesky"))
+    np.testing.assert_allclose(seq.world_T_cams, multi.world_T_cams, atol=1e-8)
+    np.testing.assert_allclose(seq.points_world, multi.points_world, atol=1e-8)
+
+
 def test_gauge_without_priors_fixes_first_camera_and_scale(circle):
     """No tags: camera 0 stays put, the 0-1 distance is kept, the shape converges to truth."""
     rng = np.random.default_rng(7)
@@ -220,6 +260,10 @@ def test_problem_validation_names_the_field(circle, tags):
         dataclasses.replace(problem, obs_px=problem.obs_px.astype(np.float32))
     with pytest.raises(InputError, match="robust_loss"):
         BundleConfig(robust_loss="tukey")
+    with pytest.raises(InputError, match="linear_solver"):
+        BundleConfig(linear_solver="qr")
+    with pytest.raises(InputError, match="inlier_gate_sigmas"):
+        BundleConfig(inlier_gate_sigmas=-1.0)
     with pytest.raises(InputError, match="hand-eye"):
         bundle_adjust(dataclasses.replace(problem, prior_world_T_cams=(None,) * 24), BundleConfig(hand_eye=True))
     assert isinstance(problem, BundleProblem)

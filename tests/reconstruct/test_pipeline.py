@@ -93,7 +93,11 @@ def test_stack_with_priors(tmp_path, fountain):
     assert rep["pairs"]["selection"].startswith("priors")
     assert rep["registration"]["num_registered"] == 4
     rounds = rep["reconstruction"]["bundle_rounds"]
-    assert len(rounds) == 2 and rounds[-1]["priors"] == 4 and rounds[-1]["rmse_after_px"] < 1.0
+    assert len(rounds) == 3 and rounds[-1]["priors"] == 4 and rounds[-1]["rmse_after_px"] < 1.0
+    # the full round's filter at 3 robust sigmas, the polish on exactly what it kept
+    full, polish = rounds[1], rounds[2]
+    assert 0 < full["inlier_gate_px"] < 3.0 and polish["inlier_gate_px"] == 3.0
+    assert polish["observations"] == full["observations"] - full["observations_removed"] > 0
     assert rep["landmarks"]["num_points"] > 300
     for i, T in enumerate(gts):  # exact priors stay put
         np.testing.assert_allclose(result.model.world_T_cams[i][:3, 3], T[:3, 3], atol=0.03)
