@@ -58,7 +58,9 @@ class WorkerPool:
         """[fn(*a) for a in args], spread over the workers when there are more than one of each."""
         if self.workers <= 1 or len(args) <= 1:
             return [fn(*a) for a in args]
-        chunk = max(1, len(args) // (8 * self.workers))
+        # small chunks: the pool's tail is one chunk, and a task (an image's SIFT, ~0.1 s; a
+        # pair's RANSAC, ~0.02 s) costs far more than its round trip (~0.5 ms)
+        chunk = max(1, len(args) // (32 * self.workers))
         return list(self._pool().map(fn, *zip(*args), chunksize=chunk))
 
     def submit(self, fn: Callable, *args) -> Future:
