@@ -163,7 +163,8 @@ class BundleProblem:
 @dataclass(frozen=True, slots=True)
 class BundleReport:
     """What the optimisation did. Errors are RMSE in pixels over observations (initial: all of
-    them; final_rmse_px: the inliers kept by the post filter; final_rmse_all_px: all)."""
+    them; final_rmse_px: the inliers kept by the post filter; final_rmse_all_px: all).
+    robust_sigma_px: `robust_sigma_px` of the final errors; inlier_gate_px: the post filter's gate."""
 
     num_cameras: int
     num_points: int
@@ -179,6 +180,7 @@ class BundleReport:
     observations_removed: int
     points_removed: int
     inlier_gate_px: float
+    robust_sigma_px: float
     focal_px: float | None
     k1: float | None
     hand_eye_translation_mm: float | None
@@ -437,8 +439,9 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
 
     err = _reprojection_errors(poses, points, *args, K_per_cam, radial)
     gate = config.max_reprojection_error_px
+    sigma = robust_sigma_px(err)
     if config.inlier_gate_sigmas > 0:
-        gate = min(gate, config.inlier_gate_sigmas * robust_sigma_px(err))
+        gate = min(gate, config.inlier_gate_sigmas * sigma)
     inlier = err <= gate
     counts = np.bincount(problem.obs_point[inlier], minlength=num_points)
     point_kept = counts >= config.min_measurements
@@ -449,7 +452,7 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
         initial_rmse_px=_rmse(err0), final_rmse_px=_rmse(err[inlier]), final_rmse_all_px=_rmse(err),
         initial_graph_error=initial_graph_error, final_graph_error=float(graph.error(result)),
         iterations=int(optimizer.iterations()), observations_removed=int((~inlier).sum()),
-        points_removed=int((~point_kept).sum()), inlier_gate_px=float(gate), focal_px=focal, k1=k1,
+        points_removed=int((~point_kept).sum()), inlier_gate_px=float(gate), robust_sigma_px=sigma, focal_px=focal, k1=k1,
         hand_eye_translation_mm=he_t, hand_eye_rotation_deg=he_r,
         lap_times_s={"build": t_build - t0, "optimize": t_opt - t_build, "filter": t_end - t_opt})
     logger.info("bundle: %d cameras, %d points, %d obs; rmse %.3f -> %.3f px in %d iterations (%.2f s); "

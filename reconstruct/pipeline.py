@@ -365,7 +365,7 @@ def _bundle_summary(r: BundleReport) -> dict:
     return {"cameras": r.num_cameras, "points": r.num_points, "observations": r.num_observations,
             "priors": r.num_priors, "gauge": r.gauge, "rmse_before_px": r.initial_rmse_px,
             "rmse_after_px": r.final_rmse_px, "rmse_after_all_px": r.final_rmse_all_px,
-            "iterations": r.iterations, "inlier_gate_px": r.inlier_gate_px,
+            "iterations": r.iterations, "robust_sigma_px": r.robust_sigma_px, "inlier_gate_px": r.inlier_gate_px,
             "observations_removed": r.observations_removed, "points_removed": r.points_removed,
             "focal_px": r.focal_px, "k1": r.k1, "hand_eye_translation_mm": r.hand_eye_translation_mm,
             "hand_eye_rotation_deg": r.hand_eye_rotation_deg}

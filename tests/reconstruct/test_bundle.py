@@ -219,7 +219,7 @@ def test_inlier_gate_drops_moderate_outliers_the_fixed_gate_keeps(circle, tags):
     fixed = bundle_adjust(corrupted, TAG_CFG)
     assert fixed.observation_inlier[bad].mean() > 0.8 and fixed.report.inlier_gate_px == 3.0
     gated = bundle_adjust(corrupted, dataclasses.replace(TAG_CFG, inlier_gate_sigmas=3.0))
-    assert gated.report.inlier_gate_px == pytest.approx(1.5, rel=0.2)
+    assert gated.report.inlier_gate_px == pytest.approx(3 * gated.report.robust_sigma_px) == pytest.approx(1.5, rel=0.2)
     assert (~gated.observation_inlier[bad]).mean() > 0.85
     assert gated.observation_inlier[~bad].mean() > 0.97
     # the same poses either way: only the filter after the optimisation differs

@@ -96,7 +96,9 @@ def test_stack_with_priors(tmp_path, fountain):
     assert len(rounds) == 3 and rounds[-1]["priors"] == 4 and rounds[-1]["rmse_after_px"] < 1.0
     # the full round's filter at 3 robust sigmas, the polish on exactly what it kept
     full, polish = rounds[1], rounds[2]
-    assert 0 < full["inlier_gate_px"] < 3.0 and polish["inlier_gate_px"] == 3.0
+    assert 0 < full["inlier_gate_px"] < 3.0
+    assert full["inlier_gate_px"] == pytest.approx(3 * full["robust_sigma_px"])
+    assert polish["inlier_gate_px"] == 3.0
     assert polish["observations"] == full["observations"] - full["observations_removed"] > 0
     assert rep["landmarks"]["num_points"] > 300
     for i, T in enumerate(gts):  # exact priors stay put
