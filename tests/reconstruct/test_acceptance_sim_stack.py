@@ -115,10 +115,11 @@ def test_circle15deg_noisy_tags(tmp_path):
     config = PipelineConfig(workers=2, max_image_px=None, write_outputs=False)
     stack, noisy, result = reconstruct_noisy(tmp_path, "circle15deg", None, config)
     f = measure(result, noisy, stack.truth_world_T_cam, stack.scene)
-    # The bands are the medians; the 75th percentile of the landmark distances (5.0 mm
-    # measured with the 1 cm leaf tile) guards the spread that leaf-edge and repeated-texture
-    # mismatches add.
-    check_bands(f, landmark_p75_max_m=0.006)
+    # The bands are the medians; the 75th percentile of the landmark distances guards the
+    # spread that leaf-edge and repeated-texture mismatches add. Measured with the 3-sigma gate
+    # and the polishing adjustment: shape 0.18 mm, landmarks 0.94 mm median, p75 1.41 mm (without
+    # them 0.30, 1.04 and 2.14 mm), so the shape and spread bands are tighter than the default.
+    check_bands(f, landmark_p75_max_m=0.003, shape_median_max_m=0.0005)
     assert f.num_views == 120 and f.num_landmarks > 5000, f
 
 
