@@ -163,7 +163,9 @@ class Track:
     observations: np.ndarray
 
     def __post_init__(self) -> None:
-        _check("observations", self.observations, (None, 2), np.int64)
+        obs = self.observations  # the common case first: engines build ~300 000 tracks a run
+        if not (type(obs) is np.ndarray and obs.dtype == np.int64 and obs.ndim == 2 and obs.shape[1] == 2):
+            _check("observations", obs, (None, 2), np.int64)
 
 
 def stack_observations(tracks: Sequence[Track]) -> tuple[np.ndarray, np.ndarray]:

@@ -95,3 +95,9 @@ def test_stack_observations_keeps_order_and_owner():
     assert obs.dtype == owner.dtype == np.int64
     empty_obs, empty_owner = stack_observations([])
     assert empty_obs.shape == (0, 2) and empty_owner.shape == (0,)
+
+
+@pytest.mark.parametrize("bad", [np.zeros((3, 3), np.int64), np.zeros((3, 2), np.int32), [[1, 2]]])
+def test_track_rejects_wrong_observations(bad):
+    with pytest.raises(ValueError, match="observations"):
+        Track(bad)
