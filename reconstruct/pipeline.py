@@ -113,10 +113,11 @@ class PipelineConfig:
         adjustment polishes on the rest; 0 = two adjustments, the fixed gate only. The errors
         are heavy-tailed (on the simulated circle15deg stack at the true poses: median 0.20 px,
         robust sigma 0.17 px, but 90th percentile 0.87 px, RMSE 0.49 px; presumably features on
-        leaf edges and occlusions), and with the fixed 3 px gate that tail bends the cameras: with exact
-        tags 0.34 -> 0.17 mm median centre error; with 1 cm / 1 deg tag noise the shape error
-        0.30 -> 0.18 mm, landmarks 1.04 -> 0.94 mm median (p75 2.14 -> 1.41 mm) from the true
-        surface, 18281 -> 15119 landmarks; ROMI's scan 2.35 -> 2.24 mm (gate 0.64 px). Not used
+        leaf edges and occlusions), and with the fixed 3 px gate that tail bends the cameras:
+        with exact tags 0.34 -> 0.17 mm median centre error; with 1 cm / 1 deg tag noise the
+        shape error 0.30 -> 0.18 mm, landmarks 1.04 -> 0.94 mm median (p75 2.14 -> 1.41 mm) from
+        the true surface, 18281 -> 15119 landmarks; ROMI's scan 2.35 -> 2.24 mm (gate 0.64 px),
+        2.10-2.39 mm over 3 RANSAC seeds (with 4 pair neighbours 2.39-2.43 mm). Not used
         without priors: after the incremental engine's 1 px refinement the same gate (0.25-0.28
         px) made the Strecha facades worse (herz-jesus-P8 3.0 -> 3.5 mm, fountain-P11 2.0 ->
         2.2 mm), presumably because there the tail holds the coarser features' larger but
