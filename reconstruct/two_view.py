@@ -81,6 +81,9 @@ class TwoSetRansacConfig:
         most (`lmeds_iterations`: never more than enough for 45 % outliers at `confidence`, 134
         at 0.999, OpenCV's LMedS rule); prior_refit_lmeds_iters: the same when the winner came
         from a converged guided phase.
+    refit_lmeds_max_points: the least-median candidate's median is taken over a seeded random
+        subset of at most this many of the current inliers (for Gaussian data a sample median of
+        500 has a standard error of 1.25 / sqrt(500) = 6 % of the spread); 0 = all of them.
     max_validation_scored: while sampling, score the validation set on a seeded random subset of
         at most this many matches (weight scaled up to compensate); 0 = always all. The final
         inliers, refit and report always use the whole set.
@@ -106,6 +109,7 @@ class TwoSetRansacConfig:
     refit: bool = True
     refit_lmeds_iters: int = 300
     prior_refit_lmeds_iters: int = 60
+    refit_lmeds_max_points: int = 500
     max_validation_scored: int = 2000
     prior_gates_px: tuple[float, ...] = (2.0, 5.0, 20.0)
     prior_min_pool: int = 12
@@ -128,6 +132,8 @@ class TwoSetRansacConfig:
         if self.refit_lmeds_iters < 1 or self.prior_refit_lmeds_iters < 1:
             raise ValueError("TwoSetRansacConfig.refit_lmeds_iters and prior_refit_lmeds_iters must be >= 1, got "
                              f"{self.refit_lmeds_iters} and {self.prior_refit_lmeds_iters}")
+        if self.refit_lmeds_max_points < 0:
+            raise ValueError(f"TwoSetRansacConfig.refit_lmeds_max_points must be >= 0, got {self.refit_lmeds_max_points}")
         if self.max_validation_scored < 0:
             raise ValueError(f"TwoSetRansacConfig.max_validation_scored must be >= 0, got {self.max_validation_scored}")
         if (any(not g > 0 for g in self.prior_gates_px) or list(self.prior_gates_px) != sorted(self.prior_gates_px)
@@ -589,7 +595,7 @@ def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer, lmeds_iters
     """(C, 3, 3) candidates (C <= 1) of a least-median-of-squares fit over the current inliers of
     both sets: `lmeds_iterations` random 5-samples (seeded with `seed`), all solved at once by
     `essential_five_point`; the candidate with the smallest median squared Sampson distance
-    (normalised coordinates) wins. It escapes a wrong winner whose inliers are partly matches
+    (normalised coordinates; over at most `refit_lmeds_max_points` of them) wins. It escapes a wrong winner whose inliers are partly matches
     of the right geometry (repeated texture; few hypothesis matches, section 4.1.2's extreme
     case)."""
     n = len(x1n)
@@ -601,6 +607,10 @@ def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer, lmeds_iters
     Es, _ = essential_five_point(x1n[idx], x2n[idx])
     if len(Es) == 0:
         return np.zeros((0, 3, 3))
+    m = scorer.config.refit_lmeds_max_points
+    if 0 < m < n:  # drawn after the samples: their draw does not depend on the subset
+        sub = rng.choice(n, m, replace=False)
+        x1n, x2n, n = x1n[sub], x2n[sub], m
     err = sampson_sq_h(Es, homogeneous_t(x1n), homogeneous_t(x2n))
     median = np.partition(err, n // 2, axis=1)[:, n // 2]
     return Es[[int(np.argmin(median))]]

@@ -105,6 +105,23 @@ def test_same_seed_same_result_different_seed_still_correct():
     assert rotation_error_deg(c.i2_R_i1, R) < 0.6 and rotation_error_deg(a.i2_R_i1, R) < 0.6
 
 
+def test_lmeds_median_on_a_subset_keeps_the_pose():
+    """3000 matches (1200 + 1000 good): the refit's least-median candidates judged on 500 of the
+    inliers give the pose that judging them on all of them gives."""
+    rng = np.random.default_rng(21)
+    p1, p2, R, t = scene(rng, 3000)
+    matches, _ = shuffled_matches(rng, 1200, 300, 1000, 500)
+    sub = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=5))
+    full = estimate_two_set_ransac(p1, p2, K, K, matches, TwoSetRansacConfig(seed=5, refit_lmeds_max_points=0))
+    for res in (sub, full):
+        assert res.valid(), res.report
+        assert rotation_error_deg(res.i2_R_i1, R) < 0.1
+        assert res.report.num_inliers_hypothesis >= 1180 and res.report.num_inliers_validation >= 980
+    assert rotation_error_deg(sub.i2_R_i1, full.i2_R_i1) < 0.02
+    with pytest.raises(ValueError, match="refit_lmeds_max_points"):
+        TwoSetRansacConfig(refit_lmeds_max_points=-1)
+
+
 def test_different_intrinsics_per_image():
     rng = np.random.default_rng(9)
     X = np.column_stack([rng.uniform(-2, 2, 200), rng.uniform(-1.5, 1.5, 200), rng.uniform(4, 8, 200)])
