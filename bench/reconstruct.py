@@ -12,9 +12,11 @@ extraction with one fixed PINHOLE camera (when known), exhaustive matching, incr
 stack with its pose tags. Pose error: camera centres aligned to the ground truth (Strecha
 gt_dense_cameras; ROMI: the approximate tags; a stack given by --sim: its encoder tags; one
 captured here by --sim-plan on the simulated rig: the true rendering poses) by a similarity
-(Umeyama), median distance (m). With --repeat N each engine runs N times per set and the
-median wall time is printed with the range (the machine's speed drifts between runs); the
-other figures are the first run's.
+(Umeyama), median distance (m). With --repeat N each engine runs N times per set, the engines
+taking turns (rig, colmap, rig, colmap, ...) so that a drift of the machine's speed reaches both
+alike; the median wall time is printed with the range, the other figures are the first run's,
+and a last line gives the speed-up: pycolmap's wall time over rig's, the median of the N
+ratios of neighbouring runs.
 """
 
 from __future__ import annotations
@@ -207,6 +209,16 @@ def run_child(engine: str, prep: dict, out: Path, workers: int) -> dict:
     return result
 
 
+def speedup_line(name: str, rig_runs: list[dict], colmap_runs: list[dict]) -> str | None:
+    """pycolmap's wall time over rig's per pair of neighbouring runs: the median and range."""
+    ratios = sorted(c["wall_s"] / r["wall_s"] for r, c in zip(rig_runs, colmap_runs)
+                    if "error" not in r and "error" not in c and r["wall_s"] > 0)
+    if not ratios:
+        return None
+    spread = f" ({len(ratios)} pairs of runs {ratios[0]:.2f}-{ratios[-1]:.2f}x)" if len(ratios) > 1 else ""
+    return f"{name:9s} speed   rig {ratios[len(ratios) // 2]:.2f}x faster than pycolmap{spread}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(REPO.parent / "shared" / "data"))
@@ -245,9 +257,13 @@ def main() -> None:
             else:
                 prep = prepare(name, data, work, args.max_px)
             os.sync()  # the prepared images are on disk before anything is timed
-            for engine in args.engines.split(","):
-                runs = [run_child(engine, prep, work / f"{name}-{engine}-{k}", args.workers)
-                        for k in range(max(1, args.repeat))]
+            engines = args.engines.split(",")
+            runs_of: dict[str, list[dict]] = {engine: [] for engine in engines}
+            for k in range(max(1, args.repeat)):
+                for engine in engines:
+                    runs_of[engine].append(run_child(engine, prep, work / f"{name}-{engine}-{k}", args.workers))
+            for engine in engines:
+                runs = runs_of[engine]
                 res = runs[0]
                 walls = sorted(r["wall_s"] for r in runs)
                 if "error" not in res:
@@ -262,6 +278,10 @@ def main() -> None:
                         f"{res['reprojection_px'] if res['reprojection_px'] is None else round(res['reprojection_px'], 3)} px  "
                         f"centre err {'n/a' if err is None else f'{1000 * err:.2f} mm'} ({prep['gt_kind']})"))
                 sys.stdout.write(line + "\n")
+                sys.stdout.flush()
+            speed = speedup_line(name, runs_of.get("rig", []), runs_of.get("colmap", []))
+            if speed:
+                sys.stdout.write(speed + "\n")
                 sys.stdout.flush()
 
 
