@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from capture.stack import StackWriter
+from reconstruct.errors import InputError
 from reconstruct.geometry import umeyama_similarity
 from reconstruct.inputs import load_dataset, read_strecha_camera
 from reconstruct.focal import focal_from_fundamentals
@@ -167,3 +168,10 @@ def test_landmark_subset_keeps_the_longest_tracks_and_every_image():
     seen = np.bincount(np.concatenate([t.observations[:, 0] for t in sub.tracks]), minlength=10)
     assert seen[9] >= 2 * 100 // 10  # the short-track image keeps its share
     assert landmark_subset(lm, 10, 0) is lm and landmark_subset(lm, 10, 1000) is lm
+
+
+@pytest.mark.parametrize("field, value", [("workers", 0), ("pairing", "all"), ("final_gate_sigmas", -1.0),
+                                          ("gated_bundle_max_iterations", 0), ("focal_search_range", (2.0, 1.0))])
+def test_config_validation_names_the_field(field, value):
+    with pytest.raises(InputError, match=field):
+        PipelineConfig(**{field: value})
