@@ -215,8 +215,8 @@ def speedup_line(name: str, rig_runs: list[dict], colmap_runs: list[dict]) -> st
                     if "error" not in r and "error" not in c and r["wall_s"] > 0)
     if not ratios:
         return None
-    spread = f" ({len(ratios)} pairs of runs {ratios[0]:.2f}-{ratios[-1]:.2f}x)" if len(ratios) > 1 else ""
-    return f"{name:9s} speed   rig {ratios[len(ratios) // 2]:.2f}x faster than pycolmap{spread}"
+    spread = f" ({len(ratios)} pairs of runs {ratios[0]:.2f}-{ratios[-1]:.2f})" if len(ratios) > 1 else ""
+    return f"{name:9s} speed   pycolmap wall / rig wall = {ratios[len(ratios) // 2]:.2f}{spread}"
 
 
 def main() -> None:
