@@ -452,7 +452,8 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
         initial_rmse_px=_rmse(err0), final_rmse_px=_rmse(err[inlier]), final_rmse_all_px=_rmse(err),
         initial_graph_error=initial_graph_error, final_graph_error=float(graph.error(result)),
         iterations=int(optimizer.iterations()), observations_removed=int((~inlier).sum()),
-        points_removed=int((~point_kept).sum()), inlier_gate_px=float(gate), robust_sigma_px=sigma, focal_px=focal, k1=k1,
+        points_removed=int((~point_kept).sum()), inlier_gate_px=float(gate), robust_sigma_px=sigma,
+        focal_px=focal, k1=k1,
         hand_eye_translation_mm=he_t, hand_eye_rotation_deg=he_r,
         lap_times_s={"build": t_build - t0, "optimize": t_opt - t_build, "filter": t_end - t_opt})
     logger.info("bundle: %d cameras, %d points, %d obs; rmse %.3f -> %.3f px in %d iterations (%.2f s); "

@@ -124,8 +124,8 @@ class PipelineConfig:
         unbiased errors rather than leaf-edge features.
     gated_bundle_max_iterations: iteration cap of that full adjustment when the polish follows:
         it only has to bring the errors close enough to judge the observations by, the polish
-        converges (ROMI's scan: 13 + 8 -> 6 + 10 iterations, 0.2-0.3 s less; 2.10-2.39 -> 2.08-2.53
-        mm over 3 RANSAC seeds; the simulated stacks' full rounds converge in 3 anyway).
+        converges (ROMI's scan: 13 + 8 -> 6 + 10 iterations, 0.2-0.3 s less; 2.10-2.39 ->
+        2.08-2.53 mm over 3 RANSAC seeds; the simulated stacks' full rounds converge in 3 anyway).
     min_landmark_observations: an image observing fewer landmarks is reported unregistered.
     """
 
@@ -167,7 +167,8 @@ class PipelineConfig:
             raise InputError(f"PipelineConfig: sequential_window ({self.sequential_window}) and "
                              f"prior_pair_neighbours ({self.prior_pair_neighbours}) must be >= 1")
         if self.gated_bundle_max_iterations < 1:
-            raise InputError(f"PipelineConfig.gated_bundle_max_iterations must be >= 1, got {self.gated_bundle_max_iterations}")
+            raise InputError("PipelineConfig.gated_bundle_max_iterations must be >= 1, got "
+                             f"{self.gated_bundle_max_iterations}")
         if not self.final_gate_sigmas >= 0:
             raise InputError(f"PipelineConfig.final_gate_sigmas must be >= 0, got {self.final_gate_sigmas}")
         lo, hi = self.focal_search_range
@@ -448,10 +449,11 @@ def _with_priors(tracks: list[Track], feats: list[Features], intr: list[Intrinsi
             problem = problem_from_landmarks(sub, feats, intr_now, poses, pri)
             if rnd == 0:
                 rconf = replace(bconf, max_iterations=min(bconf.max_iterations, config.initial_bundle_max_iterations))
+            elif rnd == 1 and config.final_gate_sigmas > 0:
+                rconf = replace(bconf, hand_eye=False, inlier_gate_sigmas=config.final_gate_sigmas,
+                                max_iterations=min(bconf.max_iterations, config.gated_bundle_max_iterations))
             else:
-                rconf = replace(bconf, hand_eye=False, inlier_gate_sigmas=config.final_gate_sigmas if rnd == 1 else 0.0)
-                if rnd == 1 and config.final_gate_sigmas > 0:
-                    rconf = replace(rconf, max_iterations=min(rconf.max_iterations, config.gated_bundle_max_iterations))
+                rconf = replace(bconf, hand_eye=False, inlier_gate_sigmas=0.0)
             res = bundle_adjust(problem, rconf)
             lm = landmarks_after_bundle(sub, problem, res)
         poses = [res.world_T_cams[k] for k in range(len(poses))]

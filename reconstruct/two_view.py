@@ -133,7 +133,8 @@ class TwoSetRansacConfig:
             raise ValueError("TwoSetRansacConfig.refit_lmeds_iters and prior_refit_lmeds_iters must be >= 1, got "
                              f"{self.refit_lmeds_iters} and {self.prior_refit_lmeds_iters}")
         if self.refit_lmeds_max_points < 0:
-            raise ValueError(f"TwoSetRansacConfig.refit_lmeds_max_points must be >= 0, got {self.refit_lmeds_max_points}")
+            raise ValueError("TwoSetRansacConfig.refit_lmeds_max_points must be >= 0, got "
+                             f"{self.refit_lmeds_max_points}")
         if self.max_validation_scored < 0:
             raise ValueError(f"TwoSetRansacConfig.max_validation_scored must be >= 0, got {self.max_validation_scored}")
         if (any(not g > 0 for g in self.prior_gates_px) or list(self.prior_gates_px) != sorted(self.prior_gates_px)
@@ -595,9 +596,9 @@ def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer, lmeds_iters
     """(C, 3, 3) candidates (C <= 1) of a least-median-of-squares fit over the current inliers of
     both sets: `lmeds_iterations` random 5-samples (seeded with `seed`), all solved at once by
     `essential_five_point`; the candidate with the smallest median squared Sampson distance
-    (normalised coordinates; over at most `refit_lmeds_max_points` of them) wins. It escapes a wrong winner whose inliers are partly matches
-    of the right geometry (repeated texture; few hypothesis matches, section 4.1.2's extreme
-    case)."""
+    (normalised coordinates; over at most `refit_lmeds_max_points` of the inliers) wins. It
+    escapes a wrong winner whose inliers are partly matches of the right geometry (repeated
+    texture; few hypothesis matches, section 4.1.2's extreme case)."""
     n = len(x1n)
     if n <= MIN_SAMPLE:
         return np.zeros((0, 3, 3))
