@@ -134,9 +134,9 @@ def _write_outputs(recon: Reconstruction, plant: PlantResult | None, grass: Gras
         files["plant_views"] = str(views.plant_views_png(out / "plant_views.png", seg.plant_points, colours, recon.unit,
                                                          title[:110]))
     if grass is not None:
-        pct = "no percentage" if grass.percent_cut is None else f"{grass.percent_cut:.1f} % properly cut ({grass.method})"
-        files["grass_map"] = str(views.grass_map_png(out / "grass_map.png", grass.ground_points, grass.cut,
-                                                     grass.vegetation, recon.unit, f"{label}: {pct}"))
+        pct = ("no percentage" if grass.percent_cut is None
+               else f"{grass.percent_cut:.1f} % of the {grass.basis} properly cut ({grass.method})")
+        files["grass_map"] = str(views.grass_map_png(out / "grass_map.png", grass.cells, recon.unit, f"{label}: {pct}"))
         if recon.cloud.size:
             write_highlight_ply(out / "grass_cut.ply", recon.cloud, grass.cut)
             files["grass_ply"] = str(out / "grass_cut.ply")

@@ -1,8 +1,11 @@
-"""Colour indices of point colours (pure): excess green, HSV, and their summary statistics.
+"""Colour indices of point colours (pure): chromaticity, excess green, HSV, and their summary
+statistics.
 
-Excess green ExG = 2g - r - b on chromatic coordinates (r = R / (R + G + B), ...), the classic
-vegetation index: about 0.5 for leaves, about 0 for soil and grey. HSV comes from OpenCV's float
-conversion: hue in degrees [0, 360), saturation and value in [0, 1].
+Chromaticity (r, g, b) = (R, G, B) / (R + G + B) is the colour with its brightness divided out: a
+surface seen in sun or shade keeps its chromaticity while its RGB values scale. Excess green
+ExG = 2g - r - b on it is the classic vegetation index: about 0.5 for leaves, about 0 for soil
+and grey. HSV comes from OpenCV's float conversion: hue in degrees [0, 360), saturation and value
+in [0, 1].
 """
 
 from __future__ import annotations
@@ -13,13 +16,18 @@ import numpy as np
 from rig.core.arrays import check_array
 
 
+def chromaticity(colors_rgb) -> np.ndarray:
+    """(N, 3) float64 (r, g, b) = (R, G, B) / (R + G + B) of (N, 3) RGB colours (a third each for
+    black, which has no chromaticity)."""
+    c = np.asarray(colors_rgb, np.float64).reshape(-1, 3)
+    total = c.sum(axis=1, keepdims=True)
+    return np.divide(c, total, out=np.full_like(c, 1.0 / 3.0), where=total > 0)
+
+
 def excess_green(colors_rgb: np.ndarray) -> np.ndarray:
     """(N,) float64 ExG of (N, 3) uint8 RGB colours (0 for black)."""
     check_array("colors_rgb", colors_rgb, (None, 3))
-    c = colors_rgb.astype(np.float64)
-    total = c.sum(axis=1)
-    total[total == 0] = 1.0
-    r, g, b = (c / total[:, None]).T
+    r, g, b = chromaticity(colors_rgb).T
     return 2.0 * g - r - b
 
 

@@ -1,12 +1,15 @@
 """The share of properly cut grass in a reconstruction (the survey paper's analysis): every point
 whose colour matches the species' cut-grass profile counts as properly cut.
 
-Two filters: the paper's RGB box around a reference colour (RAL 6010 = (72, 111, 56) with a
-per-channel tolerance) and the HSV variant its conclusion asks for (hue and saturation bands, a
-wide value band, so brightness matters less). The percentage is given over the vegetation points
-(excess green >= the profile's threshold: soil, paths and structures left out) and, as the paper
-computed it, over all points. The points are also put into the ground plane's frame for the
-top-down map: the dominant plane (RANSAC) with its normal towards the cameras.
+Two filters: the paper's RGB filter, a range around a reference colour (RAL 6010 = (72, 111, 56)),
+compared in chromaticity by default so brightness does not change the verdict (or as the paper's
+literal per-channel box), and the HSV variant its conclusion asks for (hue and saturation bands,
+a wide value band). The points are put into the ground plane's frame (the dominant plane, RANSAC,
+normal towards the cameras) and the headline percentage is per ground area: the share of the
+grass-covered ground whose nearest point is cut (`rig.analysis.ground_cells`), since smooth mown
+grass yields far fewer feature points than long grass. Beside it, as the paper counted: the share
+of the vegetation points (excess green >= the profile's threshold: soil, paths and structures
+left out) and of all points.
 """
 
 from __future__ import annotations
@@ -18,8 +21,9 @@ import numpy as np
 from plyfile import PlyData, PlyElement
 
 from rig.analysis.cloud import Cloud, Reconstruction
-from rig.analysis.colour import excess_green, rgb_to_hsv
+from rig.analysis.colour import chromaticity, excess_green, rgb_to_hsv
 from rig.analysis.errors import AnalysisError
+from rig.analysis.ground_cells import CellsConfig, GroundCells, ground_cells
 from rig.analysis.plane import PlaneConfig, fit_plane, tray_frame
 from rig.analysis.settings import GrassProfile, HsvFilter, RgbFilter
 from rig.core.atomic import atomic_write_with
@@ -29,9 +33,13 @@ HIGHLIGHT_RGB = (255, 0, 0)  # the paper paints the properly cut points red
 
 
 def rgb_cut_mask(colors_rgb: np.ndarray, f: RgbFilter) -> np.ndarray:
-    """(N,) bool: every channel within the tolerance of the reference."""
-    diff = np.abs(colors_rgb.astype(np.int16) - np.asarray(f.reference, np.int16))
-    return np.all(diff <= np.asarray(f.tolerance, np.int16), axis=1)
+    """(N,) bool: r and g chromaticity (space "chromaticity") or every channel (space "rgb")
+    within the tolerance of the reference."""
+    if f.space == "rgb":
+        diff = np.abs(colors_rgb.astype(np.int16) - np.asarray(f.reference, np.int16))
+        return np.all(diff <= np.asarray(f.tolerance, np.int16), axis=1)
+    diff = np.abs(chromaticity(colors_rgb)[:, :2] - chromaticity(f.reference)[0, :2])
+    return np.all(diff <= np.asarray(f.chromaticity_tolerance), axis=1)
 
 
 def hsv_cut_mask(colors_rgb: np.ndarray, f: HsvFilter) -> np.ndarray:
@@ -55,10 +63,12 @@ def cut_mask(colors_rgb: np.ndarray, profile: GrassProfile, method: Method) -> n
 class GrassResult:
     """Grass analysis of one cloud.
 
-    cut: (N,) bool properly cut points; vegetation: (N,) bool grass points (the denominator).
-    ground_points: (N, 3) float64 points in the ground-plane frame (z up from the plane), None
-    when no plane could be fitted. percent_cut: of the vegetation points (None without any);
-    percent_cut_of_all: of all points (the paper's figure). reason: why there is no percentage.
+    cut: (N,) bool properly cut points; vegetation: (N,) bool grass points. ground_points: (N, 3)
+    float64 points in the ground-plane frame (z up from the plane) and cells their grid, None
+    when no plane could be fitted. percent_cut: of the grass-covered ground area (the cells; of
+    the vegetation points when there is no plane); percent_cut_of_points: of the vegetation
+    points; percent_cut_of_all: of all points (the paper's figure); None without grass.
+    reason: why there is no percentage.
     """
 
     method: Method
@@ -67,22 +77,35 @@ class GrassResult:
     num_vegetation: int
     num_cut: int
     percent_cut: float | None
+    percent_cut_of_points: float | None
     percent_cut_of_all: float | None
     cut: np.ndarray
     vegetation: np.ndarray
     ground_points: np.ndarray | None
+    cells: GroundCells | None
     length_unit: str
     reason: str | None = None
 
+    @property
+    def basis(self) -> str:
+        """What percent_cut is a share of."""
+        return "ground area" if self.cells is not None and self.cells.num_grass else "grass points"
+
     def to_json(self) -> dict:
+        cells = None if self.cells is None else {
+            "cell_size": self.cells.cell_size, "reach": self.cells.reach, "grass_cells": self.cells.num_grass,
+            "grass_area": self.cells.grass_area}
         return {"method": self.method, "profile": self.profile_name, "num_points": self.num_points,
                 "num_vegetation": self.num_vegetation, "num_cut": self.num_cut, "percent_cut": self.percent_cut,
-                "percent_cut_of_all": self.percent_cut_of_all, "length_unit": self.length_unit, "reason": self.reason}
+                "percent_basis": self.basis, "percent_cut_of_points": self.percent_cut_of_points,
+                "percent_cut_of_all": self.percent_cut_of_all, "ground_cells": cells,
+                "length_unit": self.length_unit, "reason": self.reason}
 
 
-def ground_frame_points(recon: Reconstruction, plane_config: PlaneConfig = PlaneConfig(max_tilt_deg=None)) -> np.ndarray | None:
-    """The cloud in the dominant plane's frame (z along its normal, towards the cameras), or None
-    when the cloud is too small or degenerate for a plane."""
+def ground_frame(recon: Reconstruction, plane_config: PlaneConfig = PlaneConfig(max_tilt_deg=None)
+                 ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(the (N, 3) cloud in the dominant plane's frame (z along its normal, towards the cameras),
+    its (4, 4) ground_T_world), or None when the cloud is too small or degenerate for a plane."""
     pts = recon.cloud.points
     if pts.shape[0] < 10:
         return None
@@ -92,11 +115,13 @@ def ground_frame_points(recon: Reconstruction, plane_config: PlaneConfig = Plane
     except AnalysisError:
         return None
     T = tray_frame(plane, pts[plane.inliers].mean(axis=0), recon.scale == "metric")
-    return pts @ T[:3, :3].T + T[:3, 3]
+    return pts @ T[:3, :3].T + T[:3, 3], T
 
 
-def analyze_grass(recon: Reconstruction, profile_name: str, profile: GrassProfile, method: Method = "rgb") -> GrassResult:
-    """Properly cut share of `recon`'s points under `profile` with `method`."""
+def analyze_grass(recon: Reconstruction, profile_name: str, profile: GrassProfile, method: Method = "rgb",
+                  cells_config: CellsConfig = CellsConfig()) -> GrassResult:
+    """Properly cut share of `recon`'s grass, per ground area and per point, under `profile`
+    with `method`."""
     colors = recon.cloud.colors_rgb
     n = recon.cloud.size
     cut = cut_mask(colors, profile, method) if n else np.zeros(0, bool)
@@ -107,8 +132,15 @@ def analyze_grass(recon: Reconstruction, profile_name: str, profile: GrassProfil
     elif not veg.any():
         reason = f"no vegetation among {n} points (no point has excess green >= {profile.vegetation_exg_min})"
     nv, nc = int(veg.sum()), int(cut.sum())
-    return GrassResult(method, profile_name, n, nv, nc, 100.0 * nc / nv if nv else None, 100.0 * nc / n if n else None,
-                       cut, veg, ground_frame_points(recon), recon.unit, reason)
+    of_points = 100.0 * nc / nv if nv else None
+    frame = ground_frame(recon)
+    ground, cells = None, None
+    if frame is not None:
+        ground = frame[0]
+        cells = ground_cells(ground, veg, cut, frame[1], cells_config)
+    percent = cells.percent_cut if cells is not None and cells.num_grass else of_points
+    return GrassResult(method, profile_name, n, nv, nc, percent, of_points, 100.0 * nc / n if n else None,
+                       cut, veg, ground, cells, recon.unit, reason)
 
 
 def write_highlight_ply(path, cloud: Cloud, highlight: np.ndarray, rgb=HIGHLIGHT_RGB) -> None:

@@ -86,7 +86,8 @@ def _grass_block(scan: Scan) -> str:
     if g.get("percent_cut") is None:
         return f"<p>Grass: no percentage: {escape(str(g.get('reason')))}</p>"
     return (f"<p>Properly cut grass ({escape(str(g.get('method')))}, profile {escape(str(g.get('profile')))}): "
-            f"<b>{g['percent_cut']:.1f} %</b> of {g.get('num_vegetation')} grass points; "
+            f"<b>{g['percent_cut']:.1f} %</b> of the {escape(str(g.get('percent_basis', 'grass points')))}; "
+            f"{g.get('percent_cut_of_points', g['percent_cut']):.1f} % of {g.get('num_vegetation')} grass points, "
             f"{g['percent_cut_of_all']:.1f} % of all {g.get('num_points')} points (the paper's figure).</p>")
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Literal
 
 from rig.core.configio import build, load_yaml, load_yaml_text
 from rig.core.errors import ConfigError
@@ -14,14 +15,27 @@ from rig.core.errors import ConfigError
 
 @dataclass(frozen=True, slots=True)
 class RgbFilter:
-    """Properly cut when |R - r|, |G - g|, |B - b| are all within `tolerance` of `reference`."""
+    """The paper's filter: a point is properly cut when its colour lies within a range of
+    `reference` (RAL 6010 = (72, 111, 56) in the paper).
+
+    space "chromaticity" (default): compared with the brightness divided out, |r - r_ref| and
+    |g - g_ref| within `chromaticity_tolerance` (r = R / (R + G + B), g = G / (R + G + B)), so
+    sun, shade and the dark sides of blades keep their verdict. space "rgb": the paper's literal
+    box, |R - R_ref|, |G - G_ref|, |B - B_ref| within `tolerance` (0..255 levels).
+    """
 
     reference: tuple[int, int, int] = (72, 111, 56)
+    space: Literal["chromaticity", "rgb"] = "chromaticity"
+    chromaticity_tolerance: tuple[float, float] = (0.03, 0.03)
     tolerance: tuple[int, int, int] = (30, 30, 30)
 
     def __post_init__(self) -> None:
         if any(not 0 <= v <= 255 for v in self.reference + self.tolerance):
             raise ValueError(f"rgb reference and tolerance must be in 0..255, got {self.reference}, {self.tolerance}")
+        if sum(self.reference) == 0:
+            raise ValueError("rgb reference (0, 0, 0) has no chromaticity")
+        if any(not 0 < v < 1 for v in self.chromaticity_tolerance):
+            raise ValueError(f"chromaticity_tolerance must be two numbers in (0, 1), got {list(self.chromaticity_tolerance)}")
 
 
 def _band(name: str, band: tuple[float, float], lo: float, hi: float) -> None:

@@ -57,36 +57,36 @@ def plant_views_png(path: Path, points: np.ndarray, colors_rgb: np.ndarray, leng
     return _save(fig, path)
 
 
-def grass_map_png(path: Path, ground_points: np.ndarray | None, cut: np.ndarray, vegetation: np.ndarray,
-                  length_unit: str, title: str, cells: int = 120) -> Path:
-    """Top-down map in the ground plane: per cell, the share of properly cut grass points (green
-    = cut, red = long), grey where a cell holds only non-grass points. A sparse cloud gets fewer,
-    larger cells (about 3 points per cell over the map's square, at least 12 across)."""
+def grass_map_png(path: Path, cells, length_unit: str, title: str, max_cells: int = 120) -> Path:
+    """Top-down map in the ground plane from the analysis's `cells` (`GroundCells` or None): per
+    map cell (blocks of the analysis's cells, at most `max_cells` across), the share of its grass
+    area that is properly cut (green = cut, red = long), grey where the ground is not grass,
+    white where the reconstruction has no points."""
     plt = _pyplot()
     from matplotlib.colors import ListedColormap
 
     fig, ax = plt.subplots(figsize=(8, 6.5))
-    if ground_points is None or ground_points.shape[0] == 0:
+    if cells is None or not (cells.state >= 0).any():
         ax.text(0.5, 0.5, "no ground plane: no map", ha="center", va="center", transform=ax.transAxes)
         ax.set_title(title)
         return _save(fig, path)
-    xy = ground_points[:, :2]
-    lo, hi = np.percentile(xy, [0.5, 99.5], axis=0)
-    inside = np.all((xy >= lo) & (xy <= hi), axis=1)
-    cells = int(np.clip(np.sqrt(inside.sum() / 3.0), 12, cells))
-    cell = float(np.max(hi - lo)) / cells or 1.0
-    ij = np.floor((xy[inside] - lo) / cell).astype(np.int64)
-    shape = tuple(ij.max(axis=0) + 1)
-    veg, cut_n, any_n = np.zeros(shape), np.zeros(shape), np.zeros(shape)
-    np.add.at(any_n, (ij[:, 0], ij[:, 1]), 1)
-    np.add.at(veg, (ij[:, 0], ij[:, 1]), vegetation[inside])
-    np.add.at(cut_n, (ij[:, 0], ij[:, 1]), cut[inside])
-    share = np.where(veg > 0, cut_n / np.maximum(veg, 1), np.nan)
-    other = np.where((any_n > 0) & (veg == 0), 1.0, np.nan)
-    extent = (lo[0], lo[0] + shape[0] * cell, lo[1], lo[1] + shape[1] * cell)
+    state = cells.state
+    f = max(1, int(np.ceil(max(state.shape) / max_cells)))
+    shape = (-(-state.shape[0] // f), -(-state.shape[1] // f))
+    pad = np.full((shape[0] * f, shape[1] * f), -1, np.int8)
+    pad[:state.shape[0], :state.shape[1]] = state
+    blocks = pad.reshape(shape[0], f, shape[1], f)
+    grass = (blocks >= 1).sum(axis=(1, 3))
+    cut = (blocks == 2).sum(axis=(1, 3))
+    covered = (blocks >= 0).sum(axis=(1, 3))
+    share = np.where(grass > 0, cut / np.maximum(grass, 1), np.nan)
+    other = np.where((covered > 0) & (grass == 0), 1.0, np.nan)
+    x0, y0 = cells.origin_xy
+    size = cells.cell_size * f
+    extent = (x0, x0 + shape[0] * size, y0, y0 + shape[1] * size)
     ax.imshow(other.T, origin="lower", extent=extent, cmap=ListedColormap(["0.75"]), vmin=0, vmax=1)
     im = ax.imshow(share.T, origin="lower", extent=extent, cmap="RdYlGn", vmin=0.0, vmax=1.0)
-    fig.colorbar(im, ax=ax, label="share of properly cut grass points", shrink=0.8)
+    fig.colorbar(im, ax=ax, label="share of the grass area properly cut", shrink=0.8)
     ax.set_xlabel(f"along the ground plane [{length_unit}]")
     ax.set_ylabel(f"across [{length_unit}]")
     ax.set_title(title)
