@@ -83,10 +83,45 @@ def analyze_grass_cmd(recon_dir, method, profile_name, profiles_file, as_json, o
     if g.reason:
         click.echo(f"no percentage for {recon_dir}: {g.reason}")
     else:
-        click.echo(f"properly cut grass ({g.method}, profile {g.profile_name}): {g.percent_cut:.1f} % of "
-                   f"{g.num_vegetation} grass points ({g.percent_cut_of_all:.1f} % of all {g.num_points} points)")
+        area = "" if g.cells is None else f" ({g.cells.grass_area:.4g} {g.length_unit}^2)"
+        click.echo(f"properly cut grass ({g.method}, profile {g.profile_name}): {g.percent_cut:.1f} % of the "
+                   f"{g.basis}{area}; {g.percent_cut_of_points:.1f} % of {g.num_vegetation} grass points, "
+                   f"{g.percent_cut_of_all:.1f} % of all {g.num_points} points")
     for kind, path in sorted(result.files.items()):
         click.echo(f"  {kind}: {path}")
+
+
+def _rgb_triplet(ctx, param, value):
+    try:
+        rgb = tuple(int(v) for v in value.split(","))
+    except ValueError:
+        rgb = ()
+    if len(rgb) != 3 or not all(0 <= v <= 255 for v in rgb):
+        raise click.BadParameter(f"expected R,G,B with each 0..255, got {value!r}")
+    return rgb
+
+
+@analyze_group.command("grass-profile", short_help="Fit a grass RGB range from labelled photos.")
+@click.option("--cut", "cut_photos", multiple=True, required=True, type=click.Path(exists=True, dir_okay=False),
+              help="A photo of properly cut grass only (repeat for more).")
+@click.option("--long", "long_photos", multiple=True, type=click.Path(exists=True, dir_okay=False),
+              help="A photo of long grass only, to check the range (repeat for more).")
+@click.option("--reference", default="72,111,56", show_default=True, callback=_rgb_triplet,
+              help="The profile's reference colour R,G,B (the paper's RAL 6010).")
+@click.option("--coverage", type=float, default=0.99, show_default=True,
+              help="Share of the cut sample the range must hold on each chromaticity axis.")
+@click.option("--name", default="my_lawn", show_default=True, help="Profile name in the printed YAML.")
+def grass_profile_cmd(cut_photos, long_photos, reference, coverage, name) -> None:
+    """Print a profile's rgb block fitted at the photos' SIFT keypoints (where a reconstruction
+    takes its point colours)."""
+    from rig.analysis.grass_fit import fit_rgb_filter, keypoint_colours
+
+    fit = fit_rgb_filter(keypoint_colours(cut_photos), reference, coverage,
+                         keypoint_colours(long_photos) if long_photos else None)
+    click.echo(fit.yaml(name), nl=False)
+    if fit.long_inside is not None and fit.long_inside > 0.05:
+        click.echo(f"warning: the range takes in {100 * fit.long_inside:.1f} % of the long sample: "
+                   "this filter cannot tell the two apart well", err=True)
 
 
 @main.command("growth", short_help="A plant's size over nights, with alerts.")

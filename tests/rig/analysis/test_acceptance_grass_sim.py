@@ -1,11 +1,13 @@
 """Acceptance: a simulated survey over the simulated vehicle's grass field (hidden mown/long tiles),
-flown in-process, geotagged, reconstructed and analysed; the properly cut share by the RGB and the
-HSV filter is within 3 percentage points of the field's truth.
+flown in-process, geotagged, reconstructed and analysed; the properly cut share of the grass area
+by the RGB and the HSV filter is within 3 percentage points of the field's truth.
 
-The truth is taken where the analysis counts: the field records an area fraction, the analysis
-counts points, so each reconstructed point is put on the ground (the reconstruction aligned to the
-vehicle's true exposure positions by a similarity) and the field says whether the tile under it is
-mown. The field's area fraction over the surveyed tiles is reported beside it.
+The truth is the mown share of the ground the analysis covers: every grass cell of the analysis
+is put on the field (the reconstruction aligned to the vehicle's true exposure positions by a
+similarity) and the field says whether the tile under its centre is mown. The share of points
+on mown tiles (what a per-point count would be compared with) and the mown share of the mission
+polygon are logged beside it: mown grass yields far fewer feature points than long grass, so the
+per-point share is a fraction of the area share.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from reconstruct.inputs import load_dataset
 from reconstruct.pipeline import reconstruct
 from rig.analysis.analyze import analyze_reconstruction
 from rig.analysis.cloud import load_reconstruction
+from rig.analysis.ground_cells import LONG
 from rig.core.geometry import umeyama_similarity
 from sim_survey import fly_survey, survey_plan
 
@@ -49,28 +52,36 @@ def survey(tmp_path_factory):
     return tmp / "recon", field, umeyama_similarity(est, true), len(shots)
 
 
-def _ground_truth_mown(recon_dir: Path, field, alignment) -> np.ndarray:
-    """(N,) bool: the field's tile under each reconstructed point (mapped by the similarity onto
-    the vehicle's true exposure positions) is mown."""
+def _on_field(world_xyz: np.ndarray, field, alignment) -> np.ndarray:
+    """(N,) bool: the field's tile under each (N, 3) reconstruction-frame position (mapped by the
+    similarity onto the vehicle's true exposure positions) is mown."""
     scale, R, t = alignment
-    ground = scale * load_reconstruction(recon_dir).cloud.points @ R.T + t
-    assert (field.tile_index_at(ground[:, :2]) >= 0).all()  # every point on the field
+    ground = scale * world_xyz @ R.T + t
+    assert (field.tile_index_at(ground[:, :2]) >= 0).all()  # everything on the field
     return field.mown_at(ground[:, :2])
 
 
+def _polygon_truth(field) -> float:
+    """Mown share of the mission polygon's area, on a 1 cm grid."""
+    x0, y0, x1, y1 = SURVEY_EN_M
+    xs, ys = np.meshgrid(np.arange(x0 + 0.005, x1, 0.01), np.arange(y0 + 0.005, y1, 0.01))
+    return 100.0 * float(field.mown_at(np.column_stack([xs.ravel(), ys.ravel()])).mean())
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["hsv", pytest.param("rgb", marks=pytest.mark.xfail(strict=True, reason=(
-    "an axis-aligned RGB box cannot separate the field's two greens over the feature points' brightness "
-    "spread: a box clear of long grass misses half the mown points (bench/RESULTS.md, grass acceptance)")))])
+@pytest.mark.parametrize("method", ["hsv", "rgb"])
 def test_grass_percentage_within_3_points_of_the_field(survey, method):
     recon_dir, field, alignment, num_photos = survey
-    mown = _ground_truth_mown(recon_dir, field, alignment)
     g = analyze_reconstruction(recon_dir, ("grass",), grass_method=method, grass_profile_name="sim_field",
                                write=False).grass
     assert g.reason is None and g.num_vegetation > 0.9 * g.num_points  # the whole field is grass
-    truth_pct = 100.0 * float(mown[g.vegetation].mean())
-    logger.info("sim grass field, %s: %.1f %% properly cut against %.1f %% of the points on mown tiles "
-                "(%d points, %d photos; area fraction of the field %.1f %%)", method, g.percent_cut, truth_pct,
-                g.num_points, num_photos, 100.0 * field.cut_fraction)
+    assert g.basis == "ground area"
+    truth_pct = 100.0 * float(_on_field(g.cells.centres_world(g.cells.state >= LONG), field, alignment).mean())
+    mown_points = _on_field(load_reconstruction(recon_dir).cloud.points, field, alignment)
+    logger.info("sim grass field, %s: %.1f %% of the grass area properly cut against %.1f %% mown (%.1f m2 of "
+                "grass cells); per point %.1f %% against %.1f %% of the points on mown tiles (%d points, %d "
+                "photos); mission polygon %.1f %% mown, whole field %.1f %%", method, g.percent_cut, truth_pct,
+                g.cells.grass_area, g.percent_cut_of_points, 100.0 * float(mown_points[g.vegetation].mean()),
+                g.num_points, num_photos, _polygon_truth(field), 100.0 * field.cut_fraction)
     assert 0.0 < truth_pct < 100.0
     assert abs(g.percent_cut - truth_pct) <= 3.0, (g.percent_cut, truth_pct)

@@ -4,6 +4,8 @@ the highlighted PLY, the map, and profile errors naming file, key and line."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from plyfile import PlyData
@@ -11,8 +13,23 @@ from synthetic import grass_field, write_recon
 
 from rig.analysis.analyze import analyze_reconstruction
 from rig.analysis.grass import rgb_cut_mask
+from rig.analysis.grass_fit import fit_rgb_filter
 from rig.analysis.settings import RgbFilter, grass_profile
 from rig.core.errors import ConfigError
+
+
+def _fitted_profiles(tmp_path) -> Path:
+    """A profiles file whose `synthetic` rgb range is fitted (`fit_rgb_filter`, coverage 0.99) on a
+    labelled sample of the synthetic lawn's generator (an all-mown and an all-long lawn of their
+    own seed), the procedure a user follows with `rig analyze grass-profile`; hsv as the default."""
+    _, cut, _ = grass_field(np.random.default_rng(101), 1.0, n=4000)
+    _, long, _ = grass_field(np.random.default_rng(102), 0.0, n=4000)
+    fit = fit_rgb_filter(cut, (72, 111, 56), 0.99, long)
+    hsv = grass_profile()[1].hsv
+    path = tmp_path / "fitted.yaml"
+    path.write_text("profiles:\n" + fit.yaml("synthetic") + f"    hsv: {{hue_deg: {list(hsv.hue_deg)}, "
+                    f"saturation: {list(hsv.saturation)}, value: {list(hsv.value)}}}\n")
+    return path
 
 
 @pytest.mark.parametrize("method", ["rgb", "hsv"])
@@ -24,7 +41,8 @@ def test_cut_percentage_within_3_points_of_the_truth(tmp_path, method, fraction)
     pts = np.vstack([pts, path])
     cols = np.vstack([cols, np.clip(np.array([150, 120, 100]) + soil.normal(0, 8, (1500, 3)), 0, 255)]).astype(np.uint8)
     recon = write_recon(tmp_path / "survey", pts, cols, plant_id=None, priors=False)
-    result = analyze_reconstruction(recon, grass_method=method)
+    result = analyze_reconstruction(recon, grass_method=method, grass_profile_name="synthetic",
+                                    profiles_file=_fitted_profiles(tmp_path))
     g = result.grass
     assert g.reason is None and g.num_vegetation == pytest.approx(20000, abs=200)
     assert abs(g.percent_cut - 100 * truth) < 3.0, (g.percent_cut, truth)
@@ -35,21 +53,54 @@ def test_cut_percentage_within_3_points_of_the_truth(tmp_path, method, fraction)
     assert (recon / "analysis" / "grass_map.png").stat().st_size > 5000
 
 
-def test_hsv_tolerates_brightness_the_rgb_box_does_not(tmp_path):
+def test_brightness_moves_the_literal_rgb_box_not_chromaticity_or_hsv(tmp_path):
     """The paper's conclusion: brightness is not accounted for in RGB. Under strong lighting
-    changes (+-45 %) the HSV variant stays within 3 points, the RGB box does not."""
+    changes (+-45 %) the HSV variant and the RGB filter in chromaticity stay within 3 points (per
+    area and per point), the paper's literal per-channel box does not (it counts too few points)."""
     pts, cols, truth = grass_field(np.random.default_rng(4), 0.5, lighting=0.45)
     recon = write_recon(tmp_path / "survey", pts, cols, plant_id=None, priors=False)
+    profiles = tmp_path / "grass.yaml"
+    profiles.write_text("profiles:\n  box:\n    rgb: {reference: [72, 111, 56], space: rgb, tolerance: [30, 30, 30]}\n")
+    fitted = _fitted_profiles(tmp_path)
     hsv = analyze_reconstruction(recon, grass_method="hsv").grass
-    rgb = analyze_reconstruction(recon, grass_method="rgb").grass
+    rgb = analyze_reconstruction(recon, grass_method="rgb", grass_profile_name="synthetic", profiles_file=fitted).grass
+    box = analyze_reconstruction(recon, grass_method="rgb", grass_profile_name="box", profiles_file=profiles).grass
     assert abs(hsv.percent_cut - 100 * truth) < 3.0
-    assert abs(rgb.percent_cut - 100 * truth) > 5.0
+    assert abs(rgb.percent_cut - 100 * truth) < 3.0
+    assert abs(hsv.percent_cut_of_points - 100 * truth) < 3.0
+    assert abs(rgb.percent_cut_of_points - 100 * truth) < 3.0
+    assert abs(box.percent_cut_of_points - 100 * truth) > 5.0  # the box misses the lit and shaded mown grass
 
 
 def test_ral6010_filter_bounds():
-    f = RgbFilter((72, 111, 56), (30, 30, 30))
+    f = RgbFilter((72, 111, 56), "rgb", tolerance=(30, 30, 30))
     cols = np.array([[72, 111, 56], [102, 141, 86], [103, 111, 56], [42, 81, 26], [41, 111, 56]], np.uint8)
     assert rgb_cut_mask(cols, f).tolist() == [True, True, False, True, False]
+    # in chromaticity a darker or brighter RAL 6010 is the same colour; a shift of one channel is not
+    f = RgbFilter((72, 111, 56), "chromaticity", (0.03, 0.03))
+    cols = np.array([[36, 55, 28], [144, 222, 112], [72, 111, 56], [85, 111, 56], [63, 111, 56], [0, 0, 0]], np.uint8)
+    assert rgb_cut_mask(cols, f).tolist() == [True, True, True, False, True, False]
+
+
+def test_area_share_does_not_follow_the_point_density(tmp_path):
+    """Mown stripes with a sixth of the long grass's point density: half the area is mown, a
+    seventh of the points are; the headline percentage is the area's."""
+    rng = np.random.default_rng(8)
+    long_xy = rng.uniform(0, 10, (24000, 2))
+    long_xy = long_xy[np.mod(long_xy[:, 0], 2.0) >= 1.0]
+    mown_xy = rng.uniform(0, 10, (4000, 2))
+    mown_xy = mown_xy[np.mod(mown_xy[:, 0], 2.0) < 1.0]
+    xy = np.vstack([mown_xy, long_xy])
+    base = np.vstack([np.tile([72, 111, 56], (len(mown_xy), 1)), np.tile([135, 150, 45], (len(long_xy), 1))])
+    cols = np.clip(base * rng.uniform(0.85, 1.15, (len(xy), 1)) + rng.normal(0, 4, (len(xy), 3)), 0, 255)
+    recon = write_recon(tmp_path / "survey", np.column_stack([xy, np.zeros(len(xy))]), cols.astype(np.uint8),
+                        plant_id=None, priors=False)
+    fitted = _fitted_profiles(tmp_path)
+    for method in ("rgb", "hsv"):
+        g = analyze_reconstruction(recon, grass_method=method, grass_profile_name="synthetic", profiles_file=fitted).grass
+        assert g.basis == "ground area"
+        assert abs(g.percent_cut_of_points - 100 * len(mown_xy) / len(xy)) < 2.0
+        assert abs(g.percent_cut - 50.0) < 3.0, (method, g.percent_cut)
 
 
 def test_empty_cloud_gives_a_reason(tmp_path):
