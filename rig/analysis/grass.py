@@ -94,7 +94,7 @@ class GrassResult:
     def to_json(self) -> dict:
         cells = None if self.cells is None else {
             "cell_size": self.cells.cell_size, "reach": self.cells.reach, "grass_cells": self.cells.num_grass,
-            "grass_area": self.cells.grass_area}
+            "grass_area": self.cells.grass_area, "points_left_out": self.cells.points_left_out}
         return {"method": self.method, "profile": self.profile_name, "num_points": self.num_points,
                 "num_vegetation": self.num_vegetation, "num_cut": self.num_cut, "percent_cut": self.percent_cut,
                 "percent_basis": self.basis, "percent_cut_of_points": self.percent_cut_of_points,

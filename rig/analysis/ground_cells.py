@@ -30,15 +30,18 @@ NOT_COVERED, NOT_GRASS, LONG, CUT = -1, 0, 1, 2
 class CellsConfig:
     """cell_spacings: the cell side in median nearest-neighbour spacings of the points.
     reach_spacings: a cell farther than this many spacings from every point is not covered (the
-    reconstruction has no evidence there). max_cells: the cell side grows so the grid stays
-    within this many cells."""
+    reconstruction has no evidence there). min_neighbours: a point with fewer other points within
+    reach is left out (a stray triangulation far off the lawn would otherwise claim a reach-sized
+    disc of ground and stretch the map). max_cells: the cell side grows so the grid stays within
+    this many cells."""
 
     cell_spacings: float = 1.0
     reach_spacings: float = 10.0
+    min_neighbours: int = 1
     max_cells: int = 4_000_000
 
     def __post_init__(self) -> None:
-        if not (self.cell_spacings > 0 and self.reach_spacings > 0 and self.max_cells >= 1):
+        if not (self.cell_spacings > 0 and self.reach_spacings > 0 and self.max_cells >= 1 and self.min_neighbours >= 0):
             raise ValueError(f"CellsConfig needs positive values, got {self}")
 
 
@@ -47,13 +50,15 @@ class GroundCells:
     """A grid on the ground plane. state: (nx, ny) int8, NOT_COVERED / NOT_GRASS / LONG / CUT per
     cell, cell (i, j) spanning origin_xy + [i, i + 1) * cell_size by [j, j + 1) * cell_size in
     the ground frame (x, y in the plane, z up from it). ground_T_world: (4, 4) world -> ground
-    frame. cell_size and reach in the reconstruction's length unit."""
+    frame. cell_size and reach in the reconstruction's length unit. points_left_out: stray
+    points without min_neighbours within reach."""
 
     origin_xy: np.ndarray
     cell_size: float
     reach: float
     state: np.ndarray
     ground_T_world: np.ndarray
+    points_left_out: int = 0
 
     @property
     def num_grass(self) -> int:
@@ -93,8 +98,18 @@ def ground_cells(ground_points: np.ndarray, vegetation: np.ndarray, cut: np.ndar
     spacing = float(np.median(spacing_d[spacing_d > 0])) if np.any(spacing_d > 0) else 0.0
     if spacing == 0.0:
         return None
-    lo, hi = xy.min(axis=0), xy.max(axis=0)
     reach = config.reach_spacings * spacing
+    left_out = 0
+    if config.min_neighbours:
+        kth = tree.query(xy, k=min(config.min_neighbours + 1, xy.shape[0]))[0][:, -1]
+        keep = kth <= reach
+        if keep.sum() < 2:
+            return None
+        left_out = int((~keep).sum())
+        if left_out:
+            xy, vegetation, cut = xy[keep], vegetation[keep], cut[keep]
+            tree = cKDTree(xy)
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
     cell = config.cell_spacings * spacing
     extent = hi - lo + 2 * reach
     cell = max(cell, float(np.sqrt(extent[0] * extent[1] / config.max_cells)))
@@ -120,4 +135,4 @@ def ground_cells(ground_points: np.ndarray, vegetation: np.ndarray, cut: np.ndar
         best[closer], choice[closer] = relative[closer], v
     state = np.full(centres.shape[0], NOT_COVERED, np.int8)
     state[covered] = choice
-    return GroundCells(origin, cell, reach, state.reshape(shape), np.asarray(ground_T_world, np.float64))
+    return GroundCells(origin, cell, reach, state.reshape(shape), np.asarray(ground_T_world, np.float64), left_out)
