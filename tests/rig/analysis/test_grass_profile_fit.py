@@ -63,3 +63,12 @@ def test_shipped_sim_field_profile_is_the_fit_of_calibration_flights(tmp_path_fa
     shipped = grass_profile("sim_field")[1].rgb
     assert shipped.space == "chromaticity" and shipped.reference == fit.rgb.reference
     assert shipped.chromaticity_tolerance == pytest.approx(fit.rgb.chromaticity_tolerance, abs=6e-5)
+
+
+def test_grass_profile_command_names_a_bad_reference_and_an_unreadable_photo(tmp_path):
+    photo = tmp_path / "cut.jpg"
+    photo.write_bytes(b"not a jpeg")
+    out = CliRunner().invoke(main, ["analyze", "grass-profile", "--cut", str(photo), "--reference", "72,111"])
+    assert out.exit_code != 0 and "expected R,G,B" in out.output
+    out = CliRunner().invoke(main, ["analyze", "grass-profile", "--cut", str(photo)])
+    assert out.exit_code != 0 and "cut.jpg: not a readable image" in out.output
