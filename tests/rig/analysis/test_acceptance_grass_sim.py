@@ -7,7 +7,8 @@ is put on the field (the reconstruction aligned to the vehicle's true exposure p
 similarity) and the field says whether the tile under its centre is mown. The share of points
 on mown tiles (what a per-point count would be compared with) and the mown share of the mission
 polygon are logged beside it: mown grass yields far fewer feature points than long grass, so the
-per-point share is a fraction of the area share.
+per-point share is a fraction of the area share. The mission polygon's mown share, which does not
+depend on where the analysis found points, must be within the band too.
 """
 
 from __future__ import annotations
@@ -85,3 +86,6 @@ def test_grass_percentage_within_3_points_of_the_field(survey, method):
                 g.num_points, num_photos, _polygon_truth(field), 100.0 * field.cut_fraction)
     assert 0.0 < truth_pct < 100.0
     assert abs(g.percent_cut - truth_pct) <= 3.0, (g.percent_cut, truth_pct)
+    # the covered ground does not leave out the sparsely featured mown grass: the mission
+    # polygon's own mown share (independent of the analysis's cells) is within the band too
+    assert abs(g.percent_cut - _polygon_truth(field)) <= 3.0, (g.percent_cut, _polygon_truth(field))
