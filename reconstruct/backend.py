@@ -95,7 +95,7 @@ def reconstruct_incremental(results: Sequence[TwoViewResult], matches: Sequence[
     if calibrate and inc.initial_pair is not None and lm.points_world.shape[0]:
         with timer.lap("bundle"):
             problem = problem_from_landmarks(lm, features, intrinsics, poses, None, inc.initial_pair)
-            res = bundle_adjust(problem, replace(bundle, calibrate=True))
+            res = bundle_adjust(problem, replace(bundle, calibrate=True), timer.iterations("bundle", "calibration"))
             lm = landmarks_after_bundle(lm, problem, res)
         for k, i in enumerate(i for i, T in enumerate(poses) if T is not None):
             poses[i] = res.world_T_cams[k]

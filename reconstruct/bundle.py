@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import gtsam
 import numpy as np
@@ -30,10 +30,14 @@ from rig.core.geometry import invert_transform, rotation_angle_deg
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["BundleConfig", "BundleProblem", "BundleReport", "BundleResult", "bundle_adjust", "landmarks_after_bundle",
-           "problem_from_landmarks", "robust_sigma_px"]
+__all__ = ["BundleConfig", "BundleProblem", "BundleReport", "BundleResult", "IterationCallback", "bundle_adjust",
+           "landmarks_after_bundle", "problem_from_landmarks", "robust_sigma_px"]
 
 RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))  # median of |n| for n ~ N(0, I_2)
+
+#: `(iteration, graph error after it, seconds since the optimisation started)`, after every
+#: Levenberg-Marquardt iteration.
+IterationCallback = Callable[[int, float, float], None]
 
 
 def _reprojection_errors(poses: np.ndarray, points: np.ndarray, obs_cam, obs_point, obs_meas,
@@ -69,8 +73,10 @@ def _rmse(err: np.ndarray) -> float:
     return float(np.sqrt(np.mean(fin**2))) if fin.size else float("nan")
 
 
-def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig()) -> BundleResult:
-    """Optimise poses and landmarks (and optionally (f, k1) and the hand-eye mount); see module doc."""
+def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig(),
+                  on_iteration: IterationCallback | None = None) -> BundleResult:
+    """Optimise poses and landmarks (and optionally (f, k1) and the hand-eye mount); see module doc.
+    `on_iteration` hears of every iteration as it ends (GTSAM's iteration hook)."""
     t0 = time.perf_counter()
     n = len(problem.intrinsics)
     num_points = problem.points_world.shape[0]
@@ -103,6 +109,11 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
     params.setlambdaUpperBound(1e12)
     params.setLinearSolverType(config.linear_solver.upper())
     params.setOrdering(schur_ordering(n, num_points, config))
+    t_start = time.perf_counter()
+    # Python runs after every iteration even when nobody watches, so a Ctrl-C (KeyboardInterrupt)
+    # ends the optimisation there instead of after the last iteration.
+    params.iterationHook = (lambda k, _before, after: None) if on_iteration is None else \
+        (lambda k, _before, after: on_iteration(int(k), float(after), time.perf_counter() - t_start))
     optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
     initial_graph_error = float(graph.error(values))
     result = optimizer.optimize()

@@ -144,7 +144,8 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
             problem = problem_from_landmarks(sub, features, intr_now, poses, tagged)
             res = bundle_adjust(problem, replace(bundle, hand_eye=bundle.hand_eye and spec.estimate_mount,
                                                  inlier_gate_sigmas=spec.inlier_gate_sigmas,
-                                                 max_iterations=spec.max_iterations))
+                                                 max_iterations=spec.max_iterations),
+                                on_iteration=timer.iterations("bundle", spec.name))
             lm = landmarks_after_bundle(sub, problem, res)
         poses = [res.world_T_cams[k] for k in range(len(poses))]
         intr_now = list(res.intrinsics)

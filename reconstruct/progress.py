@@ -3,18 +3,24 @@
 The library reports and the caller renders (the CLI draws a bar on a terminal and one line per
 stage otherwise), so nothing here writes to a console. A stage starts with `done == 0`, reports
 per item where its items are counted (images, pairs) and ends with `done == total`; `total` is
-None while a stage cannot count its work (e.g. the incremental registration).
+None while a stage cannot count its work (e.g. the incremental registration). Inside a stage
+whose work is iterative (the bundle adjustment), each iteration is reported as it ends with
+`done` the iteration, `total` None and `detail` a short text (round, error, time).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-
-#: (stage name, items done, items in the stage or None).
-ProgressCallback = Callable[[str, int, int | None], None]
+from typing import Protocol
 
 
-def no_progress(stage: str, done: int, total: int | None) -> None:
+class ProgressCallback(Protocol):
+    """(stage name, items done, items in the stage or None[, what the latest step did])."""
+
+    def __call__(self, stage: str, done: int, total: int | None, detail: str | None = None) -> None: ...
+
+
+def no_progress(stage: str, done: int, total: int | None, detail: str | None = None) -> None:
     """The callback of a caller that does not watch: does nothing."""
 
 
@@ -23,3 +29,15 @@ def item_counter(progress: ProgressCallback | None, stage: str, total: int) -> C
     if progress is None:
         return None
     return lambda done: progress(stage, done, total)
+
+
+def iteration_reporter(progress: ProgressCallback | None, stage: str,
+                       label: str = "") -> Callable[[int, float, float], None] | None:
+    """A bundle adjustment's `(iteration, graph error, seconds) -> None` callback
+    (`reconstruct.bundle.IterationCallback`) reporting each iteration inside `stage`, its detail
+    prefixed with `label` (e.g. the round's name); None when nobody watches."""
+    if progress is None:
+        return None
+    prefix = f"{label}: " if label else ""
+    return lambda iteration, error, elapsed_s: progress(
+        stage, iteration, None, f"{prefix}iteration {iteration}, error {error:.6g}, {elapsed_s:.1f} s")

@@ -29,7 +29,7 @@ import numpy as np
 from rig.core.atomic import atomic_write_text
 from reconstruct.backend import BackEndResult
 from reconstruct.bundle import BundleReport
-from reconstruct.progress import ProgressCallback, item_counter
+from reconstruct.progress import ProgressCallback, item_counter, iteration_reporter
 from reconstruct.tracks import TrackReport
 from reconstruct.triangulate import TriangulationReport
 from reconstruct.types import Landmarks, PairMatches, Track, TwoViewResult
@@ -62,6 +62,10 @@ class LapTimer:
     def items(self, name: str, total: int):
         """The `done -> None` callback of lap `name`'s `total` items (None without a progress callback)."""
         return item_counter(self.progress, name, total)
+
+    def iterations(self, name: str, label: str = ""):
+        """The bundle adjustment's iteration callback inside lap `name` (None without a progress callback)."""
+        return iteration_reporter(self.progress, name, label)
 
 
 def _ratio(num: int, den: int) -> float | None:

@@ -1,8 +1,10 @@
 """Console progress of long commands: a tqdm bar per stage on a terminal, a few plain lines per
 stage otherwise (journald keeps each line; no carriage returns), nothing with `-q`.
 
-`StageProgress` is the `(stage, done, total)` callback of `reconstruct.progress`; `shot_progress`
-adapts it to the capture engine's `(done, total)` callback.
+`StageProgress` is the `(stage, done, total[, detail])` callback of `reconstruct.progress`; an
+event with a detail (a bundle adjustment's iteration) shows it beside the bar on a terminal and as
+a line every `DETAIL_EVERY` iterations otherwise. `shot_progress` adapts it to the capture
+engine's `(done, total)` callback.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import click
 UNITS = {"features": "image", "matching": "pair", "self_calibration": "pair", "verification": "pair",
          "capture": "shot"}
 _MILESTONES = (0.25, 0.5, 0.75)
+DETAIL_EVERY = 5  # off a terminal, a detailed step (iteration) gets a line at 1, then every 5th
 
 
 def quiet() -> bool:
@@ -41,8 +44,11 @@ class StageProgress:
         self.bar = None
         self.next_milestone = 0
 
-    def __call__(self, stage: str, done: int, total: int | None) -> None:
+    def __call__(self, stage: str, done: int, total: int | None, detail: str | None = None) -> None:
         if not self.enabled:
+            return
+        if detail is not None:
+            self._detail(stage, done, detail)
             return
         if stage == self.stage and self.closed and total is not None and done == total:
             return  # the stage's end after its last item was counted
@@ -81,6 +87,15 @@ class StageProgress:
             elapsed = time.monotonic() - self.t0
             eta = elapsed * (total - done) / max(done, 1)
             self._line(f"{self.stage}: {done}/{total} {self._unit()}s, {elapsed:.0f} s, about {eta:.0f} s left")
+
+    def _detail(self, stage: str, step: int, detail: str) -> None:
+        """One step of the open stage (opening it when needed), e.g. an iteration and its error."""
+        if stage != self.stage or self.closed:
+            self._open(stage, None)
+        if self.bar is not None:
+            self.bar.set_postfix_str(detail)
+        elif step == 1 or step % DETAIL_EVERY == 0:
+            self._line(f"{stage}: {detail}")
 
     def _close(self, done: int) -> None:
         elapsed = time.monotonic() - self.t0

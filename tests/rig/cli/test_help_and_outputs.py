@@ -158,6 +158,28 @@ def test_stage_progress_lines_off_a_terminal(tmp_path):
     assert quiet.getvalue() == ""
 
 
+def test_bundle_iterations_are_shown_as_they_happen():
+    """Off a terminal a line at the first and every fifth iteration; on a terminal beside the bar."""
+    import io
+
+    stream = io.StringIO()
+    progress = StageProgress("reconstruct", enabled=True, tty=False, stream=stream)
+    progress("bundle", 0, None)
+    for k in range(1, 8):
+        progress("bundle", k, None, f"coarse: iteration {k}, error {100 - k}, {0.1 * k:.1f} s")
+    progress("bundle", 1, 1)
+    lines = stream.getvalue().splitlines()
+    assert lines[:3] == ["reconstruct: bundle ...", "reconstruct: bundle: coarse: iteration 1, error 99, 0.1 s",
+                         "reconstruct: bundle: coarse: iteration 5, error 95, 0.5 s"]
+    assert len(lines) == 4 and lines[3].startswith("reconstruct: bundle: done in ")
+    tty = io.StringIO()
+    progress = StageProgress("reconstruct", enabled=True, tty=True, stream=tty)
+    progress("bundle", 0, None)
+    progress("bundle", 3, None, "polish: iteration 3, error 12.5, 0.4 s")
+    assert "polish: iteration 3, error 12.5, 0.4 s" in tty.getvalue()
+    progress.close()
+
+
 def test_plan_show_preview_says_what_it_draws(tmp_path):
     plan = tmp_path / "small.yaml"
     plan.write_text("name: small\nsector_deg: 120\nshots: [[0.15, 0.05], [0.2, 0.05]]\n")

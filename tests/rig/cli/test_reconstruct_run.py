@@ -64,3 +64,4 @@ def test_romi_60_images_through_the_console_script(tmp_path, shared_data):
                  "registered 60 of 60 images", "model frame: the pose priors' world frame"):
         assert line in r.output, line
     assert "bundle polish: 60 cameras" in r.output
+    assert "reconstruct: bundle: coarse: iteration 1, error " in r.output  # live, inside the adjustment
