@@ -5,11 +5,16 @@ Channels: ROMI writes several images per shot, `NNNNN_<channel>.<ext>` (`00000_r
 `00000_leaf.png`, `00000_background.png`, ...); only the `rgb` channel is a photograph, so a
 scan with channels imports that one (a scan without channel suffixes imports every image).
 
-Camera block (`metadata/images/NNNNN_rgb.json` -> `camera`): `camera_model` in COLMAP's terms
-(`model` "OPENCV", `width`, `height`, `params` = [fx, fy, cx, cy, k1, k2, p1, p2]) and the
-world-to-camera pose `rotmat` (3x3, rows = camera axes in the world) and `tvec` (3,) in the
-scan's millimetres (x_cam = rotmat @ x_world + tvec), as COLMAP writes images.txt. The pose is
-exact (rendered), so it becomes a tight prior; the model gives the stack's camera section.
+Camera block (`metadata/images/NNNNN_rgb.json` -> `camera`), as ROMI's virtual scanner writes it
+(plant-imager: the Blender server's `camera_intrinsics` and `camera_pose` answers, merged by
+`VirtualScanner.grab` beside the shot's `pose`, `shot_id` and `channel`): `camera_model` in
+COLMAP's terms (`model` "OPENCV", `width`, `height`, `params` = [fx, fy, cx, cy, k1, k2, p1, p2],
+principal point in COLMAP's pixel convention, so 0.5 px is taken off for rig's) and the
+world-to-camera pose in OpenCV camera axes, `rotmat` (3x3, rows = camera axes in the world) and
+`tvec` (3,), x_cam = rotmat @ x_world + tvec, in the scan's length unit: the unit of its poses,
+millimetres on the Plant Imager. ROMI's own reconstructions write the same block as
+`colmap_camera`. The pose is exact (rendered), so it becomes a tight prior; the model gives the
+stack's camera section.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from capture.errors import ScanImportError
+from rig.core.camera import COLMAP_PIXEL_OFFSET
 
 RGB = "rgb"
 _CHANNEL = re.compile(r"^(?P<shot>\d+)_(?P<channel>[A-Za-z][\w-]*)$")
@@ -83,5 +89,5 @@ def read_camera_block(meta: dict, where: str) -> RomiCamera | None:
     T = np.eye(4)
     T[:3, :3] = R.T
     T[:3, 3] = -R.T @ t_mm / 1000.0
-    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    K = np.array([[fx, 0.0, cx - COLMAP_PIXEL_OFFSET], [0.0, fy, cy - COLMAP_PIXEL_OFFSET], [0.0, 0.0, 1.0]])
     return RomiCamera(K, np.array([k1, k2, p1, p2, 0.0]), width, height, T)

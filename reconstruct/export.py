@@ -19,12 +19,10 @@ from plyfile import PlyData, PlyElement
 from reconstruct.errors import InputError
 from rig.core.atomic import atomic_write_text, atomic_write_with
 from rig.core.geometry import invert_transform
-from rig.core.camera import Intrinsics
+from rig.core.camera import COLMAP_PIXEL_OFFSET, Intrinsics
 from reconstruct.types import Landmarks, stack_observations
 
 logger = logging.getLogger(__name__)
-
-COLMAP_PIXEL_OFFSET = 0.5
 
 
 @dataclass(frozen=True, slots=True)

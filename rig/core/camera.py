@@ -15,6 +15,10 @@ import numpy as np
 from rig.core.arrays import check_array
 from rig.core.geometry import as_points, as_transform, transform_points
 
+#: COLMAP's pixel coordinates minus OpenCV's: COLMAP puts the top-left pixel's corner at (0, 0)
+#: and its centre at (0.5, 0.5), OpenCV (and rig) that centre at (0, 0).
+COLMAP_PIXEL_OFFSET = 0.5
+
 
 @dataclass(frozen=True, slots=True)
 class Intrinsics:

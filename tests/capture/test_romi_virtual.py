@@ -46,7 +46,7 @@ def test_virtual_scan_imports_rgb_with_exact_cameras(tmp_path):
     st = read_stack(out)
     assert len(st.images) == 3 and [im.record["romi_file"] for im in st.images] == [f"{i:05d}_rgb.png" for i in range(3)]
     cam = st.manifest["camera"]
-    np.testing.assert_allclose(cam["K"], [[1000.0, 0, 20.5], [0, 1001.0, 15.5], [0, 0, 1]])
+    np.testing.assert_allclose(cam["K"], [[1000.0, 0, 20.0], [0, 1001.0, 15.0], [0, 0, 1]])  # COLMAP's +0.5 px off
     np.testing.assert_allclose(cam["dist"], [-0.01, 0.002, 0.0005, -0.0003, 0.0])
     assert st.manifest["pose_prior_sigmas"] == {"position_m": 0.001, "rotation_deg": 0.1}
     assert not st.manifest.get("estimate_mount_offset")
