@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from rig.cli.exit_codes import exit_error, exit_partial
 from rig.cli.root import load_config, main
 
 _DATA_DIR_HELP = "Data directory with the stacks (default: $RIG_DATA_DIR, else the rig file's data_dir, else ~/rig-data)."
@@ -34,14 +35,31 @@ def analyze_group() -> None:
               help="Plant colour test: excess green or an HSV hue band.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Output folder (default: RECON_DIR/analysis).")
 def analyze_plant_cmd(recon_dir, as_json, colour, out_dir) -> None:
-    """Segment the plant of a reconstruction and print its metrics with units."""
+    """Segment the plant of a reconstruction and print its metrics with units.
+
+    Exit status 2 when no plant was found (the reason is printed; analysis.json is still
+    written), 3 when some metrics could not be computed or the input had problems.
+    """
     from rig.analysis.analyze import analyze_reconstruction
     from rig.analysis.segment import SegmentConfig
 
     result = analyze_reconstruction(recon_dir, ("plant",), out_dir=out_dir, segment=SegmentConfig(colour=colour))
+    plant = result.plant
     if as_json:
         click.echo(json.dumps(json.loads(Path(result.files["analysis"]).read_text()), indent=1))
-        return
+    else:
+        _print_plant(result)
+    if plant.reason:
+        exit_error(f"no plant metrics for {result.recon_dir}: {plant.reason}", [f"details: {result.files['analysis']}"])
+    missing = [f"{name.replace('_', ' ')}: {m.note or 'not computed'}" for name in plant.metrics.NAMES
+               for m in [getattr(plant.metrics, name)] if m.value is None]
+    if missing or result.problems:
+        exit_partial(f"{len(missing)} plant metrics not computed" + (f", {len(result.problems)} input problems"
+                                                                       if result.problems else ""),
+                     missing + list(result.problems))
+
+
+def _print_plant(result) -> None:
     plant = result.plant
     click.echo(f"plant {result.plant_id or '(unknown)'} in {result.recon_dir} ({result.scale} scale)")
     if result.scale != "metric":
@@ -71,22 +89,25 @@ def analyze_plant_cmd(recon_dir, as_json, colour, out_dir) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the analysis as JSON.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Output folder (default: RECON_DIR/analysis).")
 def analyze_grass_cmd(recon_dir, method, profile_name, profiles_file, as_json, out_dir) -> None:
-    """Percentage of properly cut grass, a highlighted PLY and a top-down map."""
+    """Percentage of properly cut grass, a highlighted PLY and a top-down map.
+
+    Exit status 2 when no percentage could be computed (the reason is printed).
+    """
     from rig.analysis.analyze import analyze_reconstruction
 
     result = analyze_reconstruction(recon_dir, ("grass",), grass_method=method, grass_profile_name=profile_name,
                                     profiles_file=profiles_file, out_dir=out_dir)
+    g = result.grass
     if as_json:
         click.echo(json.dumps(json.loads(Path(result.files["analysis"]).read_text()), indent=1))
-        return
-    g = result.grass
-    if g.reason:
-        click.echo(f"no percentage for {recon_dir}: {g.reason}")
-    else:
+    elif not g.reason:
         click.echo(f"properly cut grass ({g.method}, profile {g.profile_name}): {g.percent_cut:.1f} % of "
                    f"{g.num_vegetation} grass points ({g.percent_cut_of_all:.1f} % of all {g.num_points} points)")
-    for kind, path in sorted(result.files.items()):
-        click.echo(f"  {kind}: {path}")
+    if not as_json:
+        for kind, path in sorted(result.files.items()):
+            click.echo(f"  {kind}: {path}")
+    if g.reason:
+        exit_error(f"no percentage for {recon_dir}: {g.reason}", [f"details: {result.files['analysis']}"])
 
 
 @main.command("growth", short_help="A plant's size over nights, with alerts.")
@@ -106,7 +127,7 @@ def growth_cmd(plant_id, data_dir, config_file, bands_file, out_dir) -> None:
     bands = load_growth_bands(bands_file)
     series = plant_series(find_scans(root, bands.night_starts_utc_hour), plant_id, bands)
     if not series.points:
-        raise click.ClickException(f"no scans of plant {plant_id!r} in {root}")
+        exit_error(f"no scans of plant {plant_id!r} in {root}", ["give --data-dir DIR (or --config FILE) where its stacks are"])
     u = series.units
     click.echo(f"{'night':<12}{'height [' + u.get('height', '') + ']':>16}{'hull volume [' + u.get('hull_volume', '') + ']':>22}"
                f"{'area [' + u.get('projected_area', '') + ']':>18}  status")
@@ -132,7 +153,10 @@ def growth_cmd(plant_id, data_dir, config_file, bands_file, out_dir) -> None:
 @click.option("--bands", "bands_file", type=click.Path(exists=True, dir_okay=False), help="Growth bands YAML.")
 @click.option("--reanalyse", is_flag=True, help="Analyse every reconstruction again instead of reading analysis.json.")
 def report_cmd(out_dir, night, data_dir, config_file, bands_file, reanalyse) -> None:
-    """Offline HTML report: a page per night and a growth overview across nights."""
+    """Offline HTML report: a page per night and a growth overview across nights.
+
+    Failed scans are on the pages with their reasons (exit status 0); no scan at all is an error.
+    """
     from rig.analysis.report import build_report
 
     when = None
@@ -141,7 +165,10 @@ def report_cmd(out_dir, night, data_dir, config_file, bands_file, reanalyse) -> 
             when = dt.date.fromisoformat(night)
         except ValueError:
             raise click.BadParameter(f"{night!r} is not a date (YYYY-MM-DD)", param_hint="--night") from None
-    result = build_report(_data_dir(data_dir, config_file), out_dir, when, bands_file, reanalyse)
+    root = _data_dir(data_dir, config_file)
+    result = build_report(root, out_dir, when, bands_file, reanalyse)
+    if result.num_scans == 0:
+        exit_error(f"no scans in {root}: nothing to report", ["give --data-dir DIR (or --config FILE) where the stacks are"])
     click.echo(f"report of {result.num_scans} scans ({result.num_failed} failed): {result.index}")
     for n, page in sorted(result.nights.items(), key=lambda kv: (kv[0] is None, kv[0] or dt.date.min)):
         click.echo(f"  {n or 'undated'}: {page}")

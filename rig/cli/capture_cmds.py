@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from rig.cli.exit_codes import Interrupted, exit_error, exit_partial, warn
+from rig.cli.exit_codes import exit_error, exit_interrupted, exit_partial, warn
 from rig.cli.progress import StageProgress, quiet, shot_progress
 from rig.cli.root import load_config, main
 
@@ -71,7 +71,11 @@ def plan_group() -> None:
 @click.option("--png", "png_path", type=click.Path(dir_okay=False), help="Where to write the viewpoint plot (default NAME-viewpoints.png).")
 @click.option("--brief", is_flag=True, help="Only the summary and the unreachable shots, not the per-shot table.")
 def plan_show(name: str, config_file: str | None, plant: str | None, png_path: str | None, brief: bool) -> None:
-    """Shot count, path length, duration and reachability of every shot; PNG of the viewpoints."""
+    """Shot count, path length, duration and reachability of every shot; PNG of the viewpoints.
+
+    Exit status 3 when some shots are unreachable (a capture would refuse the plan), 2 when a
+    plant has no reachable shot; the preview is written either way.
+    """
     from capture.dryrun import format_shots, format_summary, plan_summaries, write_viewpoints_png
 
     cfg = load_config(config_file)
@@ -87,6 +91,18 @@ def plan_show(name: str, config_file: str | None, plant: str | None, png_path: s
         click.echo(f"note: durations are for the rig's real speeds; this simulated rig runs {cfg.sim.time_scale:g}x faster")
     out = write_viewpoints_png(summaries, png_path or f"{Path(name).stem}-viewpoints.png")
     click.echo(f"viewpoints: {out} (path in shot order, stacks numbered, unreachable shots as red crosses)")
+    lines = []
+    for s in summaries:
+        first_bad = next((c for c in s.checks if not c.reachable), None)
+        if first_bad is not None:
+            lines.append(f"plant {s.plan.plant_id}: {len(s.checks) - s.n_reachable} of {len(s.checks)} shots unreachable "
+                         f"(first: shot {first_bad.shot.index}: {first_bad.reason})")
+    unreached = sum(1 for s in summaries if s.n_reachable == 0)
+    if unreached:
+        exit_error(f"plan {name}: {unreached} of {len(summaries)} plants have no reachable shot", lines)
+    if lines:
+        exit_partial(f"plan {name}: some shots are unreachable, so `rig capture` would refuse the plan "
+                     "(move the plant or change the plan)", lines)
 
 
 # ----------------------------------------------------------------------------- capture
@@ -113,9 +129,8 @@ def _captured(run, stack_dir: Path, label: str, show_progress: bool):
             return run(shot_progress(progress, label))
     except KeyboardInterrupt:
         progress.close()
-        click.secho(f"rig: interrupted: {_incomplete_reason(stack_dir)}", err=True, fg="yellow")
-        click.echo(f"  stack {stack_dir} is marked incomplete; resume with: rig capture --resume {stack_dir}", err=True)
-        raise Interrupted() from None
+        exit_interrupted(_incomplete_reason(stack_dir),
+                         [f"stack {stack_dir} is marked incomplete; resume with: rig capture --resume {stack_dir}"])
     except CaptureFault as exc:
         if exc.shot_index is None and "plan refused" in str(exc):
             exit_error(str(exc), ["no shot was taken: fix the plan or the plant (see `rig plan show`)"])

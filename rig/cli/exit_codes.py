@@ -36,6 +36,14 @@ def exit_partial(what: str, problems: list[str] | tuple[str, ...]) -> None:
     raise click.exceptions.Exit(PARTIAL)
 
 
+def exit_interrupted(what: str, details: list[str] | tuple[str, ...] = ()) -> None:
+    """Print what the interrupt cut short (and what was kept, how to go on), then end with status 130."""
+    click.secho(f"rig: interrupted: {what}", err=True, fg="yellow")
+    for line in details:
+        click.echo(f"  {line}", err=True)
+    raise Interrupted()
+
+
 def exit_error(message: str, details: list[str] | tuple[str, ...] = ()) -> None:
     """Print the error (and details) on stderr, then end the command with status 2."""
     click.secho(f"rig: error: {message}", err=True, fg="red")

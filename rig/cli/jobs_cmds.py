@@ -8,14 +8,13 @@ output for scripts and monitoring.
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import asdict
 from datetime import datetime, timezone
 from pathlib import Path
 
 import click
 
-from rig.cli.exit_codes import ERROR, PARTIAL, Interrupted, exit_error, exit_partial
+from rig.cli.exit_codes import ERROR, PARTIAL, exit_error, exit_interrupted, exit_partial
 from rig.cli.progress import StageProgress, quiet
 from rig.cli.reconstruct_cmds import stack_group
 from rig.cli.root import load_config, main
@@ -63,16 +62,31 @@ def queue_group() -> None:
 @config_option
 @json_option
 def queue_add(stacks, requeue, config_file, as_json) -> None:
-    """Queue the reconstruction of complete stacks (a stack without COMPLETE is refused)."""
+    """Queue the reconstruction of complete stacks (a stack without COMPLETE is refused).
+
+    Each stack is queued or refused on its own: exit status 3 when some were refused (each is
+    named with the reason), 2 when all were.
+    """
+    from rig.jobs.errors import NotQueueable
     from rig.jobs.pipeline import enqueue_stack
 
+    added, refused = [], []
     with _queue(config_file) as q:
-        added = [enqueue_stack(q, s, requeue=requeue) for s in stacks]
+        for s in stacks:
+            try:
+                added.append(enqueue_stack(q, s, requeue=requeue))
+            except NotQueueable as exc:
+                refused.append(str(exc))
     if as_json:
         _echo_json([{**job.to_json(), "created": created} for job, created in added])
-        return
-    for job, created in added:
-        click.echo(f"{'queued' if created else 'already queued'}: job {job.id} ({job.state}) {job.payload['stack']}")
+    else:
+        for job, created in added:
+            click.echo(f"{'queued' if created else 'already queued'}: job {job.id} ({job.state}) {job.payload['stack']}")
+    if refused and not added:
+        exit_error(refused[0] if len(refused) == 1 else f"none of the {len(refused)} stacks was queued",
+                   [] if len(refused) == 1 else refused)
+    if refused:
+        exit_partial(f"{len(refused)} of {len(stacks)} stacks not queued", refused)
 
 
 @queue_group.command("ls", short_help="List jobs with state and attempts.")
@@ -162,7 +176,12 @@ def queue_purge(include_dead, config_file, as_json) -> None:
 @config_option
 @json_option
 def worker_cmd(mode, executor, slots, lease_s, stop_grace_s, nice, config_file, as_json) -> None:
-    """Reconstruct queued stacks (forever, unless --once or --drain)."""
+    """Reconstruct queued stacks (forever, unless --once or --drain).
+
+    SIGTERM (systemd's stop) ends it with status 0, Ctrl-C with 130, once the running job has
+    finished or been given back to the queue. With --once or --drain, status 3 when a job failed
+    (each is listed with its error).
+    """
     from rig.jobs.db import db_path
     from rig.jobs.service import serve
     from rig.jobs.worker import WorkerConfig
@@ -174,6 +193,12 @@ def worker_cmd(mode, executor, slots, lease_s, stop_grace_s, nice, config_file, 
     else:
         click.echo(f"worker: {report.done} done, {report.failed} failed (will retry), {report.dead} dead, "
                    f"{report.given_back} given back, {report.lost} lost leases")
+    if report.stopped_by == "SIGINT":
+        exit_interrupted("the worker stopped taking jobs", [f"{report.given_back} running jobs went back to the queue; "
+                                                            "start `rig worker` again to go on"])
+    if report.problems and mode in ("once", "drain"):
+        exit_partial(f"worker: {len(report.problems)} jobs did not complete (`rig queue show ID` for their history)",
+                     report.problems)
 
 
 # ----------------------------------------------------------------------------- scan
@@ -201,9 +226,8 @@ def scan_cmd(bed, plan_name, resume, no_progress, config_file, as_json) -> None:
                 JobQueue.for_data_dir(cfg.data_root()) as q:
             record = run_scan(cfg, plan_name, q, bed=bed, resume=resume, progress=bar if bar.enabled else None)
     except KeyboardInterrupt:
-        click.secho("rig: interrupted: the scan and its current stack are marked interrupted", err=True, fg="yellow")
-        click.echo(f"  resume with: rig scan --resume{' --config ' + config_file if config_file else ''}", err=True)
-        raise Interrupted() from None
+        exit_interrupted("the scan and its current stack are marked interrupted",
+                         [f"resume with: rig scan --resume{' --config ' + config_file if config_file else ''}"])
     failed = [p for p in record.plants if p.state != "done"]
     summary = [f"{p.plant_id}: {p.state}: {p.reason}" for p in failed]
     if as_json:
@@ -267,7 +291,11 @@ def stack_show(stack, config_file, as_json) -> None:
 @config_option
 @json_option
 def stack_verify(stack, repair, config_file, as_json) -> None:
-    """Check a stack's images against its manifest; exit status 1 names what is missing or corrupt."""
+    """Check a stack's images against its manifest.
+
+    Exit status 3 when shots are missing or corrupt (each is named; --repair re-shoots them), 0
+    when the stack is sound (after a repair too), 2 when it cannot be read.
+    """
     from rig.jobs.pipeline import enqueue_stack
     from rig.jobs.stacks import repair_stack, resolve_stack, verify_stack
 
@@ -282,12 +310,12 @@ def stack_verify(stack, repair, config_file, as_json) -> None:
     if as_json:
         _echo_json({"stack": str(path), "ok": not problems, "repaired": [asdict(p) for p in repaired],
                     "problems": [asdict(p) for p in problems]})
-    else:
-        if repaired:
-            click.echo(f"{path}: re-shot {len([p for p in repaired if p.index >= 0])} shots and queued it again")
-        for p in problems:
-            click.echo(f"{path}: shot {p.index} {p.file or ''}: {p.problem}")
-        if not problems:
+    elif repaired:
+        click.echo(f"{path}: re-shot {len([p for p in repaired if p.index >= 0])} shots and queued it again")
+    if not problems:
+        if not as_json:
             click.echo(f"{path}: OK")
-    if problems:
-        sys.exit(1)
+        return
+    hint = "re-shoot them with: rig stack verify --repair " + stack + (f" --config {config_file}" if config_file else "")
+    exit_partial(f"{path}: {len(problems)} shots missing or corrupt" + (" after the repair" if repaired else ""),
+                 [f"shot {p.index} {p.file or ''}: {p.problem}" for p in problems] + ([] if repaired else [hint]))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import click
 
+from rig.cli.exit_codes import exit_partial
 from rig.cli.root import main
 
 
@@ -71,14 +72,19 @@ def export_cmd(mission_file: str, fmt: str, output: str) -> None:
 @click.option("--speed-m-s", type=float, help="Flight speed when the file gives none (WPL without DO_CHANGE_SPEED).")
 @click.option("--skip-unsupported", is_flag=True, help="Import what fits and list (in the file header) what does not.")
 def import_cmd(input_file: str, output: str, template: str | None, speed_m_s: float | None, skip_unsupported: bool) -> None:
-    """Read a QGroundControl .plan, a WPL file or a KML polygon into a mission file."""
+    """Read a QGroundControl .plan, a WPL file or a KML polygon into a mission file.
+
+    Exit status 3 when --skip-unsupported left items out (each is listed), 2 when an item does
+    not fit a mission file and --skip-unsupported was not given.
+    """
     from missions.convert import import_mission
     from rig.core.atomic import atomic_write_text
 
     result = import_mission(input_file, template=template, speed_m_s=speed_m_s, skip_unsupported=skip_unsupported)
     atomic_write_text(output, result.yaml_text)
     click.echo(f"wrote {output}")
-    for s in result.skipped:
-        click.echo(f"skipped: {s}")
     for note in result.notes:
         click.echo(f"note: {note}")
+    if result.skipped:
+        exit_partial(f"{output}: {len(result.skipped)} items of {input_file} left out (listed in its header too)",
+                     [f"skipped: {s}" for s in result.skipped])

@@ -3,6 +3,7 @@ talk MAVLink to a vehicle."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from datetime import datetime, timezone
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from rig.cli.exit_codes import exit_partial
+from rig.cli.exit_codes import Interrupted, exit_interrupted, exit_partial
 from rig.cli.mission_cmds import mission_group
 from rig.cli.root import main
 
@@ -35,6 +36,15 @@ def _open(url: str, signing_key: str | None, wait_heartbeat: float):
     link = MavLink(url, signing_key=read_signing_key(signing_key) if signing_key else None)
     link.open(wait_heartbeat)
     return link
+
+
+@contextlib.contextmanager
+def _interruptible(what: str, consequence: str):
+    """Ctrl-C inside: say what was cut short and what the vehicle may now be doing (exit status 130)."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        exit_interrupted(what, [consequence])
 
 
 def _config(item_timeout: float, retries: int):
@@ -68,12 +78,15 @@ def upload_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heart
     from missions.mission_source import load_items
     from missions.session import upload
 
+    from missions.session import UPLOAD_FAILED_NOTE
+
     items = load_items(mission_file)  # validated before the link is opened
     link = _open(url, signing_key, wait_heartbeat)
     bar = _Bar("upload")
     t0 = time.monotonic()
     try:
-        resends = upload(link, items, _config(item_timeout, retries), bar)
+        with _interruptible("the upload was cut short", UPLOAD_FAILED_NOTE):
+            resends = upload(link, items, _config(item_timeout, retries), bar)
     finally:
         bar.close()
         link.close()
@@ -93,7 +106,8 @@ def download_cmd(out, url, signing_key, item_timeout, retries, wait_heartbeat):
     link = _open(url, signing_key, wait_heartbeat)
     bar = _Bar("download")
     try:
-        items = download(link, _config(item_timeout, retries), bar)
+        with _interruptible("the download was cut short", f"nothing was written to {out}; the vehicle's mission is unchanged"):
+            items = download(link, _config(item_timeout, retries), bar)
     finally:
         bar.close()
         link.close()
@@ -114,7 +128,8 @@ def verify_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heart
     link = _open(url, signing_key, wait_heartbeat)
     bar = _Bar("verify")
     try:
-        report = verify(link, items, _config(item_timeout, retries), bar)
+        with _interruptible("the verify was cut short", "nothing was compared; the vehicle's mission is unchanged"):
+            report = verify(link, items, _config(item_timeout, retries), bar)
     finally:
         bar.close()
         link.close()
@@ -131,7 +146,9 @@ def clear_cmd(url, signing_key, item_timeout, retries, wait_heartbeat):
 
     link = _open(url, signing_key, wait_heartbeat)
     try:
-        clear(link, _config(item_timeout, retries))
+        with _interruptible("the clear was cut short", "the vehicle may still hold its mission: run `rig mission clear` "
+                            "again, or `rig mission download` to see"):
+            clear(link, _config(item_timeout, retries))
     finally:
         link.close()
     click.echo("mission cleared")
@@ -161,12 +178,17 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, it
     link = _open(url, signing_key, wait_heartbeat)
     try:
         config = _config(item_timeout, retries)
-        upload(link, items, config)
-        report = verify(link, items, config)
+        with _interruptible("before take-off", "the vehicle was not armed; its mission may be the new one, partly "
+                            "uploaded: `rig mission verify` before flying it"):
+            upload(link, items, config)
+            report = verify(link, items, config)
         if not report.ok:
             raise MissionError(f"not flying: the vehicle's mission differs from {mission_file}: {report.summary()}")
-        log = fly(link, FlightConfig(end=end, timeout_s=flight_timeout),
-                  lambda event, value: click.echo(f"  {event} {value}", err=True) if event == "reached" else None)
+        with _interruptible("during the flight, the ground link is closed",
+                            "the vehicle goes on with its mission under its own failsafe (take over with the RC or a "
+                            f"ground station); its photos stay on its card, nothing was written to {out}"):
+            log = fly(link, FlightConfig(end=end, timeout_s=flight_timeout),
+                      lambda event, value: click.echo(f"  {event} {value}", err=True) if event == "reached" else None)
     finally:
         link.close()
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
@@ -216,7 +238,7 @@ def _floats(text: str | None, n: int, name: str) -> tuple[float, ...] | None:
 @click.option("--signing-key", type=click.Path(dir_okay=False), default=None)
 @click.option("--duration", type=float, default=None, help="Stop after this many real seconds.")
 def sim_vehicle_cmd(url, home, time_scale, loss, duplicate, reorder, seed, photos, field_m, truth, signing_key, duration):
-    """Run the simulated drone until Ctrl-C."""
+    """Run the simulated drone until Ctrl-C (exit status 130) or --duration (0)."""
     import numpy as np
 
     from missions.link import read_signing_key
@@ -237,17 +259,21 @@ def sim_vehicle_cmd(url, home, time_scale, loss, duplicate, reorder, seed, photo
     sim = SimVehicle(url, params=params, rng=rng, faults=LinkFaults(loss, loss, duplicate, reorder),
                      time_scale=time_scale, field=field, photo_dir=photos,
                      signing_key=read_signing_key(signing_key) if signing_key else None)
-    click.echo(f"sim vehicle on {url} (port {sim.port}); Ctrl-C to stop", err=True)
     t0 = time.monotonic()
+    interrupted = False
     with sim:
         try:
+            click.echo(f"sim vehicle on {url} (port {sim.port}); Ctrl-C to stop", err=True)
             while duration is None or time.monotonic() - t0 < duration:
                 time.sleep(0.2)
         except KeyboardInterrupt:
-            pass
+            interrupted = True
     if truth is not None:
         shots = [{"img_idx": s.img_idx, "time_s": s.time_s, "world_T_cam": s.world_T_cam.tolist()} for s in sim.sim_shots]
         atomic_write_text(truth, json.dumps({"frame": "ENU at the true home", "home": [params.home_lat_deg,
                           params.home_lon_deg, params.home_alt_msl_m], "cut_fraction": None if field is None
                           else field.cut_fraction, "shots": shots}, indent=1))
-    click.echo(f"sim vehicle stopped: {len(sim.sim_shots)} photos", err=True)
+    click.echo(f"sim vehicle stopped{' (Ctrl-C)' if interrupted else ''}: {len(sim.sim_shots)} photos"
+               + (f", truth in {truth}" if truth else ""), err=True)
+    if interrupted:
+        raise Interrupted()

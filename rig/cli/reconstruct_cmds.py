@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from rig.cli.progress import StageProgress
-from rig.cli.exit_codes import warn
+from rig.cli.exit_codes import exit_interrupted, warn
 from rig.cli.reconstruct_summary import incomplete_stack, print_reconstruction
 from rig.cli.root import main
 
@@ -65,10 +65,19 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
     from reconstruct.pipeline import run_reconstruct
 
     mode = "priors" if pairs == "prior" else pairs
-    with StageProgress("reconstruct") as progress, replaced_dir(out, force) as tmp:
-        result = run_reconstruct(input_path, tmp, intrinsics_file, no_priors, max_px, workers, hand_eye, front_end,
-                                 mode, gps_priors, progress=progress if progress.enabled else None)
+    try:
+        with StageProgress("reconstruct") as progress, replaced_dir(out, force) as tmp:
+            result = run_reconstruct(input_path, tmp, intrinsics_file, no_priors, max_px, workers, hand_eye, front_end,
+                                     mode, gps_priors, progress=progress if progress.enabled else None)
+    except KeyboardInterrupt:
+        exit_interrupted(f"the reconstruction of {input_path} stopped", [_untouched(out), "run the same command again"])
     print_reconstruction(result, tmp, out, incomplete)
+
+
+def _untouched(out: Path) -> str:
+    """What an interrupted run left in its output folder (`rig.core.output_dir.replaced_dir` swaps in only at the end)."""
+    return f"nothing was written to {out}" + (" (its earlier contents are untouched)" if out.is_dir() and any(out.iterdir())
+                                              else "")
 
 
 # ----------------------------------------------------------------------------- stacks
@@ -122,7 +131,11 @@ def frames_cmd(video, overlap, rate_hz, out_dir, image_format, force) -> None:
         raise click.BadParameter(f"must be between 0 and 1, got {overlap}", param_hint="--overlap")
     if rate_hz is not None and not rate_hz > 0:
         raise click.BadParameter(f"must be > 0, got {rate_hz}", param_hint="--rate")
-    with StageProgress("frames", unit="frame") as progress, replaced_dir(out_dir, force) as tmp:
-        written = select_frames(video, tmp, overlap=overlap, rate_hz=rate_hz, config=VideoFramesConfig(image_format=image_format),
-                                progress=progress if progress.enabled else None)
+    try:
+        with StageProgress("frames", unit="frame") as progress, replaced_dir(out_dir, force) as tmp:
+            written = select_frames(video, tmp, overlap=overlap, rate_hz=rate_hz,
+                                    config=VideoFramesConfig(image_format=image_format),
+                                    progress=progress if progress.enabled else None)
+    except KeyboardInterrupt:
+        exit_interrupted(f"the frames of {video} stopped", [_untouched(Path(out_dir)), "run the same command again"])
     click.echo(f"{len(written)} frames written to {out_dir}")

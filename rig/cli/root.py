@@ -37,7 +37,8 @@ def load_config(path: str | None):
 
 
 class _Group(click.Group):
-    """Turns the project's own exceptions into one line on stderr and exit status 2."""
+    """Turns the project's own exceptions and OS errors into one line on stderr and exit status 2,
+    an interrupt no command handled itself into one line and status 130."""
 
     def invoke(self, ctx):
         from capture.errors import CaptureError
@@ -51,8 +52,11 @@ class _Group(click.Group):
         except roots as exc:
             click.secho(f"rig: error: {exc}", err=True, fg="red")
             ctx.exit(ERROR)
+        except OSError as exc:  # a file or device the system refused (permission, disk full, ...): not a bug
+            click.secho(f"rig: error: {exc}", err=True, fg="red")
+            ctx.exit(ERROR)
         except KeyboardInterrupt:
-            click.echo("rig: interrupted", err=True)
+            click.secho("rig: interrupted (Ctrl-C)", err=True, fg="yellow")
             ctx.exit(INTERRUPTED)
 
 

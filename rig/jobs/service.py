@@ -50,4 +50,4 @@ def serve(db: Path, executor: str = "local", mode: Mode = "forever", config: Wor
 
 def _stop(worker: Worker, signum: int) -> None:
     logger.info("%s: finishing or giving back the running job, then stopping", signal.Signals(signum).name)
-    worker.request_stop()
+    worker.request_stop(signal.Signals(signum).name)

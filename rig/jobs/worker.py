@@ -54,11 +54,16 @@ class WorkerConfig:
 
 @dataclass
 class WorkerReport:
+    """What a worker's run did: job counts, one line per failed or dead job (`problems`), and the
+    signal that stopped it (`stopped_by`, None when it ended on its own)."""
+
     done: int = 0
     failed: int = 0
     dead: int = 0
     given_back: int = 0
     lost: int = 0
+    problems: list[str] = field(default_factory=list)
+    stopped_by: str | None = None
 
 
 @dataclass
@@ -85,9 +90,11 @@ class Worker:
         self._active: list[_Attempt] = []
         self._last_ping = 0.0
 
-    def request_stop(self) -> None:
-        """Stop taking jobs; running ones may finish within stop_grace_s, then are given back."""
+    def request_stop(self, by: str | None = None) -> None:
+        """Stop taking jobs; running ones may finish within stop_grace_s, then are given back.
+        `by` (e.g. the signal's name) is recorded in the report."""
         if not self._stop.is_set():
+            self.report.stopped_by = by
             self._stop_at = time.monotonic()
             self._stop.set()
 
@@ -216,9 +223,12 @@ class Worker:
             return
         if job.state == "dead":
             self.report.dead += 1
+            self.report.problems.append(f"job {job.id} dead: {job.last_error}")
             logger.error("job %d dead: %s", job.id, job.last_error)
         else:
             self.report.failed += 1
+            self.report.problems.append(f"job {job.id} failed (attempt {job.attempts} of {job.max_attempts}, "
+                                        f"retried later): {reason}")
             logger.warning("job %d failed (attempt %d of %d): %s", job.id, job.attempts, job.max_attempts, reason)
 
     def _give_back(self, attempt: _Attempt, reason: str) -> None:

@@ -106,7 +106,7 @@ def test_growth_cli_prints_and_writes(data_dir, tmp_path):
     assert (tmp_path / "plant2_growth.csv").read_text().count("\n") == NIGHTS + 1
     assert (tmp_path / "plant2_growth.png").stat().st_size > 5000
     r = CliRunner().invoke(main, ["growth", "plant9", "--data-dir", str(data_dir)])
-    assert r.exit_code != 0 and "no scans of plant 'plant9'" in r.output
+    assert r.exit_code == 2 and "rig: error: no scans of plant 'plant9'" in r.output
     bad = tmp_path / "bands.yaml"
     bad.write_text("beds:\n  default:\n    metrics:\n      hieght: {min_rate_per_day: 0.1}\n")
     r = CliRunner().invoke(main, ["growth", "plant2", "--data-dir", str(data_dir), "--bands", str(bad)])

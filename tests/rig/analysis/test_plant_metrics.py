@@ -127,8 +127,9 @@ def test_analyze_cli(cylinder_recon, tmp_path):
     assert json.loads(r.output)["plant"]["metrics"]["height"]["unit"] == "m"
     empty = write_recon(tmp_path / "empty", np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
     r = CliRunner().invoke(main, ["analyze", "plant", str(empty)])
-    assert r.exit_code == 0 and "no metrics: the cloud has 0 points" in r.output
+    assert r.exit_code == 2 and "no metrics: the cloud has 0 points" in r.output  # nothing measured: an error
+    assert f"rig: error: no plant metrics for {empty}: the cloud has 0 points" in r.output
     r = CliRunner().invoke(main, ["analyze", "grass", str(empty), "--method", "hsv"])
-    assert r.exit_code == 0 and "no percentage" in r.output and "empty" in r.output
+    assert r.exit_code == 2 and "rig: error: no percentage" in r.output and "empty" in r.output
     r = CliRunner().invoke(main, ["analyze", "grass", str(empty), "--profile", "nosuch"])
     assert r.exit_code == 2 and "no grass profile 'nosuch'" in r.output

@@ -92,7 +92,8 @@ def test_scan_skips_the_failing_plant_and_the_worker_reconstructs_the_rest(bed, 
     done = subprocess.run([sys.executable, "-m", "rig.cli", "worker", "--drain", "--config", str(rig_file), "--json"],
                           env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    assert json.loads(done.stdout) == {"done": 3, "failed": 0, "dead": 0, "given_back": 0, "lost": 0}
+    assert json.loads(done.stdout) == {"done": 3, "failed": 0, "dead": 0, "given_back": 0, "lost": 0,
+                                      "problems": [], "stopped_by": None}
     with JobQueue.for_data_dir(data) as q:
         for job in q.list():
             assert job.state == "done" and job.result["reconstruction"]["registered"] == 8

@@ -94,8 +94,12 @@ def test_verify_names_missing_and_corrupt_images_and_repair_reshoots_only_those(
     data_bytes = bytearray((good / "images" / "0004.png").read_bytes())
     data_bytes[len(data_bytes) // 2] ^= 0xFF  # one flipped byte: the chunk CRC no longer matches
     (good / "images" / "0004.png").write_bytes(bytes(data_bytes))
+    r = rig("stack", "verify", str(good))
+    assert r.exit_code == 3, r.output  # done, but partial: each bad shot named, the repair command given
+    assert f"rig: partial: {good}: 2 shots missing or corrupt" in r.output
+    assert "shot 2 images/0002.png: missing" in r.output and f"rig stack verify --repair {good}" in r.output
     r = rig("stack", "verify", str(good), "--json")
-    assert r.exit_code == 1
+    assert r.exit_code == 3
     report = json.loads(r.stdout)
     assert not report["ok"] and [(p["index"], p["file"]) for p in report["problems"]] == [(2, "images/0002.png"), (4, "images/0004.png")]
     assert report["problems"][0]["problem"].startswith("missing")

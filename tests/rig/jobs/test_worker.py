@@ -227,8 +227,11 @@ def test_rig_worker_once_cli(tmp_path):
     assert run("queue", "add", str(tmp_path / "s1")).returncode == 0
     (tmp_path / "s1" / "images" / "0000.png").unlink()
     r = run("worker", "--once", "--json")
-    assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout) == {"done": 0, "failed": 0, "dead": 1, "given_back": 0, "lost": 0}
+    assert r.returncode == 3, r.stderr  # done, but partial: the job went dead
+    dead = f"job 1 dead: corrupt stack {tmp_path / 's1'}: images missing: images/0000.png"
+    assert json.loads(r.stdout) == {"done": 0, "failed": 0, "dead": 1, "given_back": 0, "lost": 0, "problems": [dead],
+                                    "stopped_by": None}
+    assert "rig: partial: worker: 1 jobs did not complete" in r.stderr and f"  {dead}" in r.stderr
     shown = json.loads(run("queue", "show", "1", "--json").stdout)
     assert shown["state"] == "dead" and shown["last_error"].endswith("images missing: images/0000.png")
     assert json.loads(run("worker", "--once", "--json").stdout)["dead"] == 0  # nothing left: --once returns at once
