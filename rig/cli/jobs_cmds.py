@@ -303,7 +303,12 @@ def stack_verify(stack, repair, config_file, as_json) -> None:
     problems = verify_stack(path)
     repaired = []
     if problems and repair:
-        repair_stack(path, problems, config_file)
+        try:
+            repair_stack(path, problems, config_file)
+        except KeyboardInterrupt:
+            exit_interrupted(f"the repair of {path} stopped; the stack is marked incomplete",
+                             [f"go on with: rig stack verify --repair {stack}" + (f" --config {config_file}" if config_file
+                                                                                  else "")])
         with _queue(config_file) as q:
             enqueue_stack(q, path, requeue=True)
         repaired, problems = problems, verify_stack(path)

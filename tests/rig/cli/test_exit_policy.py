@@ -70,6 +70,15 @@ def test_queue_add_queues_what_it_can_and_worker_drain_lists_failed_jobs(tmp_pat
     r = run("worker", "--drain", "--nice", "0")
     assert r.exit_code == 0, r.output  # nothing left to do
 
+    def interrupted_repair(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("rig.jobs.stacks.repair_stack", interrupted_repair)
+    r = run("stack", "verify", str(good), "--repair")
+    assert r.exit_code == 130, r.output
+    assert f"rig: interrupted: the repair of {good} stopped" in r.output
+    assert f"go on with: rig stack verify --repair {good}" in r.output
+
 
 def test_worker_stops_on_sigterm_with_0_and_on_ctrl_c_with_130(tmp_path):
     for sig, code in ((signal.SIGTERM, 0), (signal.SIGINT, 130)):
