@@ -84,32 +84,33 @@ class RigHardware:
         cable = self._cable_cfg
         check_hardware_errors(self.arm, "before the base move")
         self.arm.set_goal_positions_rad({i: float(q) for i, q in zip(self._ids, solution.joints_rad)})
-        done = threading.Event()
+        done, ended = threading.Event(), threading.Event()
         fault: list[RigError] = []
 
         def watch() -> None:
-            while not done.wait(max(SERVO_WATCH_S / self.time_scale, SERVO_WATCH_MIN_WALL_S)):
-                try:
-                    check_hardware_errors(self.arm, "during the base move")
-                except RigError as exc:
-                    fault.append(exc)
-                    self.robot.interrupt()
-                    return
+            try:
+                while not done.wait(max(SERVO_WATCH_S / self.time_scale, SERVO_WATCH_MIN_WALL_S)):
+                    try:
+                        check_hardware_errors(self.arm, "during the base move")
+                    except RigError as exc:
+                        fault.append(exc)
+                        self.robot.interrupt()
+                        return
+            finally:
+                ended.set()
 
         watcher = threading.Thread(target=watch, name="servo-watch", daemon=True)
-        watcher.start()
         try:
+            watcher.start()  # inside: a signal's exception during start() still ends the watch
             self._last_base_xyz_m = self.robot.move_to(
                 solution.base_xyz_m, cable.max_speed_m_s, cable.max_accel_m_s2, cable.move_timeout_s)
         except RigError as exc:
-            done.set()
-            watcher.join()
+            _end_watch(done, ended, watcher)
             if fault:
                 raise fault[0] from exc
             raise
         finally:
-            done.set()
-            watcher.join()
+            _end_watch(done, ended, watcher)
         if fault:
             raise fault[0]
         self.arm.wait_until_stopped(self._arm_cfg.move_timeout_s)
@@ -173,6 +174,26 @@ class RigHardware:
                          "use the hardware e-stop): %s", exc)
         if errors:
             raise errors[0]
+
+
+def _end_watch(done: threading.Event, ended: threading.Event, watcher: threading.Thread) -> None:
+    """Stop the servo watch and wait until it has ended (`ended`, set by the watch as it returns).
+    A signal's exception raised meanwhile (SIGTERM's CaptureStopped, Ctrl-C) does not cut the wait
+    short, since the watch may be in the middle of a bus exchange and the safe stop that follows
+    talks on the same bus; it is raised once the watch is over (within one exchange). The wait is
+    on an Event, not `Thread.join`: Python 3.11's join, interrupted, marks a running thread as
+    stopped. A watch that never started, or had not begun its loop, sees `done` and touches nothing."""
+    done.set()
+    if not watcher.is_alive():
+        return
+    interrupted: BaseException | None = None
+    while not ended.is_set():
+        try:
+            ended.wait()
+        except BaseException as exc:  # noqa: BLE001 - re-raised below, once the watch is over
+            interrupted = interrupted or exc
+    if interrupted is not None:
+        raise interrupted
 
 
 @contextlib.contextmanager

@@ -1,6 +1,7 @@
 """Real signals to a real `rig capture` process on the simulated rig: SIGINT (Ctrl-C) and SIGTERM
 (`systemctl stop`, a plain `kill`) both stop the motion through the engine's safe stop, leave a
-resumable stack naming why, and exit non-zero; `rig capture --resume` then completes it."""
+resumable stack naming why, and exit 130 (SIGINT) or 2 (SIGTERM, a fault) printing the resume
+command; `rig capture --resume` then completes it."""
 
 import os
 import signal
@@ -38,9 +39,9 @@ def rig(*args: str, **kw) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-@pytest.mark.parametrize("sig,reason", [(signal.SIGINT, "interrupted"), (signal.SIGTERM, "stopped by SIGTERM")],
+@pytest.mark.parametrize("sig,reason,code", [(signal.SIGINT, "interrupted", 130), (signal.SIGTERM, "stopped by SIGTERM", 2)],
                          ids=["SIGINT", "SIGTERM"])
-def test_signal_stops_a_running_capture_and_the_stack_resumes(sig, reason, tmp_path, small_plan_file):
+def test_signal_stops_a_running_capture_and_the_stack_resumes(sig, reason, code, tmp_path, small_plan_file):
     cfg = rig_file(tmp_path)
     out = tmp_path / "stack"
     proc = rig("capture", "--config", str(cfg), "--plan", small_plan_file, "--out", str(out), "--no-progress")
@@ -51,7 +52,8 @@ def test_signal_stops_a_running_capture_and_the_stack_resumes(sig, reason, tmp_p
         time.sleep(0.05)
     proc.send_signal(sig)
     _, stderr = proc.communicate(timeout=60)
-    assert proc.returncode != 0, stderr
+    assert proc.returncode == code, stderr  # SIGTERM is a fault (2), Ctrl-C an interrupt (130)
+    assert f"resume with: rig capture --resume {out}" in stderr
     assert "safe stop incomplete" not in stderr  # the winches and the arm were stopped
     stack = read_stack(out)
     assert stack.status == "incomplete" and reason in stack.manifest["incomplete_reason"]
