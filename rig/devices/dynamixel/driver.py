@@ -49,6 +49,7 @@ from rig.devices.dynamixel.control_table import (
 )
 from rig.devices.dynamixel.limits import EXTENDED_RANGE_COUNTS, limits_to_counts, profile_units
 from rig.devices.dynamixel.packet import ALERT_BIT, StatusError
+from rig.devices.dynamixel.replies import read_status
 from rig.core.errors import (
     ChecksumError,
     ConfigError,
@@ -374,11 +375,16 @@ class DynamixelBus:
         def attempt() -> bytes:
             data, result, error = self._sdk(
                 op, servo_id,
-                lambda: self._ph.readTxRx(self._handler(), servo_id, int(address), length))
+                lambda: self._read_tx_rx(servo_id, int(address), length))
             self._check(op, servo_id, result, error, allow_alert)
             return bytes(data)
 
         return self._retry(attempt)
+
+    def _read_tx_rx(self, servo_id: int, address: int, length: int) -> tuple[list[int], int, int]:
+        """The sdk's readTxRx, but a late reply to an earlier request is not taken (`replies`)."""
+        result = self._ph.readTx(self._handler(), servo_id, address, length)
+        return read_status(self._ph, self._handler(), servo_id, length) if result == COMM_SUCCESS else ([], result, 0)
 
     def _read(self, servo_id: int, reg: ControlTable, allow_alert: bool = False) -> int:
         spec = REGISTERS[reg]
@@ -424,7 +430,7 @@ class DynamixelBus:
             self._in_sync = True  # the sdk keeps the port busy until the replies are read
             try:
                 for sid in self.ids:
-                    data, result, error = self._sdk(op, sid, lambda sid=sid: self._ph.readRx(handler, sid, length))
+                    data, result, error = self._sdk(op, sid, lambda sid=sid: read_status(self._ph, handler, sid, length))
                     self._check(op, sid, result, error, allow_alert)
                     out[sid] = bytes(data)
             finally:

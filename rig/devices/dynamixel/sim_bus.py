@@ -95,6 +95,7 @@ class SimDynamixelBus:
         self._lock = threading.Lock()
         self._corrupt_replies = 0
         self._drops: dict[int, int] = {}
+        self._late: dict[int, float] = {}  # servo id -> extra wall seconds before its next reply
         self._muted = False
         self._port: PtyPort | None = None
         self._wake_r: int | None = None
@@ -161,6 +162,14 @@ class SimDynamixelBus:
         with self._lock:
             self._servo(servo_id)
             self._drops[servo_id] = int(n)
+
+    def sim_delay_next_reply(self, servo_id: int, delay_s: float) -> None:
+        """Servo `servo_id` sends its next status packet `delay_s` wall seconds late (after the
+        driver's timeout, it arrives while the next request is waiting); the bus answers nothing
+        else meanwhile, as a stalled adapter or host would not."""
+        with self._lock:
+            self._servo(servo_id)
+            self._late[servo_id] = float(delay_s)
 
     def sim_set_hardware_error(self, servo_id: int, bits: int) -> None:
         """Set Hardware Error Status (70); like the real servo this turns torque off and sets the
@@ -257,7 +266,7 @@ class SimDynamixelBus:
         if self._corrupt_replies > 0:
             self._corrupt_replies -= 1
             frame = frame[:-1] + bytes([frame[-1] ^ 0xFF])
-        delay = servo.get(ControlTable.RETURN_DELAY_TIME) * _RETURN_DELAY_UNIT_S
+        delay = servo.get(ControlTable.RETURN_DELAY_TIME) * _RETURN_DELAY_UNIT_S + self._late.pop(sid, 0.0)
         return [(delay, frame)]
 
     def _read(self, servo: SimServo, address: int, length: int, now_s: float
