@@ -19,10 +19,22 @@ ROOT = Path(__file__).resolve().parents[3]
 
 
 def rig_file(tmp_path: Path) -> Path:
-    """The shipped sim rig (20x), slow enough that a signal lands while the rig is busy."""
+    """The shipped sim rig (20x), slow enough that a signal lands while the rig is busy; the servos'
+    reply timeout is the winch controller's 2 s instead of 0.5 s, since on a loaded machine the
+    simulator's thread can be starved that long and the capture would fault before the signal."""
+    text = resources.files("rig.devices.presets").joinpath("sim_rig.yaml").read_text(encoding="utf-8")
+    slow = "backend: {kind: sim, baudrate: 1000000, timeout_s: 0.5}"
+    assert slow in text
     path = tmp_path / "rig.yaml"
-    path.write_text(resources.files("rig.devices.presets").joinpath("sim_rig.yaml").read_text(encoding="utf-8"))
+    path.write_text(text.replace(slow, slow.replace("0.5", "2.0")))
     return path
+
+
+def early_exit(proc: subprocess.Popen, out: Path) -> str:
+    """Why the capture ended before the signal: its stderr and the stack's reason."""
+    _, stderr = proc.communicate()
+    reason = read_stack(out).manifest.get("incomplete_reason") if (out / "manifest.json").is_file() else None
+    return f"the capture ended by itself (status {proc.returncode}, stack reason {reason!r}):\n{stderr}"
 
 
 @pytest.fixture
@@ -47,7 +59,7 @@ def test_signal_stops_a_running_capture_and_the_stack_resumes(sig, reason, code,
     proc = rig("capture", "--config", str(cfg), "--plan", small_plan_file, "--out", str(out), "--no-progress")
     deadline = time.monotonic() + 120.0
     while not ((out / "manifest.json").is_file() and read_stack(out).images):  # a first shot recorded
-        assert proc.poll() is None, proc.communicate()
+        assert proc.poll() is None, early_exit(proc, out)
         assert time.monotonic() < deadline, "no image written"
         time.sleep(0.05)
     proc.send_signal(sig)
