@@ -5,6 +5,8 @@ beside the target and swaps it in when it is done.
 folder in the target's parent (same file system, so the swap is a rename), and on success moves
 an existing target aside, renames the new folder into place, fsyncs the parent and deletes the
 old one. On an error or an interrupt the temporary folder is deleted and the target is untouched.
+`carried` names files of the old target the new run keeps working on (a feature store): they are
+moved into the temporary folder first and moved back if the run fails.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -42,15 +44,24 @@ def check_output_dir(target: str | os.PathLike[str], force: bool) -> Path:
 
 
 @contextmanager
-def replaced_dir(target: str | os.PathLike[str], force: bool = False) -> Iterator[Path]:
-    """A fresh folder to write into, swapped in for `target` when the block ends without error."""
+def replaced_dir(target: str | os.PathLike[str], force: bool = False,
+                 carried: Sequence[str] = ()) -> Iterator[Path]:
+    """A fresh folder to write into, swapped in for `target` when the block ends without error;
+    the old target's `carried` files (names, with any same-named prefix siblings such as
+    SQLite's -wal) start out in it."""
     path = check_output_dir(target, force).absolute()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.new-", dir=path.parent))
     os.chmod(tmp, umask_mode(0o777))
+    moved = [f for name in carried if path.is_dir() for f in path.glob(name + "*") if f.is_file()]
+    for f in moved:
+        os.rename(f, tmp / f.name)
     try:
         yield tmp
     except BaseException:
+        for f in moved:
+            if (tmp / f.name).exists() and path.is_dir():
+                os.rename(tmp / f.name, f)
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     old = None
