@@ -17,6 +17,7 @@ from reconstruct.klt_front_end import KltFrontEndConfig
 from reconstruct.matching import RatioTestConfig
 from reconstruct.pairs import PairingConfig
 from reconstruct.prior_backend import PriorBackEndConfig
+from reconstruct.sift_front_end import StoreConfig
 from reconstruct.texture_filter import TextureFilterConfig
 from reconstruct.triangulate import TriangulationConfig
 from reconstruct.two_view import TwoSetRansacConfig
@@ -64,6 +65,7 @@ class PipelineConfig:
         intrinsics were estimated.
     write_outputs / plot: write the model and report (when an output folder is given) / the
         camera plot.
+    store: the feature store's reuse and the front end's memory budget (SIFT route).
     """
 
     workers: int = 2
@@ -81,6 +83,7 @@ class PipelineConfig:
     calibrate: bool | None = None
     write_outputs: bool = True
     plot: bool = True
+    store: StoreConfig = StoreConfig()
 
     def __post_init__(self) -> None:
         if self.workers < 1:

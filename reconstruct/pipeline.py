@@ -17,10 +17,15 @@ Stages (each timed in the report):
 
 Expected failures are report data: whatever could be reconstructed is kept and written.
 
-Stages 1-5 share one pool of `workers` processes (`reconstruct.workers`, running the tasks of
-`reconstruct.tasks`); while the back end runs, one more process imports matplotlib and then draws
-the camera plot beside the other exports. Workers are started with the "forkserver" method: a
-script that calls `reconstruct` with workers > 1 needs the usual `if __name__ == "__main__":` guard.
+Stages 1-5 of the SIFT route run pipelined (`reconstruct.sift_front_end`) on one pool of
+`workers` processes (`reconstruct.workers`, running the tasks of `reconstruct.store_tasks`): the
+pairs are known before the images are decoded, so each pair is matched and verified as soon as
+its two images' features are in the feature store (`reconstruct.feature_store`, features.db in
+the output folder), which a re-run with the same front-end settings reads instead of
+recomputing. The main process holds keypoints, colours and verified inliers, never descriptors.
+While the back end runs, one more process imports matplotlib and then draws the camera plot
+beside the other exports. Workers are started with the "forkserver" method: a script that calls
+`reconstruct` with workers > 1 needs the usual `if __name__ == "__main__":` guard.
 """
 
 from __future__ import annotations
@@ -38,18 +43,21 @@ from reconstruct.backend import BackEndResult, MountOffset, assemble_model, fail
 from reconstruct.bundle import BundleConfig
 from reconstruct.config import DEFAULT_MAX_IMAGE_PX, ImagesConfig, PipelineConfig
 from reconstruct.errors import ReconstructError
+from reconstruct.feature_store import STORE_FILE, FeatureStore
 from reconstruct.export import SparseModel, export_model, plot_camera_sets, prepare_plotting
 from reconstruct.georeference import georeference
 from reconstruct.klt_front_end import extract_corners, fit_klt_pair, verify_klt_pairs
 from reconstruct.focal import SelfCalibration, mixed_image_sizes, self_calibrate
 from reconstruct.inputs import Dataset, load_dataset
 from reconstruct.orientation import ModelFrame, orient_model
-from reconstruct.pairs import PairingConfig, PairSelection, select_pairs
+from reconstruct.pairs import PairingConfig, PairSelection
+from reconstruct.sift_front_end import StoreConfig, pair_selection, run_sift_front_end
+from reconstruct.store_tasks import peak_rss_mb
 from reconstruct.prior_backend import PriorBackEndConfig, reconstruct_with_priors
 from reconstruct.progress import ProgressCallback
 from reconstruct.report import (LapTimer, images_section, landmarks_section, pairs_section, reconstruction_section,
                                 registration_section, tracks_section, write_report)
-from reconstruct.tasks import ImageFeatures, PairTasks, extract_features, init_worker
+from reconstruct.tasks import ImageFeatures, init_worker
 from reconstruct.tracks import TrackReport, build_tracks_with_report
 from reconstruct.types import Features, PairMatches, Track, TwoViewResult
 from reconstruct.workers import WorkerPool
@@ -81,7 +89,9 @@ class ReconstructionResult:
 class FrontEnd:
     """Stages 1-6's products. images: one per dataset view; loaded: the dataset indices of the
     decoded images, over which every other sequence runs (intrinsics after self-calibration;
-    priors (4, 4) world_T_cam or None for a dataset without them)."""
+    priors (4, 4) world_T_cam or None for a dataset without them). features hold no descriptors
+    on the SIFT route (they stay in the feature store), and matches are None there unless the
+    incremental back end needs them. summary: the report's "front_end" section (SIFT route)."""
 
     images: tuple[ImageFeatures, ...]
     texture_filter: bool
@@ -91,10 +101,11 @@ class FrontEnd:
     priors: tuple[np.ndarray, ...] | None
     selection: PairSelection
     self_calibration: SelfCalibration | None
-    matches: tuple[PairMatches, ...]
+    matches: tuple[PairMatches, ...] | None
     results: tuple[TwoViewResult, ...]
     tracks: tuple[Track, ...]
     track_report: TrackReport
+    summary: dict | None = None
 
     @property
     def failures(self) -> dict[int, str]:
@@ -105,10 +116,13 @@ class FrontEnd:
 def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
                 out_dir: str | Path | None = None, progress: ProgressCallback | None = None) -> ReconstructionResult:
     """Run the whole pipeline on `dataset`; write outputs to `out_dir` when given; report each
-    stage to `progress(stage, done, total)` (`reconstruct.progress`) when given."""
+    stage to `progress(stage, done, total)` (`reconstruct.progress`) when given. The feature
+    store is `out_dir`/features.db when outputs are written (reused by the next run with the same
+    front-end settings, `config.store`), else a temporary file."""
     timer = LapTimer(progress)
-    with WorkerPool(config.workers, init_worker) as pool:
-        front = _front_end(dataset, config, timer, pool)
+    writing = out_dir is not None and config.write_outputs
+    with tempfile.TemporaryDirectory(prefix="rig-store-") as scratch, WorkerPool(config.workers, init_worker) as pool:
+        front = _front_end(dataset, config, timer, pool, Path(out_dir if writing else scratch) / STORE_FILE)
     plotting = out_dir is not None and config.write_outputs and config.plot
     with WorkerPool(1 if config.workers > 1 else 0) as plot_pool:
         if plotting:  # matplotlib's import runs beside the back end
@@ -119,32 +133,25 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
         return _outputs(dataset, config, front, back, stage_errors, timer, out_dir, plot, frame)
 
 
-def _front_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, pool: WorkerPool) -> FrontEnd:
-    """Stages 1-6: features, pairs, matching, self-calibration, verification, tracks."""
+def _front_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, pool: WorkerPool,
+               store_path: Path) -> FrontEnd:
+    """Stages 1-6: features, pairs, matching, self-calibration, verification, tracks (the SIFT
+    route pipelined over the feature store at `store_path`, `reconstruct.sift_front_end`)."""
     if config.front_end == "klt":
         return _klt_front_end(dataset, config, timer, pool)
-    views = dataset.views
-    images_config = config.images
-    texture = images_config.texture_filter if dataset.has_priors or images_config.texture_filter_without_priors \
-        else None
-    with timer.lap("features", len(views)):
-        images = pool.map(extract_features, [(v, images_config.max_image_px, images_config.sift, texture)
-                                             for v in views], timer.items("features", len(views)))
-    loaded, feats, intr, priors, poses, selection = _loaded(dataset, images, config)
-    calibration = None
-    with PairTasks(pool, feats, intr) as tasks:
-        with timer.lap("matching", len(selection.pairs)):
-            matches = tasks.match(selection.pairs, config.ratio_test, timer.items("matching", len(selection.pairs)))
-        if dataset.intrinsics_estimated and config.self_calibration.enabled and matches:
-            with timer.lap("self_calibration", len(matches)):
-                intr, calibration = _self_calibrate(
-                    intr, matches, poses, config,
-                    lambda: tasks.fundamentals(matches, config.ransac.threshold_px, config.ransac.seed,
-                                               timer.items("self_calibration", len(matches))))
-        with timer.lap("verification", len(matches)):
-            results = tasks.verify(matches, intr, config.ransac, poses, timer.items("verification", len(matches)))
-    return _with_tracks(images, texture is not None, loaded, feats, intr, priors, selection, calibration, matches,
-                        results, timer)
+    if not config.store.reuse and store_path.exists():
+        logger.info("feature store %s: not reused (fresh run), starting it over", store_path)
+        for stale in store_path.parent.glob(store_path.name + "*"):
+            stale.unlink()
+    incremental = not (dataset.has_priors and dataset.prior_rotation_known)
+    with FeatureStore(store_path) as store:
+        front = run_sift_front_end(dataset, config, timer, pool, store, keep_matches=incremental)
+    images = front.images
+    texture = config.images.texture_filter is not None and (
+        dataset.has_priors or config.images.texture_filter_without_priors)
+    feats = [images[i].features for i in front.loaded]
+    return _with_tracks(images, texture, front.loaded, feats, front.intrinsics, front.priors, front.selection,
+                        front.self_calibration, front.matches, front.results, timer, front.summary)
 
 
 def _klt_front_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, pool: WorkerPool) -> FrontEnd:
@@ -182,20 +189,17 @@ def _loaded(dataset: Dataset, images: list[ImageFeatures], config: PipelineConfi
     intr = [images[i].intrinsics for i in loaded]
     priors = tuple(dataset.views[i].prior_world_T_cam for i in loaded) if dataset.has_priors else None
     poses = priors if dataset.prior_rotation_known else None
-    pairing = config.pairing
-    if pairing.mode == "auto" and priors is None and config.front_end == "klt":
-        pairing = replace(pairing, mode="sequential")  # KLT follows small motions: a sequence's neighbours
-    selection = select_pairs(len(loaded), priors, pairing, positions_only=not dataset.prior_rotation_known)
-    return loaded, feats, intr, priors, poses, selection
+    return loaded, feats, intr, priors, poses, pair_selection(len(loaded), priors, dataset, config)
 
 
 def _with_tracks(images, texture_filter, loaded, feats, intr, priors, selection, calibration, matches, results,
-                 timer: LapTimer) -> FrontEnd:
+                 timer: LapTimer, summary: dict | None = None) -> FrontEnd:
     """Stage 6 and the front end's product."""
     with timer.lap("tracks"):
         tracks, track_report = build_tracks_with_report([r for r in results if r.valid()])
     return FrontEnd(tuple(images), texture_filter, loaded, tuple(feats), tuple(intr), priors, selection,
-                    calibration, tuple(matches), tuple(results), tuple(tracks), track_report)
+                    calibration, None if matches is None else tuple(matches), tuple(results), tuple(tracks),
+                    track_report, summary)
 
 
 def _self_calibrate(intr: list[Intrinsics], matches: list[PairMatches], priors: tuple[np.ndarray, ...] | None,
@@ -263,6 +267,7 @@ def _outputs(dataset: Dataset, config: PipelineConfig, front: FrontEnd, back: Ba
             if plot is not None:
                 files["plot"] = str(plot.result())
     report["laps_s"] = dict(timer.laps_s)
+    report["peak_rss_mb"] = round(peak_rss_mb(), 1)  # this process, over the whole run (workers: front_end)
     if writing:
         files["report"] = str(write_report(Path(out_dir) / "report.json", report))
     logger.info("reconstruction: %d of %d images registered, %d points", len(model.registered), len(names),
@@ -286,7 +291,7 @@ def _report(dataset: Dataset, config: PipelineConfig, front: FrontEnd, back: Bac
         [e.num_clusters for e in front.images], front.failures, dataset.skipped)
     if front.self_calibration is not None:
         report["self_calibration"] = front.self_calibration.as_report()
-    report["pairs"] = pairs_section(loaded_names, front.selection.description, front.matches, front.results)
+    report["pairs"] = pairs_section(loaded_names, front.selection.description, front.results)
     report["tracks"] = tracks_section(front.track_report, front.tracks)
     report["reconstruction"] = reconstruction_section(back, loaded_names)
     reasons = front.failures | {front.loaded[k]: r for k, r in back.unregistered.items()}
@@ -298,6 +303,8 @@ def _report(dataset: Dataset, config: PipelineConfig, front: FrontEnd, back: Bac
     if calibrate or dataset.intrinsics_estimated:
         report["intrinsics_estimated"] = {names[i]: {"K": model.intrinsics[i].K, "dist": model.intrinsics[i].dist}
                                           for i in front.loaded[:1]}
+    if front.summary is not None:
+        report["front_end"] = front.summary
     report["stage_errors"] = stage_errors
     return report
 
@@ -305,15 +312,18 @@ def _report(dataset: Dataset, config: PipelineConfig, front: FrontEnd, back: Bac
 def run_reconstruct(input_path: str | Path, out_dir: str | Path, intrinsics_file: str | Path | None = None,
                     no_priors: bool = False, max_image_px: int | None = DEFAULT_MAX_IMAGE_PX, workers: int = 2,
                     hand_eye: bool | None = None, front_end: str = "sift", pairs: str = "auto",
-                    gps_priors: bool | None = None, progress: ProgressCallback | None = None) -> ReconstructionResult:
+                    gps_priors: bool | None = None, progress: ProgressCallback | None = None,
+                    reuse_features: bool = True, memory_budget_mb: float | None = None) -> ReconstructionResult:
     """Load a stack or image folder and reconstruct it into `out_dir` with the default settings
     but these (max_image_px None: full size; `reconstruct.config.parse_max_image_px` reads a
     user's value; front_end "sift" | "klt"; pairs a `PairingConfig.mode`; gps_priors: a photo
-    folder's EXIF GPS as position priors, None = when every photo has it). This process's
-    allocator is tuned as the workers' are (`reconstruct.allocator`)."""
+    folder's EXIF GPS as position priors, None = when every photo has it; reuse_features: read
+    `out_dir`'s feature store, else start it over; memory_budget_mb None: `StoreConfig`'s
+    default). This process's allocator is tuned as the workers' are (`reconstruct.allocator`)."""
     keep_large_blocks_in_heap()
     dataset = load_dataset(input_path, intrinsics_file, no_priors, gps_priors)
     config = PipelineConfig(workers=workers, front_end=front_end, pairing=replace(PairingConfig(), mode=pairs),
                             images=replace(ImagesConfig(), max_image_px=max_image_px),
-                            priors=replace(PriorBackEndConfig(), hand_eye=hand_eye))
+                            priors=replace(PriorBackEndConfig(), hand_eye=hand_eye),
+                            store=StoreConfig(reuse_features, memory_budget_mb or StoreConfig().memory_budget_mb))
     return reconstruct(dataset, config, out_dir, progress)

@@ -32,7 +32,7 @@ from reconstruct.bundle import BundleReport
 from reconstruct.progress import ProgressCallback, item_counter
 from reconstruct.tracks import TrackReport
 from reconstruct.triangulate import TriangulationReport
-from reconstruct.types import Landmarks, PairMatches, Track, TwoViewResult
+from reconstruct.types import Landmarks, Track, TwoViewResult
 
 logger = logging.getLogger(__name__)
 
@@ -109,14 +109,14 @@ def images_section(names: Sequence[str], num_detected: Sequence[int | None], num
     }
 
 
-def pairs_section(names: Sequence[str], selection: str, matches: Sequence[PairMatches],
-                  results: Sequence[TwoViewResult]) -> dict:
-    """Matches per pair (hypothesis / validation), verified and failed pairs with reasons."""
+def pairs_section(names: Sequence[str], selection: str, results: Sequence[TwoViewResult]) -> dict:
+    """Matches per pair (hypothesis / validation, as the verification counted them), verified and
+    failed pairs with reasons."""
     per_pair = []
-    for pm, res in zip(matches, results):
+    for res in results:
         r = res.report
-        entry = {"pair": [names[pm.i1], names[pm.i2]], "images": [pm.i1, pm.i2],
-                 "hypothesis": len(pm.hypothesis), "validation": len(pm.validation),
+        entry = {"pair": [names[res.i1], names[res.i2]], "images": [res.i1, res.i2],
+                 "hypothesis": r.num_hypothesis, "validation": r.num_validation,
                  "inliers_hypothesis": r.num_inliers_hypothesis, "inliers_validation": r.num_inliers_validation,
                  "inlier_ratio_hypothesis": _ratio(r.num_inliers_hypothesis, r.num_hypothesis),
                  "inlier_ratio_validation": _ratio(r.num_inliers_validation, r.num_validation),

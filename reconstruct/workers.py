@@ -7,7 +7,8 @@ a command line calls it before its own imports, so the server's imports and the 
 both cores at once (bench/RESULTS.md).
 
 `WorkerPool` is one pool for a sequence of parallel stages (`map`, in the calling process when
-`workers <= 1`); it also runs background jobs (`submit`, in the calling process when
+`workers <= 1`), for tasks scheduled one by one as their inputs become ready (`run` and
+`completed`, likewise), and for background jobs (`submit`, in the calling process when
 `workers == 0`).
 """
 
@@ -16,12 +17,12 @@ from __future__ import annotations
 import logging
 import multiprocessing
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from multiprocessing import forkserver
 
 logger = logging.getLogger(__name__)
 
-PRELOAD = ["reconstruct.tasks"]
+PRELOAD = ["reconstruct.store_tasks"]
 
 
 def start_forkserver() -> None:
@@ -81,6 +82,25 @@ class WorkerPool:
         except Exception as exc:  # handed to the caller through the future, as a pool would
             future.set_exception(exc)
         return future
+
+    def run(self, fn: Callable, *args) -> Future:
+        """fn(*args) in a worker when there are more than one, else in this process (done on return)."""
+        if self.workers > 1:
+            return self._pool().submit(fn, *args)
+        future: Future = Future()
+        try:
+            future.set_result(fn(*args))
+        except Exception as exc:  # raised by `result()`, as from a worker
+            future.set_exception(exc)
+        return future
+
+    @staticmethod
+    def completed(futures: Sequence[Future]) -> list[Future]:
+        """The futures of `futures` that are done, after waiting for at least one (all when none is pending)."""
+        if not futures:
+            return []
+        done, _ = wait(futures, return_when=FIRST_COMPLETED)
+        return [f for f in futures if f in done]
 
     def close(self) -> None:
         if self._executor is not None:

@@ -36,10 +36,20 @@ from rig.cli.root import main
                    "sequential for klt and exhaustive for sift.")
 @click.option("--gps-priors/--no-gps-priors", default=None,
               help="Use a photo folder's EXIF GPS as camera position priors (default: when every photo has GPS).")
+@click.option("--reuse-features/--fresh", default=True, show_default=True,
+              help="Reuse the keypoints, descriptors and matches kept in the output folder's features.db by an "
+                   "earlier run with the same front-end settings (with --force), or start the store over.")
+@click.option("--memory-budget", "memory_budget_mb", type=click.FloatRange(min=1, min_open=False), metavar="MB",
+              help="Run only as many feature extractions at once as fit in this much memory (default: 1536, "
+                   "for a 2 GB board).")
 @click.option("--force", is_flag=True, help="Replace a non-empty output folder (atomically, when the run is done).")
 def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_px, workers, hand_eye, front_end,
-                    pairs, gps_priors, force) -> None:
+                    pairs, gps_priors, reuse_features, memory_budget_mb, force) -> None:
     """Structure from motion on a stack or a folder of photos: PLY, cameras, COLMAP model, report.
+
+    The output folder keeps a feature store (features.db: keypoints, descriptors, matches and
+    verified pairs); a re-run into it (--force) with unchanged front-end settings skips feature
+    extraction and matching.
 
     Exit status 0 when every image was registered, 3 when some were skipped or left out (the
     console lists which and why), 2 when nothing could be registered.
@@ -65,9 +75,12 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
     from reconstruct.pipeline import run_reconstruct
 
     mode = "priors" if pairs == "prior" else pairs
-    with StageProgress("reconstruct") as progress, replaced_dir(out, force) as tmp:
+    from reconstruct.feature_store import STORE_FILE
+
+    with StageProgress("reconstruct") as progress, replaced_dir(out, force, (STORE_FILE,)) as tmp:
         result = run_reconstruct(input_path, tmp, intrinsics_file, no_priors, max_px, workers, hand_eye, front_end,
-                                 mode, gps_priors, progress=progress if progress.enabled else None)
+                                 mode, gps_priors, progress=progress if progress.enabled else None,
+                                 reuse_features=reuse_features, memory_budget_mb=memory_budget_mb)
     print_reconstruction(result, tmp, out, incomplete)
 
 

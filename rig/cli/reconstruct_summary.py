@@ -39,6 +39,12 @@ def print_reconstruction(result, written_dir: Path, out: Path, incomplete: str |
     inputs, pairs = result.report.get("input", {}), result.report.get("pairs", {})
     click.echo(f"  {inputs.get('front_end', 'sift')} front end, pairs {pairs.get('selection', '?')}, "
                f"priors: {inputs.get('prior_kind', 'none')}")
+    store = result.report.get("front_end")
+    if store:
+        click.echo(f"  feature store: {store['images_from_store']} images and {store['pairs_from_store']} pairs "
+                   f"reused, {store['images_extracted']} extracted, {store['pairs_computed']} pairs computed; "
+                   f"peak memory {result.report.get('peak_rss_mb', 0):.0f} MB (largest worker "
+                   f"{store['peak_rss_mb']['worker']:.0f} MB, budget {store['memory_budget_mb']:.0f} MB)")
     georef = result.report.get("georeference")
     if georef and georef.get("applied"):
         click.echo(f"  aligned to the GPS positions: median camera centre residual "

@@ -15,11 +15,11 @@ from reconstruct.focal import pair_fundamental
 from reconstruct.incremental import _essential_pose, _register, IncrementalConfig
 from reconstruct.inputs import guess_intrinsics, load_dataset
 from reconstruct.pipeline import ReconstructionResult, reconstruct
-from reconstruct.tasks import ImageFeatures, PairTasks, extract_features, match_pair
+from reconstruct.tasks import ImageFeatures, extract_features, fit_pair_fundamental, match_pair, verify_pair
+from rig.core.geometry import undistorted_pixels
 from reconstruct.texture_filter import TextureFilterConfig
 from reconstruct.two_view import TwoSetRansacConfig
 from reconstruct.types import Features, PairMatches, TwoViewResult, ViewInput
-from reconstruct.workers import WorkerPool
 
 KINDS = ("blank", "mask", "tiny", "stripes", "noise")
 
@@ -90,6 +90,19 @@ def test_pair_fundamental_gives_f_or_none(kind, n, seed):
     assert F is None or (F.shape == (3, 3) and np.isfinite(F).all())
 
 
+class _Source:
+    """The pair tasks' read side over in-memory features (`reconstruct.tasks.PairSource`)."""
+
+    def __init__(self, feats, intr):
+        self._feats, self._intr = feats, intr
+
+    def features(self, i):
+        return self._feats[i]
+
+    def undistorted_px(self, i):
+        return undistorted_pixels(self._feats[i].points_px, self._intr[i].K, self._intr[i].dist)
+
+
 def _features(points: np.ndarray, seed: int, duplicate_descriptors: bool) -> Features:
     rng = np.random.default_rng(seed)
     n = len(points)
@@ -105,18 +118,18 @@ def test_match_and_verify_give_typed_pair_products(kind, n, seed, same_desc):
     p1, p2 = degenerate_points(kind, n, seed), degenerate_points(kind, n, seed + 7)
     feats = [_features(p1, seed, same_desc), _features(p2, seed + 1, same_desc)]
     intr = [guess_intrinsics(640, 480)] * 2
-    with WorkerPool(0) as pool, PairTasks(pool, feats, intr) as tasks:
-        matches = match_pair(tasks._shared, 0, 1, PipelineConfig().ratio_test)
-        assert isinstance(matches, PairMatches)
-        m = min(len(p1), len(p2))
-        forced = PairMatches(0, 1, np.stack([np.arange(m), np.arange(m)], axis=1).astype(np.int64),
-                             np.zeros((0, 2), np.int64))
-        for pm in (matches, forced):
-            [result] = tasks.verify([pm], intr, TwoSetRansacConfig(seed=seed), None)
-            assert isinstance(result, TwoViewResult)
-            assert result.valid() or isinstance(result.report.reason, str)
-            [(F, inl)] = tasks.fundamentals([pm], 1.0, seed)
-            assert F is None or F.shape == (3, 3)
+    source = _Source(feats, intr)
+    matches = match_pair(source, 0, 1, PipelineConfig().ratio_test)
+    assert isinstance(matches, PairMatches)
+    m = min(len(p1), len(p2))
+    forced = PairMatches(0, 1, np.stack([np.arange(m), np.arange(m)], axis=1).astype(np.int64),
+                         np.zeros((0, 2), np.int64))
+    for pm in (matches, forced):
+        result = verify_pair(source, pm, intr[0].K, intr[1].K, TwoSetRansacConfig(seed=seed), None)
+        assert isinstance(result, TwoViewResult)
+        assert result.valid() or isinstance(result.report.reason, str)
+        F, inl = fit_pair_fundamental(source, pm, 1.0, seed)
+        assert F is None or F.shape == (3, 3)
 
 
 @SETTINGS

@@ -49,7 +49,7 @@ def test_folder_no_priors_with_corrupt_image(tmp_path, fountain):
     assert rep["pairs"]["num_verified"] >= 5
     assert rep["landmarks"]["num_points"] > 300 and rep["landmarks"]["mean_reprojection_error_px"] < 1.0
     assert rep["reconstruction"]["mode"] == "incremental"
-    assert set(rep["laps_s"]) >= {"features", "matching", "verification", "tracks", "incremental", "export"}
+    assert set(rep["laps_s"]) >= {"features", "matching", "tracks", "incremental", "export"}  # verification: in matching
     per = rep["images"]["per_image"][0]
     # photos without priors skip the DBSCAN filter (ImagesConfig.texture_filter_without_priors)
     assert rep["input"]["texture_filter"] is False

@@ -36,9 +36,10 @@ def calls(monkeypatch):
     seen = []
 
     def fake_run(input_path, out, intrinsics_file, no_priors, max_image_px, workers, hand_eye, front_end, pairs,
-                 gps_priors, progress=None):
+                 gps_priors, progress=None, reuse_features=True, memory_budget_mb=None):
         seen.append({"max_image_px": max_image_px, "workers": workers, "hand_eye": hand_eye, "front_end": front_end,
-                     "pairs": pairs, "gps_priors": gps_priors, "no_priors": no_priors})
+                     "pairs": pairs, "gps_priors": gps_priors, "no_priors": no_priors,
+                     "reuse_features": reuse_features, "memory_budget_mb": memory_budget_mb})
         return _Result()
 
     monkeypatch.setattr(reconstruct.pipeline, "run_reconstruct", fake_run)
@@ -52,7 +53,7 @@ def test_max_image_px(tmp_path, calls, args, expected):
     result = CliRunner().invoke(main, ["reconstruct", str(tmp_path), "--workers", "1", *args], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     assert calls == [{"max_image_px": expected, "workers": 1, "hand_eye": None, "front_end": "sift", "pairs": "auto",
-                      "gps_priors": None, "no_priors": False}]
+                      "gps_priors": None, "no_priors": False, "reuse_features": True, "memory_budget_mb": None}]
     assert "registered 2 of 2 images" in result.output
     assert "camera mount offset (hand-eye, tag_T_cam): 12.5 mm, 1.25 deg" in result.output
 
@@ -71,6 +72,8 @@ def test_bad_max_image_px_names_the_option(tmp_path, calls):
     (("--gps-priors",), {"gps_priors": True}),
     (("--no-gps-priors",), {"gps_priors": False}),
     (("--no-priors",), {"no_priors": True, "gps_priors": None}),
+    (("--fresh",), {"reuse_features": False}),
+    (("--memory-budget", "900"), {"memory_budget_mb": 900.0, "reuse_features": True}),
 ])
 def test_front_end_pairs_and_gps_flags_reach_the_engine(tmp_path, calls, args, expected):
     result = CliRunner().invoke(main, ["reconstruct", str(tmp_path), "--workers", "1", *args], catch_exceptions=False)
@@ -79,7 +82,8 @@ def test_front_end_pairs_and_gps_flags_reach_the_engine(tmp_path, calls, args, e
 
 
 @pytest.mark.parametrize("args, named", [(("--front-end", "orb"), "--front-end"), (("--pairs", "all"), "--pairs"),
-                                         (("--no-priors", "--gps-priors"), "--gps-priors")])
+                                         (("--no-priors", "--gps-priors"), "--gps-priors"),
+                                         (("--memory-budget", "0"), "--memory-budget")])
 def test_bad_front_end_pairs_or_contradicting_priors_are_named(tmp_path, calls, args, named):
     result = CliRunner().invoke(main, ["reconstruct", str(tmp_path), "--workers", "1", *args])
     assert result.exit_code == 2 and named in result.output

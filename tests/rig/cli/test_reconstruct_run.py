@@ -25,7 +25,7 @@ def test_reconstruct_partial_stack_then_gravity_up_without_priors(tmp_path, fast
     (stack / "images" / "0003.png").unlink()
     r = run("reconstruct", str(stack), "--workers", "1")
     assert r.exit_code == 3, r.output
-    for stage in ("features", "matching", "verification", "tracks", "triangulation", "bundle", "export"):
+    for stage in ("features", "matching", "tracks", "triangulation", "bundle", "export"):  # verified while matching
         assert f"reconstruct: {stage}: done" in r.output, stage
     assert "registered 9 of 10 images" in r.output
     assert "rig: partial: 1 of 10 images not in the model" in r.output

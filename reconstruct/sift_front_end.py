@@ -1,0 +1,376 @@
+"""The SIFT front end (stages 1-5) pipelined over the worker pool and the feature store.
+
+The pairs are chosen before any image is decoded (from the pose priors, or exhaustive /
+sequential by index), so a pair is matched and verified as soon as both its images' features are
+in the store: extraction and pair work share the cores instead of following each other. Every
+product is written to the store as it arrives and read from it on a re-run with the same
+settings (`reconstruct.feature_store`); the main process keeps only keypoints, colours and
+verified inliers, and at most `StoreConfig.memory_budget_mb` of extraction runs at once.
+
+With an estimated focal length (self-calibration), the pipelined pass matches and fits each
+pair's F; verification runs once the shared focal is known. If an image cannot be decoded, the
+pairs are chosen again among the decoded images and any pair whose position (hence seed) changed
+is redone, so the results equal those of the unpipelined stages.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from reconstruct.feature_store import FeatureStore, image_key, pair_key
+from reconstruct.focal import SelfCalibration, mixed_image_sizes, self_calibrate
+from reconstruct.inputs import Dataset, downscale_factor
+from reconstruct.pairs import PairSelection, select_pairs
+from reconstruct.store_tasks import (Extracted, Fit, MissingEntry, PairJob, PairOutcome, extract_image, fit_from_record,
+                                     fit_record, peak_rss_mb, result_from_record, result_record, run_pair, stored_matches)
+from reconstruct.tasks import ImageFeatures
+from reconstruct.types import PairMatches, TwoViewReport, TwoViewResult
+from reconstruct.workers import WorkerPool
+from rig.core.camera import Intrinsics
+from rig.core.geometry import invert_transform
+from rig.core.images import image_size_px
+
+logger = logging.getLogger(__name__)
+
+#: Peak bytes of SIFT per decoded pixel (OpenCV's pyramid over the doubled first octave), measured
+#: with `reconstruct.features.detect_sift` at 640x480 to 2000x1500 (bench/RESULTS.md).
+SIFT_BYTES_PER_PX = 200
+#: Resident memory of an idle worker process (the forkserver's imports), MB.
+WORKER_BASE_MB = 100.0
+
+
+@dataclass(frozen=True, slots=True)
+class StoreConfig:
+    """The feature store and the front end's memory.
+
+    reuse: read what an earlier run stored under the same settings (False: start the store over).
+    memory_budget_mb: extractions run at once only while their estimated working sets
+        (`SIFT_BYTES_PER_PX` per decoded pixel) fit in this beside the main process and the
+        idle workers (at least one always runs). The default leaves half a GB of a 2 GB board
+        to the system.
+    """
+
+    reuse: bool = True
+    memory_budget_mb: float = 1536.0
+
+    def __post_init__(self) -> None:
+        if not self.memory_budget_mb > 0:
+            raise ValueError(f"StoreConfig.memory_budget_mb must be > 0, got {self.memory_budget_mb}")
+
+
+@dataclass(frozen=True, slots=True)
+class SiftFrontEnd:
+    """Stages 1-5: `images` one per view (features without descriptors), `loaded` the decoded
+    views' indices, intrinsics (after self-calibration) and priors over them, the pair
+    selection, one verification result per pair, the pairs' matches when `keep_matches` asked for
+    them (else None), and the report's "front_end" section."""
+
+    images: tuple[ImageFeatures, ...]
+    loaded: tuple[int, ...]
+    intrinsics: tuple[Intrinsics, ...]
+    priors: tuple[np.ndarray, ...] | None
+    selection: PairSelection
+    self_calibration: SelfCalibration | None
+    results: tuple[TwoViewResult, ...]
+    matches: tuple[PairMatches, ...] | None
+    summary: dict
+
+
+def pair_selection(num_images: int, priors: Sequence[np.ndarray] | None, dataset: Dataset, config) -> PairSelection:
+    """The pairs of `num_images` images with these priors under the pipeline's pairing settings."""
+    pairing = config.pairing
+    if pairing.mode == "auto" and priors is None and config.front_end == "klt":
+        pairing = replace(pairing, mode="sequential")  # KLT follows small motions: a sequence's neighbours
+    return select_pairs(num_images, priors, pairing, positions_only=not dataset.prior_rotation_known)
+
+
+class _Run:
+    """One front end's state: the images and pair outcomes so far, and the tasks in flight."""
+
+    def __init__(self, dataset: Dataset, config, pool: WorkerPool, store: FeatureStore, timer):
+        self.dataset, self.config, self.pool, self.store, self.timer = dataset, config, pool, store, timer
+        images = config.images
+        self.texture = images.texture_filter if dataset.has_priors or images.texture_filter_without_priors else None
+        self.keys = [image_key(v, images.max_image_px, images.sift, self.texture) for v in dataset.views]
+        self.images: list[ImageFeatures | None] = [None] * len(dataset.views)
+        self.selfcal = dataset.intrinsics_estimated and config.self_calibration.enabled
+        self.poses = [v.prior_world_T_cam for v in dataset.views] \
+            if dataset.has_priors and dataset.prior_rotation_known else None
+        self.counts = {"images_extracted": 0, "images_from_store": 0, "pairs_computed": 0, "pairs_from_store": 0,
+                       "matches_from_store": 0, "store_entries_damaged": 0}
+        self.task_s = {"extraction": 0.0, "pairs": 0.0}
+        self.worker_peak_mb = 0.0
+
+    # -------------------------------------------------------------- jobs
+
+    def job(self, k: int, a: int, b: int, intrinsics: Callable[[int], Intrinsics] | None) -> PairJob:
+        """The job of pair k between views a < b; with `intrinsics` (view index -> its
+        intrinsics) it verifies, else (self-calibration pending) it fits F."""
+        ia, ib = self.images[a].intrinsics, self.images[b].intrinsics
+        cfg = self.config
+        match_key = pair_key("matches", self.keys[a], self.keys[b], cfg.ratio_test)
+        fit = verify = None
+        if intrinsics is None:
+            thr, seed = cfg.ransac.threshold_px, cfg.ransac.seed + k
+            fit = (pair_key("fundamental", match_key, ia, ib, thr, seed), thr, seed)
+        else:
+            ransac = replace(cfg.ransac, seed=cfg.ransac.seed + k)
+            prior = None if self.poses is None else invert_transform(self.poses[b]) @ self.poses[a]
+            K1, K2 = intrinsics(a).K, intrinsics(b).K
+            verify = (pair_key("verification", match_key, ia, ib, K1, K2, ransac, prior), K1, K2, ransac, prior)
+        return PairJob(k, a, b, (self.keys[a], self.keys[b]), (ia, ib), match_key, cfg.ratio_test, fit, verify)
+
+    def _record(self, key: str, read: Callable):
+        record = self.store.get("pairs", key)
+        try:
+            return None if record is None else read(record)
+        except (KeyError, ValueError):
+            return self.store.damaged("pairs", key, key, "arrays of the wrong shape")
+
+    def from_store(self, job: PairJob) -> PairOutcome | None:
+        """The job's products from the store, when all of them are there."""
+        if not self.config.store.reuse:
+            return None
+        fit = result = None
+        if job.fit is not None and (fit := self._record(job.fit[0], fit_from_record)) is None:
+            return None
+        if job.verify is not None:
+            result = self._record(job.verify[0], lambda r: result_from_record(job.i1, job.i2, r))
+            if result is None:
+                return None
+        counts = (result.report.num_hypothesis, result.report.num_validation) if result is not None else (-1, -1)
+        return PairOutcome(job, None, *counts, fit, result, 0.0, 0.0)
+
+    def keep(self, out: PairOutcome) -> PairOutcome:
+        """Write a computed pair's new products to the store."""
+        job = out.job
+        self.counts["pairs_computed"] += 1
+        self.counts["matches_from_store"] += out.matches_record is None
+        self.task_s["pairs"] += out.seconds
+        self.worker_peak_mb = max(self.worker_peak_mb, out.peak_rss_mb)
+        name = f"pair ({self.dataset.views[job.i1].name}, {self.dataset.views[job.i2].name})"
+        if out.matches_record is not None:
+            self.store.put("pairs", job.match_key, name + " matches", out.matches_record)
+        if out.fit is not None:
+            self.store.put("pairs", job.fit[0], name + " F", fit_record(out.fit))
+        if out.result is not None:
+            self.store.put("pairs", job.verify[0], name + " verification", result_record(out.result))
+        return out
+
+    def failed_pair(self, job: PairJob, exc: Exception) -> PairOutcome:
+        """A pair whose task found its features missing: reported, never a crash."""
+        logger.error("pair (%d, %d): %s", job.i1, job.i2, exc)
+        reason = f"features missing from the store: {exc}"
+        result = None if job.verify is None else TwoViewResult(
+            job.i1, job.i2, None, None, np.zeros((0, 2), np.int64), TwoViewReport(0, 0, 0, 0, 0, reason))
+        return PairOutcome(job, None, 0, 0, None if job.fit is None else (None, 0), result, 0.0, 0.0)
+
+    # -------------------------------------------------------------- images
+
+    def extracting_at_once(self, todo: Sequence[int]) -> int:
+        """How many extractions fit in the memory budget at once (1 .. workers)."""
+        workers = max(1, self.pool.workers)
+        max_px = self.config.images.max_image_px
+        largest = 0.0
+        for i in todo:
+            size = image_size_px(self.dataset.views[i].path) or (max_px or 4000, max_px or 3000)
+            s = downscale_factor(size[0], size[1], max_px) if min(size) >= 16 else 1.0
+            largest = max(largest, size[0] * size[1] * s * s)
+        per_image_mb = SIFT_BYTES_PER_PX * largest / 1e6
+        free_mb = self.config.store.memory_budget_mb - peak_rss_mb() - workers * WORKER_BASE_MB
+        fit = int(free_mb // per_image_mb) if per_image_mb > 0 else workers
+        if fit < workers:
+            logger.info("memory budget %.0f MB: %d extraction(s) at once (about %.0f MB each)",
+                        self.config.store.memory_budget_mb, max(1, fit), per_image_mb)
+        return max(1, min(workers, fit))
+
+    def image_done(self, ex: Extracted) -> None:
+        self.images[ex.index] = ex.image
+        self.counts["images_extracted"] += 1
+        self.task_s["extraction"] += ex.seconds
+        self.worker_peak_mb = max(self.worker_peak_mb, ex.peak_rss_mb)
+        if ex.records is not None:
+            view = self.dataset.views[ex.index]
+            self.store.put("descriptors", self.keys[ex.index], view.name, ex.records[1])
+            self.store.put("images", self.keys[ex.index], view.name, ex.records[0])
+
+    def stored_images(self) -> list[int]:
+        """Fill in the images the store holds; the indices still to extract."""
+        if self.config.store.reuse:
+            held = set(self.store.image_keys())
+            for i, key in enumerate(self.keys):
+                stored = self.store.image(key) if key in held else None
+                if stored is not None:
+                    self.images[i] = ImageFeatures(stored.features, stored.intrinsics, stored.num_detected,
+                                                   stored.num_clusters, None)
+                    self.counts["images_from_store"] += 1
+        return [i for i, e in enumerate(self.images) if e is None]
+
+    # -------------------------------------------------------------- the loop
+
+    def pump(self, todo: Sequence[int], pairs: Sequence[tuple[int, int]], make_job: Callable[[int, int, int], PairJob],
+             on_image: Callable[[int], None] | None, on_pair: Callable[[int], None] | None) -> dict[int, PairOutcome]:
+        """Extract `todo` and run pair k of `pairs` (views a < b) once both are decoded; pair
+        tasks go first, extractions while the budget allows. Returns outcome per pair index."""
+        waiting: dict[int, list[int]] = {}
+        for k, (a, b) in enumerate(pairs):
+            for i in (a, b):
+                waiting.setdefault(i, []).append(k)
+        outcomes: dict[int, PairOutcome] = {}
+        ready: deque[tuple[int, PairJob]] = deque()
+        queued: set[int] = set()
+
+        def release(i: int) -> None:
+            for k in waiting.pop(i, ()):
+                a, b = pairs[k]
+                if self.images[a] is None or self.images[b] is None or k in queued:
+                    continue
+                if self.images[a].features is None or self.images[b].features is None:
+                    continue  # a pair of an undecodable image: dropped when the pairs are chosen again
+                queued.add(k)
+                job = make_job(k, a, b)
+                stored = self.from_store(job)
+                if stored is not None:
+                    outcomes[k] = stored
+                    self.counts["pairs_from_store"] += 1
+                    if on_pair is not None:
+                        on_pair(len(outcomes))
+                else:
+                    ready.append((k, job))
+
+        for i in {i for ab in pairs for i in ab}:
+            if self.images[i] is not None:
+                release(i)
+        images = deque(todo)
+        at_once = self.extracting_at_once(todo) if todo else 1
+        in_flight: dict = {}
+        done_images = 0
+        workers = max(1, self.pool.workers)
+        while images or ready or in_flight:
+            extracting = sum(1 for kind, _ in in_flight.values() if kind == "image")
+            while len(in_flight) < workers + 1 and (ready or (images and extracting < at_once)):
+                if ready:
+                    k, job = ready.popleft()
+                    in_flight[self.pool.run(run_pair, self.store, job)] = ("pair", (k, job))
+                else:
+                    i = images.popleft()
+                    in_flight[self.pool.run(extract_image, i, self.dataset.views[i], self.config.images.max_image_px,
+                                            self.config.images.sift, self.texture)] = ("image", i)
+                    extracting += 1
+            for future in self.pool.completed(list(in_flight)):
+                kind, item = in_flight.pop(future)
+                if kind == "image":
+                    self.image_done(future.result())
+                    done_images += 1
+                    if on_image is not None:
+                        on_image(done_images)
+                    release(item)
+                    continue
+                k, job = item
+                try:
+                    outcomes[k] = self.keep(future.result())
+                except MissingEntry as exc:
+                    outcomes[k] = self.failed_pair(job, exc)
+                if on_pair is not None:
+                    on_pair(len(outcomes))
+        return outcomes
+
+
+def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store: FeatureStore,
+                       keep_matches: bool) -> SiftFrontEnd:
+    """Stages 1-5 pipelined (module docstring); `keep_matches`: also return every pair's matches
+    (read back from the store, for the incremental back end's re-verification)."""
+    run = _Run(dataset, config, pool, store, timer)
+    views = dataset.views
+    priors_all = [v.prior_world_T_cam for v in views] if dataset.has_priors else None
+    planned = pair_selection(len(views), priors_all, dataset, config).pairs
+    todo = run.stored_images()
+
+    def first_job(k: int, a: int, b: int) -> PairJob:
+        return run.job(k, a, b, None if run.selfcal else lambda i: run.images[i].intrinsics)
+
+    outcomes = _pipelined(run, todo, planned, first_job, timer)
+    loaded = tuple(i for i, e in enumerate(run.images) if e.features is not None)
+    priors = tuple(views[i].prior_world_T_cam for i in loaded) if dataset.has_priors else None
+    selection = pair_selection(len(loaded), priors, dataset, config)
+    final = [(loaded[a], loaded[b]) for a, b in selection.pairs]
+    redo = [k for k, ab in enumerate(final) if k >= len(planned) or planned[k] != ab]
+    if redo:  # an image failed: the pairs whose position moved are redone with their new seeds
+        with timer.lap("matching", len(redo)):
+            logger.info("%d pairs chosen again among the %d decoded images", len(redo), len(loaded))
+            redone = run.pump([], [final[k] for k in redo], lambda j, a, b: first_job(redo[j], a, b), None, None)
+            outcomes.update({redo[j]: out for j, out in redone.items()})
+    intr = [run.images[i].intrinsics for i in loaded]
+    calibration = None
+    if run.selfcal and final:
+        with timer.lap("self_calibration", len(final)):
+            refusal = mixed_image_sizes(intr)
+            fits: list[Fit] = [outcomes[k].fit for k in range(len(final))]
+            intr, calibration = (intr, refusal) if refusal is not None else self_calibrate(
+                intr, selection.pairs, fits, priors if run.poses is not None else None, config.self_calibration)
+        per_view: list[Intrinsics | None] = [None] * len(views)
+        for i, k in zip(loaded, intr):
+            per_view[i] = k
+        with timer.lap("verification", len(final)):
+            outcomes = run.pump([], final, lambda k, a, b: run.job(k, a, b, per_view.__getitem__), None,
+                                timer.items("verification", len(final)))
+    index = {full: k for k, full in enumerate(loaded)}
+    results = tuple(replace(outcomes[k].result, i1=index[a], i2=index[b]) for k, (a, b) in enumerate(final))
+    matches = None
+    if keep_matches:
+        matches = tuple(_matches(run, outcomes[k].job, index) for k in range(len(final)))
+    run.counts["store_entries_damaged"] = store.corrupt_entries
+    summary = {"store": str(store.path), **run.counts, "extraction_task_s": round(run.task_s["extraction"], 3),
+               "pair_task_s": round(run.task_s["pairs"], 3), "memory_budget_mb": config.store.memory_budget_mb,
+               "peak_rss_mb": {"main": round(peak_rss_mb(), 1), "worker": round(run.worker_peak_mb, 1)}}
+    logger.info("front end: %d images from the store, %d extracted; %d pairs from the store, %d computed (%s)",
+                run.counts["images_from_store"], run.counts["images_extracted"], run.counts["pairs_from_store"],
+                run.counts["pairs_computed"], store.path)
+    return SiftFrontEnd(tuple(run.images), loaded, tuple(intr), priors, selection, calibration, results, matches,
+                        summary)
+
+
+def _pipelined(run: _Run, todo: Sequence[int], pairs: Sequence[tuple[int, int]], make_job, timer) -> dict:
+    """The pipelined pass, timed as two laps: "features" until the last image is extracted,
+    "matching" for the pair work after it (progress: images, then the pairs left)."""
+    t0 = last = time.perf_counter()
+    progress = timer.progress
+    state = {"images_done": not todo}
+    if progress is not None:
+        progress("features", 0, len(todo))
+
+    def on_image(done: int) -> None:
+        nonlocal last
+        last = time.perf_counter()
+        if progress is not None:
+            progress("features", done, len(todo))
+        state["images_done"] = done == len(todo)
+
+    def on_pair(done: int) -> None:
+        if progress is not None and state["images_done"]:
+            progress("matching", done, len(pairs))
+
+    outcomes = run.pump(todo, pairs, make_job, on_image, on_pair)
+    end = time.perf_counter()
+    timer.laps_s["features"] = timer.laps_s.get("features", 0.0) + last - t0
+    timer.laps_s["matching"] = timer.laps_s.get("matching", 0.0) + end - last
+    if progress is not None and todo:
+        progress("matching", len(pairs), len(pairs))
+    return outcomes
+
+
+def _matches(run: _Run, job: PairJob, index: dict[int, int]) -> PairMatches:
+    """One pair's matches from the store (recomputed in this process when the entry is gone)."""
+    found = stored_matches(run.store, job)
+    if found is None:
+        found = run.keep(run_pair(run.store, replace(job, fit=None, verify=None)))
+        found = stored_matches(run.store, job)
+    if found is None:
+        return PairMatches(index[job.i1], index[job.i2], np.zeros((0, 2), np.int64), np.zeros((0, 2), np.int64))
+    return replace(found, i1=index[job.i1], i2=index[job.i2])
