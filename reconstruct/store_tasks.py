@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from reconstruct.feature_store import FeatureStore, image_record, stored_image, unpack
+from reconstruct.feature_store import FeatureStore, StoredImage, image_record, stored_image, unpack
 from reconstruct.features import SiftConfig
 from reconstruct.matching import RatioTestConfig
 from reconstruct.tasks import ImageFeatures, extract_features, fit_pair_fundamental, match_pair, verify_pair
@@ -112,24 +112,32 @@ class PairImages:
         self._store = store
         self._keys = {job.i1: job.image_keys[0], job.i2: job.image_keys[1]}
         self._intrinsics = {job.i1: job.intrinsics[0], job.i2: job.intrinsics[1]}
+        self._images: dict[int, StoredImage] = {}
         self._features: dict[int, Features] = {}
         self._undistorted: dict[int, np.ndarray] = {}
+
+    def _stored(self, i: int) -> StoredImage:
+        if i not in self._images:
+            stored = self._store.image(self._keys[i])
+            if stored is None:
+                raise MissingEntry(f"{self._store.path}: image {i}'s features are missing or damaged")
+            self._images[i] = stored
+        return self._images[i]
 
     def features(self, i: int) -> Features:
         """Image i's keypoints and float32 descriptors."""
         if i not in self._features:
-            key = self._keys[i]
-            stored, desc = self._store.image(key), self._store.descriptors(key)
-            if stored is None or desc is None or len(desc) != len(stored.features):
-                raise MissingEntry(f"{self._store.path}: image {i}'s features are missing or damaged")
+            stored, desc = self._stored(i), self._store.descriptors(self._keys[i])
+            if desc is None or len(desc) != len(stored.features):
+                raise MissingEntry(f"{self._store.path}: image {i}'s descriptors are missing or damaged")
             self._features[i] = Features(stored.features.points_px, desc, stored.features.colors_rgb)
         return self._features[i]
 
     def undistorted_px(self, i: int) -> np.ndarray:
-        """(F_i, 2) undistorted keypoints of image i."""
+        """(F_i, 2) undistorted keypoints of image i (its descriptors are not read)."""
         if i not in self._undistorted:
             intr = self._intrinsics[i]
-            self._undistorted[i] = undistorted_pixels(self.features(i).points_px, intr.K, intr.dist)
+            self._undistorted[i] = undistorted_pixels(self._stored(i).features.points_px, intr.K, intr.dist)
         return self._undistorted[i]
 
 
