@@ -165,7 +165,10 @@ class FeatureStore:
                 raise StoreError(f"{self.path}: cannot read the feature store: {exc}") from None
             aside = self.path.with_name(self.path.name + ".corrupt")
             logger.warning("feature store %s is damaged (%s): moved to %s, starting a new one", self.path, exc, aside)
-            self.path.replace(aside)
+            for suffix in ("", "-wal", "-shm"):  # SQLite would replay the old journal into the new file
+                old = self.path.with_name(self.path.name + suffix)
+                if old.exists():
+                    old.replace(aside.with_name(aside.name + suffix))
             self._conn = self._open()
 
     def _open(self) -> sqlite3.Connection:
@@ -179,6 +182,9 @@ class FeatureStore:
         except (OSError, sqlite3.OperationalError) as exc:
             raise StoreError(f"{self.path}: cannot create the feature store: {exc}") from None
         try:
+            check = conn.execute("PRAGMA quick_check(1)").fetchone()[0]  # pages and indexes, not blob contents
+            if check != "ok":
+                raise sqlite3.DatabaseError(f"integrity check: {check}")
             conn.execute("PRAGMA journal_mode = WAL")
             conn.execute("PRAGMA synchronous = NORMAL")  # WAL + NORMAL: a power cut loses the last commits, never the file
             conn.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")

@@ -285,7 +285,11 @@ class _Run:
 def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store: FeatureStore,
                        keep_matches: bool) -> SiftFrontEnd:
     """Stages 1-5 pipelined (module docstring); `keep_matches`: also return every pair's matches
-    (read back from the store, for the incremental back end's re-verification)."""
+    (read back from the store, for the incremental back end's re-verification). The summary
+    counts images extracted / read from the store, pair tasks run (both passes with
+    self-calibration), pairs whose verification was read from the store, tasks that read stored
+    matches, damaged entries; the tasks' own seconds and the peak RSS of this process and of the
+    largest worker (MB)."""
     run = _Run(dataset, config, pool, store, timer)
     views = dataset.views
     priors_all = [v.prior_world_T_cam for v in views] if dataset.has_priors else None
@@ -317,6 +321,7 @@ def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store:
         per_view: list[Intrinsics | None] = [None] * len(views)
         for i, k in zip(loaded, intr):
             per_view[i] = k
+        run.counts["pairs_from_store"] = 0  # counted once per pair: its verification
         with timer.lap("verification", len(final)):
             outcomes = run.pump([], final, lambda k, a, b: run.job(k, a, b, per_view.__getitem__), None,
                                 timer.items("verification", len(final)))

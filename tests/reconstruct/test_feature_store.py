@@ -136,3 +136,17 @@ def test_rerun_reuses_the_store_and_gives_the_same_model(tmp_path, shared_data, 
     fe = fresh.report["front_end"]
     assert (fe["images_extracted"], fe["images_from_store"], fe["pairs_from_store"]) == (4, 0, 0)
     assert fresh.report["landmarks"] == first.report["landmarks"]  # workers 1 or 2: the same results
+
+
+def test_a_store_with_damaged_pages_is_set_aside(tmp_path, caplog):
+    rng = np.random.default_rng(6)
+    path = tmp_path / "features.db"
+    with FeatureStore(path) as store:
+        for i in range(20):
+            store.put_image(f"k{i}", f"{i}.png", _features(rng, 200), Intrinsics(K, np.zeros(5), 640, 480), 200, None)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2:len(data) // 2 + 4096] = bytes(4096)  # a page of zeros in the middle of the file
+    path.write_bytes(bytes(data))
+    with caplog.at_level(logging.WARNING), FeatureStore(path) as store:
+        assert store.image("k3") is None  # a new store: the damaged one was not trusted
+    assert "is damaged" in caplog.text and (tmp_path / "features.db.corrupt").exists()
