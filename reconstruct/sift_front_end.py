@@ -106,6 +106,7 @@ class _Run:
                        "matches_from_store": 0, "store_entries_damaged": 0}
         self.task_s = {"extraction": 0.0, "pairs": 0.0}
         self.worker_peak_mb = 0.0
+        self.reextracted: set[int] = set()
 
     # -------------------------------------------------------------- jobs
 
@@ -276,10 +277,30 @@ class _Run:
                 try:
                     outcomes[k] = self.keep(future.result())
                 except MissingEntry as exc:
+                    if self.extract_again(k, pairs[k], exc, images, waiting):
+                        queued.discard(k)  # runs again once its images are back
+                        continue
                     outcomes[k] = self.failed_pair(job, exc)
                 if on_pair is not None:
                     on_pair(len(outcomes))
         return outcomes
+
+    def extract_again(self, k: int, pair: tuple[int, int], exc: MissingEntry, images: deque, waiting: dict) -> bool:
+        """Pair k found a stored image damaged: extract its images again (once per run) and run
+        the pair when they are back; False when that was done already."""
+        fresh = [exc.image] if exc.image in pair and exc.image not in self.reextracted else []
+        if not fresh and all(self.images[i] is not None for i in pair):
+            return False
+        if fresh:
+            logger.warning("%s: extracting %s again", exc, ", ".join(self.dataset.views[i].name for i in fresh))
+        for i in fresh:
+            self.reextracted.add(i)
+            self.images[i] = None
+            images.append(i)
+        for i in pair:
+            if self.images[i] is None:
+                waiting.setdefault(i, []).append(k)
+        return True
 
 
 def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store: FeatureStore,
@@ -374,7 +395,10 @@ def _matches(run: _Run, job: PairJob, index: dict[int, int]) -> PairMatches:
     """One pair's matches from the store (recomputed in this process when the entry is gone)."""
     found = stored_matches(run.store, job)
     if found is None:
-        found = run.keep(run_pair(run.store, replace(job, fit=None, verify=None)))
+        try:
+            run.keep(run_pair(run.store, replace(job, fit=None, verify=None)))
+        except MissingEntry as exc:
+            logger.error("pair (%d, %d): %s: its putative matches are left out", job.i1, job.i2, exc)
         found = stored_matches(run.store, job)
     if found is None:
         return PairMatches(index[job.i1], index[job.i2], np.zeros((0, 2), np.int64), np.zeros((0, 2), np.int64))

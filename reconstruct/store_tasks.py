@@ -100,8 +100,15 @@ class PairOutcome:
 
 
 class MissingEntry(LookupError):
-    """A pair task found an image's features missing or damaged in the store (the main process
-    wrote them before submitting it, so the file was changed underneath the run)."""
+    """A pair task found image `image`'s features missing or damaged in the store (stored by an
+    earlier run and damaged since, or changed underneath this run)."""
+
+    def __init__(self, message: str, image: int):
+        super().__init__(message, image)
+        self.message, self.image = message, image
+
+    def __str__(self) -> str:
+        return self.message
 
 
 class PairImages:
@@ -120,7 +127,7 @@ class PairImages:
         if i not in self._images:
             stored = self._store.image(self._keys[i])
             if stored is None:
-                raise MissingEntry(f"{self._store.path}: image {i}'s features are missing or damaged")
+                raise MissingEntry(f"{self._store.path}: image {i}'s features are missing or damaged", i)
             self._images[i] = stored
         return self._images[i]
 
@@ -129,7 +136,7 @@ class PairImages:
         if i not in self._features:
             stored, desc = self._stored(i), self._store.descriptors(self._keys[i])
             if desc is None or len(desc) != len(stored.features):
-                raise MissingEntry(f"{self._store.path}: image {i}'s descriptors are missing or damaged")
+                raise MissingEntry(f"{self._store.path}: image {i}'s descriptors are missing or damaged", i)
             self._features[i] = Features(stored.features.points_px, desc, stored.features.colors_rgb)
         return self._features[i]
 

@@ -150,3 +150,24 @@ def test_a_store_with_damaged_pages_is_set_aside(tmp_path, caplog):
     with caplog.at_level(logging.WARNING), FeatureStore(path) as store:
         assert store.image("k3") is None  # a new store: the damaged one was not trusted
     assert "is damaged" in caplog.text and (tmp_path / "features.db.corrupt").exists()
+
+
+@pytest.mark.realdata
+def test_a_damaged_stored_image_is_extracted_again(tmp_path, shared_data, caplog):
+    write_fountain_stack(tmp_path / "stack", shared_data("strecha_fountain_p11"), SUBSET)
+    ds = load_dataset(tmp_path / "stack")
+    out = tmp_path / "out"
+    config = PipelineConfig(workers=1, images=ImagesConfig(max_image_px=None), plot=False)
+    reference = reconstruct(ds, config, out)
+    with sqlite3.connect(out / "features.db") as conn:  # one image's descriptors lose their tail
+        key, blob = conn.execute("SELECT key, data FROM descriptors LIMIT 1").fetchone()
+        conn.execute("UPDATE descriptors SET data = ? WHERE key = ?", (blob[:len(blob) // 2], key))
+        conn.execute("DELETE FROM pairs")  # every pair must be matched again, from the stored descriptors
+    conn.close()
+    with caplog.at_level(logging.WARNING):
+        again = reconstruct(ds, config, out)
+    fe = again.report["front_end"]
+    assert fe["images_extracted"] == 1 and fe["images_from_store"] == 4 and fe["store_entries_damaged"] >= 1
+    assert "extracting" in caplog.text and "again" in caplog.text
+    assert again.report["pairs"] == reference.report["pairs"]
+    assert again.report["landmarks"] == reference.report["landmarks"]
