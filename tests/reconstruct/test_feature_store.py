@@ -131,11 +131,17 @@ def test_rerun_reuses_the_store_and_gives_the_same_model(tmp_path, shared_data, 
                                            ransac=TwoSetRansacConfig(seed=7)), out)
     fe = third.report["front_end"]
     assert (fe["images_extracted"], fe["pairs_computed"], fe["matches_from_store"]) == (0, pairs, pairs)
-    fresh = reconstruct(ds, PipelineConfig(workers=1, images=config.images, plot=False,
-                                           store=StoreConfig(reuse=False)), out)
+    caplog.clear()
+    with caplog.at_level(logging.INFO):  # a budget below one extraction: one at a time, same results
+        fresh = reconstruct(ds, PipelineConfig(workers=2, images=config.images, plot=False,
+                                               store=StoreConfig(reuse=False, memory_budget_mb=1)), out)
+    assert "memory budget 1 MB: 1 extraction(s) at once" in caplog.text
     fe = fresh.report["front_end"]
     assert (fe["images_extracted"], fe["images_from_store"], fe["pairs_from_store"]) == (4, 0, 0)
-    assert fresh.report["landmarks"] == first.report["landmarks"]  # workers 1 or 2: the same results
+    assert fresh.report["landmarks"] == first.report["landmarks"]
+    serial = reconstruct(ds, PipelineConfig(workers=1, images=config.images, plot=False,
+                                            store=StoreConfig(reuse=False)), out)
+    assert serial.report["landmarks"] == first.report["landmarks"]  # workers 1 or 2: the same results
 
 
 def test_a_store_with_damaged_pages_is_set_aside(tmp_path, caplog):
