@@ -28,7 +28,8 @@ from reconstruct.focal import SelfCalibration, mixed_image_sizes, self_calibrate
 from reconstruct.inputs import Dataset, downscale_factor
 from reconstruct.pairs import PairSelection, select_pairs
 from reconstruct.store_tasks import (Extracted, Fit, MissingEntry, PairJob, PairOutcome, extract_image, fit_from_record,
-                                     fit_record, peak_rss_mb, result_from_record, result_record, run_pair, stored_matches)
+                                     fit_record, peak_rss_mb, result_from_record, result_record, rss_mb, run_pair,
+                                     stored_matches)
 from reconstruct.tasks import ImageFeatures
 from reconstruct.types import PairMatches, TwoViewReport, TwoViewResult
 from reconstruct.workers import WorkerPool
@@ -184,7 +185,7 @@ class _Run:
             s = downscale_factor(size[0], size[1], max_px) if min(size) >= 16 else 1.0
             largest = max(largest, size[0] * size[1] * s * s)
         per_image_mb = SIFT_BYTES_PER_PX * largest / 1e6
-        free_mb = self.config.store.memory_budget_mb - peak_rss_mb() - workers * WORKER_BASE_MB
+        free_mb = self.config.store.memory_budget_mb - rss_mb() - workers * WORKER_BASE_MB
         fit = int(free_mb // per_image_mb) if per_image_mb > 0 else workers
         if fit < workers:
             logger.info("memory budget %.0f MB: %d extraction(s) at once (about %.0f MB each)",

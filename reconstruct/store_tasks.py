@@ -8,6 +8,7 @@ writer.
 
 from __future__ import annotations
 
+import os
 import resource
 import time
 from dataclasses import dataclass, replace
@@ -28,8 +29,17 @@ Fit = tuple[np.ndarray | None, int]
 
 
 def peak_rss_mb() -> float:
-    """This process's peak resident set so far, MB (Linux reports KiB)."""
+    """This process's peak resident set so far, MiB (Linux reports KiB; MB in the reports)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def rss_mb() -> float:
+    """This process's resident set now, MB (from /proc; the peak where there is none)."""
+    try:
+        with open("/proc/self/statm", encoding="ascii") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return peak_rss_mb()
 
 
 @dataclass(frozen=True, slots=True)
