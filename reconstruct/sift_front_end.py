@@ -353,7 +353,7 @@ def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store:
     if keep_matches:
         matches = tuple(_matches(run, outcomes[k].job, index) for k in range(len(final)))
     run.counts["store_entries_damaged"] = store.corrupt_entries
-    summary = {"store": str(store.path), **run.counts, "extraction_task_s": round(run.task_s["extraction"], 3),
+    summary = {"store": store.path.name, **run.counts, "extraction_task_s": round(run.task_s["extraction"], 3),
                "pair_task_s": round(run.task_s["pairs"], 3), "memory_budget_mb": config.store.memory_budget_mb,
                "peak_rss_mb": {"main": round(peak_rss_mb(), 1), "worker": round(run.worker_peak_mb, 1)}}
     logger.info("front end: %d images from the store, %d extracted; %d pairs from the store, %d computed (%s)",
