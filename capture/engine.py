@@ -179,6 +179,8 @@ def _record(shot: Shot, sol: ShotSolution, measured: MeasuredPose) -> dict:
         "shot_in_stack": shot.shot_in_stack,
         "world_T_cam": measured.world_T_cam.tolist(),
         "world_T_cam_source": "encoders",
+        "tilt_source": measured.tilt_source,
+        "world_R_base": measured.world_R_base.tolist(),
         "world_T_cam_commanded": sol.world_T_cam.tolist(),
         "base_xyz_m": measured.base_xyz_m.tolist(),
         "joints_rad": measured.joints_rad.tolist(),

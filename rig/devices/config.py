@@ -45,6 +45,27 @@ class Backend:
 
 
 @dataclass(frozen=True, slots=True)
+class BodyConfig:
+    """The base as a rigid body (the `cable.body` block): where its mass sits, so the statics
+    can compute the tilt it settles at.
+
+    com_xyz_m: centre of mass of the suspended mass except the arm's moving part, base frame (m).
+    arm_mass_kg: the part of `base_mass_kg` that moves with the arm, at the camera's position.
+    max_tilt_deg: the workspace check refuses positions where the base would tilt more.
+    """
+
+    com_xyz_m: Vec3 = (0.0, 0.0, -0.15)
+    arm_mass_kg: float = 0.0
+    max_tilt_deg: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.arm_mass_kg < 0:
+            raise ValueError(f"arm_mass_kg must be >= 0, got {self.arm_mass_kg}")
+        if not 0 < self.max_tilt_deg < 90:
+            raise ValueError(f"max_tilt_deg must be in (0, 90), got {self.max_tilt_deg}")
+
+
+@dataclass(frozen=True, slots=True)
 class CableConfig:
     """Cable-suspended base.
 
@@ -67,8 +88,11 @@ class CableConfig:
     move_timeout_s: float = 60.0
     fk_residual_tol_m: float = 0.005  # measured cable lengths that disagree more than this are a fault (slipped cable)
     backend: Backend = field(default_factory=Backend)
+    body: BodyConfig = field(default_factory=BodyConfig)  # rigid-body statics (tilt)
 
     def __post_init__(self) -> None:
+        if self.body.arm_mass_kg >= self.base_mass_kg:
+            raise ValueError(f"body.arm_mass_kg {self.body.arm_mass_kg} must be below base_mass_kg {self.base_mass_kg}")
         for name in ("drum_radius_m", "counts_per_m", "base_mass_kg", "max_speed_m_s", "max_accel_m_s2", "segment_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -150,10 +174,17 @@ class SimConfig:
     image_noise_sigma: float = 2.0  # sensor noise, grey levels
     camera_mount_rpy_deg: Vec3 = (0.0, 0.0, 0.0)  # true mount error vs the kinematic model
     camera_mount_xyz_m: Vec3 = (0.0, 0.0, 0.0)
+    # The simulator's hidden truth of the base's statics: how far the real centre of mass, anchors
+    # and drum radii are from the rig file's, so the pose tags are as wrong as a real calibration's.
+    true_com_offset_m: Vec3 = (0.0, 0.0, 0.0)  # added to cable.body.com_xyz_m (base frame)
+    true_anchor_offsets_m: tuple[Vec3, Vec3, Vec3, Vec3] = ((0.0, 0.0, 0.0),) * 4  # added to cable.anchors_m
+    true_drum_scale: float = 1.0  # cable really paid out per commanded metre
 
     def __post_init__(self) -> None:
         if self.time_scale <= 0:
             raise ValueError(f"time_scale must be > 0, got {self.time_scale}")
+        if not 0.5 < self.true_drum_scale < 2.0:
+            raise ValueError(f"true_drum_scale must be in (0.5, 2), got {self.true_drum_scale}")
 
 
 @dataclass(frozen=True, slots=True)

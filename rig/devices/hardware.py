@@ -65,7 +65,7 @@ class RigHardware:
         cable = self._cable_cfg
         self.arm.set_goal_positions_rad({i: float(q) for i, q in zip(self._ids, solution.joints_rad)})
         self._last_base_xyz_m = self.robot.move_to(
-            solution.base_xyz_m, cable.max_speed_m_s, cable.max_accel_m_s2, cable.move_timeout_s
+            solution.base_xyz_m, cable.max_speed_m_s, cable.max_accel_m_s2, cable.move_timeout_s, solution.com_m
         )
         self.arm.wait_until_stopped(self._arm_cfg.move_timeout_s)
 

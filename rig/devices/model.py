@@ -1,21 +1,33 @@
 """The rig's kinematic model (pure): cable-robot geometry + arm chain, built from the rig file's
 `cable` and `arm` sections.
 
-`RigModel.solve_viewpoint(camera_centre_m, target_m)` gives the base position and joint angles
-that aim the camera, refusing (LimitError) a viewpoint whose base position leaves the cable
-robot's workspace or whose aim breaks a joint limit. `pose_from_encoders` is the forward model
-used to tag every shot.
+The base is a rigid body that tilts (rig.devices.cable.statics): its centre of mass is the
+`cable.body` one moved by the arm's mass, which sits at the camera, so the tilt depends on the
+arm's pose too. `RigModel.solve_viewpoint(camera_centre_m, target_m)` gives the base position and
+joint angles that aim the camera from the base's equilibrium tilt (a fixed-point iteration: aim
+in the tilted base frame, move the base, recompute the tilt), refusing (LimitError) a viewpoint
+whose base position leaves the cable robot's workspace or whose aim breaks a joint limit.
+`pose_from_encoders` is the forward model used to tag every shot; a measured tilt (an
+inclinometer on the base) replaces the model's roll and pitch.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from rig.devices.arm.kinematics import ArmModel, Joint, solve_aim
-from rig.devices.cable.kinematics import CableRobotGeometry, base_position_from_lengths, cable_lengths_m, require_reachable
+from rig.core.geometry import make_transform, rotation_angle_deg
+from rig.devices.cable.kinematics import (
+    CableRobotGeometry,
+    base_pose_from_lengths,
+    base_rotation,
+    cable_lengths_m,
+    require_reachable,
+)
+from rig.devices.cable.statics import roll_pitch_yaw, rpy_rotations
 from rig.devices.config import ArmConfig, CableConfig
 from rig.devices.dynamixel.control_table import COUNTS_PER_REV, counts_to_rad
 from rig.core.errors import LimitError
@@ -40,29 +52,37 @@ def cable_geometry(cable: CableConfig) -> CableRobotGeometry:
         min_tension_n=cable.min_tension_n,
         max_tension_n=cable.max_tension_n,
         margin_m=cable.margin_m,
+        com_m=np.array(cable.body.com_xyz_m, dtype=np.float64),
+        max_tilt_deg=cable.body.max_tilt_deg,
     )
 
 
 @dataclass(frozen=True, slots=True)
 class ShotSolution:
     """Where the rig must go for a shot: base position (3,) m, joint angles (J,) rad, cable
-    lengths (4,) m and the commanded camera pose world_T_cam (4, 4)."""
+    lengths (4,) m, the commanded camera pose world_T_cam (4, 4), the base's equilibrium
+    orientation world_R_base (3, 3) and the suspended mass's centre com_m (3,) base frame."""
 
     base_xyz_m: np.ndarray
     joints_rad: np.ndarray
     cable_lengths_m: np.ndarray
     world_T_cam: np.ndarray
+    world_R_base: np.ndarray = field(default_factory=lambda: np.eye(3))
+    com_m: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class MeasuredPose:
     """The pose read back from the encoders. world_T_cam (4, 4); base_xyz_m (3,) from the cable
-    lengths by forward kinematics; joints_rad (J,); cable_lengths_m (4,)."""
+    lengths by forward kinematics; joints_rad (J,); cable_lengths_m (4,); world_R_base (3, 3);
+    tilt_source: "model" (the statics' equilibrium tilt) or the sensor that measured it."""
 
     world_T_cam: np.ndarray
     base_xyz_m: np.ndarray
     joints_rad: np.ndarray
     cable_lengths_m: np.ndarray
+    world_R_base: np.ndarray = field(default_factory=lambda: np.eye(3))
+    tilt_source: str = "model"
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,6 +92,8 @@ class RigModel:
     home_xyz_m: np.ndarray  # (3,)
     fk_residual_tol_m: float = 0.005
 
+    arm_mass_kg: float = 0.0
+
     @classmethod
     def from_sections(cls, cable: CableConfig, arm: ArmConfig) -> "RigModel":
         """The model of the rig whose `cable` and `arm` sections these are."""
@@ -80,22 +102,57 @@ class RigModel:
             for j in arm.joints
         )
         chain = ArmModel(joints, arm.camera_xyz_m, arm.camera_rpy_deg)
-        return cls(chain, cable_geometry(cable), np.array(cable.home_xyz_m, dtype=np.float64), cable.fk_residual_tol_m)
+        return cls(chain, cable_geometry(cable), np.array(cable.home_xyz_m, dtype=np.float64), cable.fk_residual_tol_m,
+                   cable.body.arm_mass_kg)
 
-    def solve_viewpoint(self, camera_centre_m: np.ndarray, target_m: np.ndarray) -> ShotSolution:
-        sol = solve_aim(self.arm, camera_centre_m, target_m)
+    def com_m(self, joints_rad: np.ndarray) -> np.ndarray:
+        """(3,) centre of the suspended mass (base frame) with the arm at `joints_rad`."""
+        base_com = self.cable.com_m if self.cable.com_m is not None else np.zeros(3)
+        share = self.arm_mass_kg / self.cable.base_mass_kg
+        return (1.0 - share) * base_com + share * self.arm.base_T_cam(np.asarray(joints_rad, dtype=np.float64))[:3, 3]
+
+    def geometry_for(self, joints_rad: np.ndarray) -> CableRobotGeometry:
+        """The cable geometry with the centre of mass of this arm pose (unchanged for a level base)."""
+        return self.cable if self.cable.com_m is None else self.cable.with_com(self.com_m(joints_rad))
+
+    def solve_viewpoint(self, camera_centre_m: np.ndarray, target_m: np.ndarray, iterations: int = 8) -> ShotSolution:
+        c = np.asarray(camera_centre_m, dtype=np.float64)
+        d = np.asarray(target_m, dtype=np.float64) - c
+        R = np.eye(3)
+        for _ in range(iterations):
+            sol = solve_aim(self.arm, c, c + R.T @ d)  # the aim in the (tilted) base frame
+            q = sol.joints_rad
+            base = c - R @ self.arm.base_T_cam(q)[:3, 3]
+            geom = self.geometry_for(q)
+            R_new = base_rotation(geom, base)
+            done = rotation_angle_deg(R_new, R) < 1e-7
+            R = R_new
+            if done:
+                break
+        base = c - R @ self.arm.base_T_cam(q)[:3, 3]
         try:
-            require_reachable(self.cable, sol.base_xyz_m)
+            require_reachable(geom, base)
         except LimitError as exc:
             raise LimitError(
-                f"viewpoint {np.round(np.asarray(camera_centre_m), 3).tolist()} m needs the base at "
-                f"{np.round(sol.base_xyz_m, 3).tolist()} m: {exc}"
+                f"viewpoint {np.round(c, 3).tolist()} m needs the base at "
+                f"{np.round(base, 3).tolist()} m: {exc}"
             ) from None
-        return ShotSolution(sol.base_xyz_m, sol.joints_rad, cable_lengths_m(self.cable, sol.base_xyz_m), sol.world_T_cam)
+        R = base_rotation(geom, base)
+        world_T_cam = make_transform(R, base) @ self.arm.base_T_cam(q)
+        return ShotSolution(base, q, cable_lengths_m(geom, base), world_T_cam, R, geom.com_m)
 
-    def pose_from_encoders(self, cable_lengths: np.ndarray, joints_rad: np.ndarray, initial_xyz_m=None) -> MeasuredPose:
-        base = base_position_from_lengths(
-            self.cable, np.asarray(cable_lengths, dtype=np.float64), initial_xyz_m, residual_tol_m=self.fk_residual_tol_m
-        )
+    def pose_from_encoders(self, cable_lengths: np.ndarray, joints_rad: np.ndarray, initial_xyz_m=None,
+                           tilt_rad: tuple[float, float] | None = None, tilt_source: str = "model") -> MeasuredPose:
+        """The camera pose from measured cable lengths (4,) m and joint angles (J,) rad. `tilt_rad`
+        (roll, pitch) measured on the base replaces the model's (its yaw is kept); `tilt_source`
+        names where it came from."""
         q = np.asarray(joints_rad, dtype=np.float64)
-        return MeasuredPose(self.arm.world_T_cam(base, q), base, q, np.asarray(cable_lengths, dtype=np.float64))
+        lengths = np.asarray(cable_lengths, dtype=np.float64)
+        base, R = base_pose_from_lengths(self.geometry_for(q), lengths, initial_xyz_m, residual_tol_m=self.fk_residual_tol_m)
+        if tilt_rad is not None:
+            yaw = roll_pitch_yaw(R)[2]
+            R = rpy_rotations(np.float64(tilt_rad[0]), np.float64(tilt_rad[1]), np.float64(yaw))
+        elif tilt_source != "model":
+            raise ValueError(f"tilt_source {tilt_source!r} given without a measured tilt")
+        world_T_cam = make_transform(R, base) @ self.arm.base_T_cam(q)
+        return MeasuredPose(world_T_cam, base, q, lengths, R, tilt_source)

@@ -5,9 +5,10 @@ simulated camera renders.
 - winches: `SimGrblController` (grblHAL protocol on a pty) driven by the real `GrblController`;
 - arm: `SimDynamixelBus` (Protocol 2.0 on a pty) driven by the real `DynamixelBus` through the
   unmodified dynamixel-sdk;
-- camera: `SimCamera` rendering the bed from the pose the simulated devices really reached (their
-  true axis and servo positions through the rig's kinematics, times the `sim` section's mount
-  error).
+- camera: `SimCamera` rendering the bed from the pose the simulated devices really reached: the
+  base settled (rigid-body statics) under the cable the winches really paid out, with the
+  simulator's own hidden anchors, centre of mass and drum scale (`true_rig_model`), the arm at
+  its true servo positions, times the `sim` section's mount error.
 
 Nothing is created at import time; `sim_devices(...)` builds, starts and always stops them.
 """
@@ -23,7 +24,7 @@ import numpy as np
 
 from rig.core.camera import Intrinsics
 from rig.core.geometry import make_transform, rot_rpy_deg
-from rig.devices.cable.kinematics import base_position_from_lengths
+from rig.devices.cable.kinematics import base_pose_from_lengths
 from rig.devices.cable.sim_grbl import SimGrblController
 from rig.devices.camera.scene import Scene, make_lettuce_scene
 from rig.devices.camera.sim_camera import SimCamera
@@ -68,6 +69,20 @@ def _child_rng(rng: np.random.Generator, needed: bool = True) -> np.random.Gener
     return np.random.default_rng(rng.integers(2**32)) if needed else None
 
 
+def true_cable_section(cable: CableConfig, sim: SimConfig) -> CableConfig:
+    """The `cable` section as the simulated robot really is: anchors and centre of mass moved by
+    the `sim` section's hidden offsets."""
+    anchors = tuple(tuple(float(a + d) for a, d in zip(anchor, delta))
+                    for anchor, delta in zip(cable.anchors_m, sim.true_anchor_offsets_m))
+    com = tuple(float(c + d) for c, d in zip(cable.body.com_xyz_m, sim.true_com_offset_m))
+    return dataclasses.replace(cable, anchors_m=anchors, body=dataclasses.replace(cable.body, com_xyz_m=com))
+
+
+def true_rig_model(cable: CableConfig, arm: ArmConfig, sim: SimConfig) -> RigModel:
+    """The simulator's physics: the rig's model built from `true_cable_section`."""
+    return RigModel.from_sections(true_cable_section(cable, sim), arm)
+
+
 @contextlib.contextmanager
 def sim_devices(
     cable: CableConfig,
@@ -99,7 +114,8 @@ def sim_devices(
     )
     scene = scene if scene is not None else make_bed_scene(plants, _child_rng(rng))
     mount = make_transform(rot_rpy_deg(*sim.camera_mount_rpy_deg), np.array(sim.camera_mount_xyz_m))
-    model = RigModel.from_sections(cable, arm)
+    truth = true_rig_model(cable, arm, sim)
+    last_base = [np.array(cable.home_xyz_m, dtype=np.float64)]
     with contextlib.ExitStack() as stack:
         grbl.start()
         stack.callback(grbl.close)
@@ -108,10 +124,12 @@ def sim_devices(
         robot = cable_robot(cable, grbl.port_name)
 
         def true_world_T_cam() -> np.ndarray:
-            lengths = robot.lengths_for_axes_mm(grbl.sim_true_axes_mm())
-            base = base_position_from_lengths(model.cable, lengths, model.home_xyz_m)
+            # the cable really paid out since homing (the drums' true radius), from the homed lengths
+            lengths = robot.home_lengths_m + sim.true_drum_scale * np.asarray(grbl.sim_true_axes_mm()) / 1000.0
             joints = np.array([bus.sim_true_position_rad(i) for i in ids])
-            return model.arm.world_T_cam(base, joints)
+            base, R = base_pose_from_lengths(truth.geometry_for(joints), lengths, last_base[0], residual_tol_m=1.0)
+            last_base[0] = base
+            return make_transform(R, base) @ truth.arm.base_T_cam(joints)
 
         camera = SimCamera(scene, intrinsics, true_world_T_cam, _child_rng(rng), noise_sigma=sim.image_noise_sigma,
                            sim_mount_offset=mount)

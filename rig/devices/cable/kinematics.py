@@ -10,16 +10,25 @@ its pose and cable i has length
 
 Cables are numbered 0..3 in winch order X, Y, Z, A.
 
-Static model (translation only; moments are not modelled): cable i pulls the base with tension
-t_i >= 0 along the unit vector u_i from its attachment point towards its anchor. Equilibrium
-`U t = (0, 0, m g)` with U = [u_0 .. u_3] (3x4) has a one-parameter family of solutions
-`t = t_p + lambda * n` (t_p the minimum-norm solution, n the null vector of U). A position is
-statically reachable when some lambda keeps every t_i within [min_tension_n, max_tension_n];
-the feasible lambda interval is found analytically, one inequality pair per cable.
+Two static models:
+
+- A rigid base that tilts (`com_m` set, the rig file's case): the base is a rigid body with its
+  centre of mass at `com_m` (base frame); an off-centre base is not moment-balanced level, so it
+  settles tilted (`rig.devices.cable.statics`). Lengths for a commanded position are those of
+  the pose (world yaw, equilibrium roll and pitch) the base holds there with all four cables
+  taut; forward kinematics settles the base under the measured lengths; the workspace check
+  also bounds the tilt (`max_tilt_deg`) and the (unique) tensions.
+- A base held level (`com_m` None: orientation fixed, moments taken by the structure): cable i
+  pulls with tension t_i >= 0 along the unit vector u_i from its attachment point towards its
+  anchor. Equilibrium `U t = (0, 0, m g)` with U = [u_0 .. u_3] (3x4) has a one-parameter family
+  of solutions `t = t_p + lambda * n` (t_p the minimum-norm solution, n the null vector of U). A
+  position is reachable when some lambda keeps every t_i within [min_tension_n, max_tension_n];
+  the feasible lambda interval is found analytically, one inequality pair per cable.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from dataclasses import dataclass
 
@@ -27,6 +36,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from rig.core.errors import LimitError
+from rig.devices.cable import statics
 
 GRAVITY_M_S2 = 9.80665
 N_CABLES = 4
@@ -57,6 +67,8 @@ class CableRobotGeometry:
     base_mass_kg: suspended mass (base + arm + camera).
     min_tension_n / max_tension_n: every cable tension must stay within [min, max] (N).
     margin_m: keep-out distance inside the anchors' horizontal footprint and below the anchors.
+    com_m: (3,) centre of mass of the suspended mass in the base frame (m), or None for a base
+    held level. max_tilt_deg: largest equilibrium tilt the workspace check accepts.
     """
 
     anchors_m: np.ndarray
@@ -65,8 +77,18 @@ class CableRobotGeometry:
     min_tension_n: float = 2.0
     max_tension_n: float = 150.0
     margin_m: float = 0.05
+    com_m: np.ndarray | None = None
+    max_tilt_deg: float = 20.0
 
     def __post_init__(self) -> None:
+        if self.com_m is not None:
+            com = np.array(self.com_m, dtype=np.float64).reshape(3)
+            if not np.all(np.isfinite(com)):
+                raise ValueError(f"com_m must be finite, got {com.tolist()}")
+            com.setflags(write=False)
+            object.__setattr__(self, "com_m", com)
+        if not 0 < self.max_tilt_deg < 90:
+            raise ValueError(f"max_tilt_deg must be in (0, 90), got {self.max_tilt_deg}")
         object.__setattr__(self, "anchors_m", _as_points("anchors_m", self.anchors_m))
         object.__setattr__(self, "attachments_m", _as_points("attachments_m", self.attachments_m))
         if not (np.isfinite(self.base_mass_kg) and self.base_mass_kg > 0):
@@ -90,6 +112,15 @@ class CableRobotGeometry:
     @property
     def weight_n(self) -> float:
         return self.base_mass_kg * GRAVITY_M_S2
+
+    def with_com(self, com_m: np.ndarray) -> "CableRobotGeometry":
+        """This geometry with the centre of mass at `com_m` (3,) base frame (e.g. the arm moved)."""
+        return dataclasses.replace(self, com_m=np.asarray(com_m, dtype=np.float64))
+
+    @property
+    def body(self) -> statics.RigidBase:
+        """The rigid-body model (needs `com_m`)."""
+        return statics.RigidBase(self.anchors_m, self.attachments_m, self.base_mass_kg, self.com_m)
 
     @property
     def max_base_z_m(self) -> float:
@@ -148,20 +179,77 @@ def _interval_along(normals: np.ndarray, offsets: np.ndarray, axis: int, other: 
     return lo, hi
 
 
-def cable_lengths_m(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> np.ndarray:
-    """Cable lengths (m) for base position(s) `base_xyz_m` (..., 3) world frame -> (..., 4)."""
+def base_rotation(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> np.ndarray:
+    """world_R_base (..., 3, 3) the base holds at position(s) (..., 3): the equilibrium roll and
+    pitch (world yaw) for a tilting base, the identity for a level one."""
     p = np.asarray(base_xyz_m, dtype=np.float64)
     if p.shape[-1:] != (3,):
         raise ValueError(f"base_xyz_m must have shape (..., 3), got {p.shape}")
-    vectors = geom.anchors_m - (p[..., None, :] + geom.attachments_m)
+    if geom.com_m is None:
+        return np.broadcast_to(np.eye(3), p.shape[:-1] + (3, 3)).copy()
+    R, _, _ = statics.level_yaw_pose(geom.body, p.reshape(-1, 3), geom.com_m)
+    return R.reshape(p.shape[:-1] + (3, 3))
+
+
+def cable_lengths_m(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> np.ndarray:
+    """Cable lengths (m) for base position(s) `base_xyz_m` (..., 3) world frame -> (..., 4), at
+    the orientation the base holds there (`base_rotation`)."""
+    p = np.asarray(base_xyz_m, dtype=np.float64)
+    R = base_rotation(geom, p)
+    vectors = geom.anchors_m - (p[..., None, :] + np.einsum("...ij,kj->...ki", R, geom.attachments_m))
     return np.linalg.norm(vectors, axis=-1)
 
 
 def cable_unit_vectors(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> np.ndarray:
-    """(4, 3) unit vectors from each attachment point towards its anchor (world frame)."""
+    """(4, 3) unit vectors from each attachment point towards its anchor (world frame, level base)."""
     p = np.asarray(base_xyz_m, dtype=np.float64).reshape(3)
     vectors = geom.anchors_m - (p + geom.attachments_m)
     return vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
+
+
+def _check_lengths(lengths_m: np.ndarray) -> np.ndarray:
+    lengths = np.asarray(lengths_m, dtype=np.float64)
+    if lengths.shape != (N_CABLES,) or not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
+        raise ValueError(f"lengths_m must be 4 finite positive lengths, got {lengths.tolist()}")
+    return lengths
+
+
+def _initial_guess(geom: CableRobotGeometry, lengths: np.ndarray, initial_xyz_m) -> np.ndarray:
+    if initial_xyz_m is not None:
+        return np.asarray(initial_xyz_m, dtype=np.float64).reshape(3).copy()
+    x0 = geom.anchors_m.mean(axis=0) - geom.attachments_m.mean(axis=0)
+    x0[2] = geom.max_base_z_m - 0.5 * float(np.mean(lengths))
+    return x0
+
+
+def base_pose_from_lengths(
+    geom: CableRobotGeometry,
+    lengths_m: np.ndarray,
+    initial_xyz_m: np.ndarray | None = None,
+    *,
+    residual_tol_m: float = 0.005,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Forward kinematics: base position (3,) and world_R_base (3, 3) from the four cable lengths.
+
+    A tilting base settles where its taut cables and gravity balance (`statics.settle`); a cable
+    left more than `residual_tol_m` slack, like lengths that do not meet at a level pose, means
+    a slipped cable or wrong home lengths and raises `LimitError` (the default 5 mm tolerates
+    encoder noise and cable stretch).
+    """
+    lengths = _check_lengths(lengths_m)
+    x0 = _initial_guess(geom, lengths, initial_xyz_m)
+    if geom.com_m is None:
+        return base_position_from_lengths(geom, lengths, x0, residual_tol_m=residual_tol_m), np.eye(3)
+    eq = statics.settle(geom.body, lengths[None], geom.com_m[None], x0[None])
+    v, _ = statics.cable_vectors(geom.body, eq.p_m, eq.R)
+    slack = lengths - np.linalg.norm(v[0], axis=-1)
+    worst = float(np.max(slack))
+    if not np.all(np.isfinite(eq.p_m)) or worst > residual_tol_m or eq.residual[0] > 1e-6:
+        raise LimitError(
+            f"cable lengths {np.round(lengths, 4).tolist()} m do not hold the base with every cable taut: "
+            f"cable {int(np.argmax(slack))} is {worst * 1000:.3f} mm slack (> {residual_tol_m * 1000:.3f} mm)"
+        )
+    return eq.p_m[0], eq.R[0]
 
 
 def base_position_from_lengths(
@@ -173,23 +261,18 @@ def base_position_from_lengths(
 ) -> np.ndarray:
     """Forward kinematics: base position (3,) world frame (m) from the four cable lengths (m).
 
-    Least squares over the four length equations, started at `initial_xyz_m` (default: under the
-    anchors' centroid, half way down) so it converges to the solution below the anchors. Raises
-    `LimitError` when the lengths do not meet at a point (largest residual > `residual_tol_m`;
-    the default 5 mm tolerates encoder noise and cable stretch but catches a slipped cable or
-    wrong home lengths).
+    Tilting base: the position of `base_pose_from_lengths`. Level base: least squares over the
+    four length equations, started at `initial_xyz_m` (default: under the anchors' centroid, half
+    way down) so it converges to the solution below the anchors; raises `LimitError` when the
+    lengths do not meet at a point (largest residual > `residual_tol_m`).
     """
-    lengths = np.asarray(lengths_m, dtype=np.float64)
-    if lengths.shape != (N_CABLES,) or not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
-        raise ValueError(f"lengths_m must be 4 finite positive lengths, got {lengths.tolist()}")
-    if initial_xyz_m is None:
-        x0 = geom.anchors_m.mean(axis=0) - geom.attachments_m.mean(axis=0)
-        x0[2] = geom.max_base_z_m - 0.5 * float(np.mean(lengths))
-    else:
-        x0 = np.asarray(initial_xyz_m, dtype=np.float64).reshape(3).copy()
+    lengths = _check_lengths(lengths_m)
+    x0 = _initial_guess(geom, lengths, initial_xyz_m)
+    if geom.com_m is not None:
+        return base_pose_from_lengths(geom, lengths, x0, residual_tol_m=residual_tol_m)[0]
 
     def residual(p: np.ndarray) -> np.ndarray:
-        return cable_lengths_m(geom, p) - lengths
+        return np.linalg.norm(geom.anchors_m - (p + geom.attachments_m), axis=-1) - lengths
 
     def jacobian(p: np.ndarray) -> np.ndarray:
         return -cable_unit_vectors(geom, p)
@@ -202,6 +285,24 @@ def base_position_from_lengths(
             f"largest residual {worst * 1000:.3f} mm > {residual_tol_m * 1000:.3f} mm"
         )
     return result.x
+
+
+def _rigid_tensions(geom: CableRobotGeometry, p: np.ndarray) -> tuple[np.ndarray, str]:
+    """Tilting base: the equilibrium tensions (4,) at p and "" or the violated limit."""
+    R, tensions, res = statics.level_yaw_pose(geom.body, p[None], geom.com_m)
+    tensions, tilt = tensions[0], float(statics.tilt_deg(R[0]))
+    if res[0] > 1e-6:
+        return tensions, "no tilted pose balances the base with four cables"
+    if tilt > geom.max_tilt_deg:
+        return tensions, f"the base would tilt {tilt:.1f} deg, above the {geom.max_tilt_deg:.1f} deg limit"
+    lo_t, hi_t = geom.min_tension_n, geom.max_tension_n
+    i = int(np.argmin(tensions))
+    if tensions[i] < lo_t:
+        return tensions, f"cable {i} tension {tensions[i]:.1f} N below the {lo_t:.1f} N minimum"
+    i = int(np.argmax(tensions))
+    if tensions[i] > hi_t:
+        return tensions, f"cable {i} tension {tensions[i]:.1f} N above the {hi_t:.1f} N maximum"
+    return tensions, ""
 
 
 def _tension_distribution(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> tuple[np.ndarray | None, str]:
@@ -252,7 +353,8 @@ def _tension_distribution(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> t
 def check_workspace(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> WorkspaceCheck:
     """Is base position `base_xyz_m` (3,) world frame reachable? Tests, in order: inside the
     anchors' horizontal footprint shrunk by `margin_m`, every attachment point at least
-    `margin_m` below its anchor, and a feasible static tension distribution."""
+    `margin_m` below its anchor, and a feasible static tension distribution (for a tilting
+    base: its equilibrium tilt within `max_tilt_deg` and its tensions within bounds)."""
     p = np.asarray(base_xyz_m, dtype=np.float64)
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         return WorkspaceCheck(False, f"base position {p.tolist()} is not a finite 3-vector", None)
@@ -269,7 +371,10 @@ def check_workspace(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> Workspa
         return WorkspaceCheck(
             False, f"z {p[2]:.2f} m above the {z_max:.2f} m limit ({geom.margin_m:.2f} m below the anchors)", None
         )
-    tensions, reason = _tension_distribution(geom, p)
+    if geom.com_m is not None:
+        tensions, reason = _rigid_tensions(geom, p)
+    else:
+        tensions, reason = _tension_distribution(geom, p)
     return WorkspaceCheck(reason == "", reason, tensions)
 
 

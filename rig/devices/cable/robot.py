@@ -99,20 +99,23 @@ class CableRobot:
         return self.position_m()
 
     def move_to(
-        self, xyz_m: Sequence[float] | np.ndarray, max_speed_m_s: float, max_accel_m_s2: float, timeout_s: float
+        self, xyz_m: Sequence[float] | np.ndarray, max_speed_m_s: float, max_accel_m_s2: float, timeout_s: float,
+        com_m: np.ndarray | None = None,
     ) -> np.ndarray:
         """Move the base in a straight line to `xyz_m` (3,) world frame and return the measured
-        position once the controller is idle.
+        position once the controller is idle. `com_m` (3,) base frame: the suspended mass's centre
+        at the target (the arm's pose moves it), which sets the tilt the lengths are planned for.
 
         The target and the whole path are checked first (`LimitError`, before any motion byte
         is sent). Raises `EStop` if `stop()` interrupts the move, `GrblError`/`GrblAlarm`/
         `DeviceTimeout`/`PortLost` from the controller.
         """
         target = np.array(xyz_m, dtype=np.float64).reshape(3)
-        require_reachable(self._geom, target)
+        geom = self._geom if com_m is None or self._geom.com_m is None else self._geom.with_com(com_m)
+        require_reachable(geom, target)
         start = self._known_xyz_m.copy() if self._known_xyz_m is not None else self.position_m()
-        segments = plan_line(self._geom, start, target, max_speed_m_s, max_accel_m_s2, self._segment_m)
-        check_path(self._geom, segments)
+        segments = plan_line(geom, start, target, max_speed_m_s, max_accel_m_s2, self._segment_m)
+        check_path(geom, segments)
         deadline = time.monotonic() + timeout_s
         self._ctrl.clear_emergency_stop()  # a new move is the operator's decision to go on
         self._stop_event.clear()
