@@ -1,4 +1,5 @@
-"""`rig config check`, `rig plan show`, `rig capture` and `rig calibrate`."""
+"""`rig config check`, `rig plan show`, `rig capture` and `rig calibrate` (`camera`, the default,
+and `robot`)."""
 
 from __future__ import annotations
 
@@ -131,7 +132,25 @@ def capture_cmd(plan_name, config_file, plant, out_dir, resume_dir, no_progress)
 # ----------------------------------------------------------------------------- calibrate
 
 
-@main.command("calibrate")
+class _DefaultCommandGroup(click.Group):
+    """A group whose arguments go to its `default` command when they do not start with one of
+    its command names: `rig calibrate IMAGES...` stays `rig calibrate camera IMAGES...`."""
+
+    default = "camera"
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
+            args = [self.default, *args]
+        return super().parse_args(ctx, args)
+
+
+@main.group("calibrate", cls=_DefaultCommandGroup)
+def calibrate_group() -> None:
+    """Calibrate the camera (`camera`, the default: `rig calibrate IMAGES...`) or the robot's
+    kinematics from reconstructions (`robot`)."""
+
+
+@calibrate_group.command("camera")
 @click.argument("images", nargs=-1, required=True, type=click.Path(exists=True))
 @click.option("--board", required=True, help="Inner corners COLSxROWS, e.g. 9x6.")
 @click.option("--square-mm", required=True, type=float, help="Side of one board square in mm.")
@@ -162,3 +181,36 @@ def calibrate_cmd(images, board, square_mm, out_file) -> None:
     for name, reason in result.rejected_images:
         click.echo(f"  rejected {name}: {reason}")
     click.echo(f"wrote {out_file}")
+
+
+@calibrate_group.command("robot")
+@click.argument("recon_dirs", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False))
+@click.option("--config", "config_file", type=click.Path(dir_okay=False, exists=True),
+              help="Rig file whose kinematics to correct (default: the built-in simulated rig).")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), help="Corrected rig file to write.")
+def calibrate_robot_cmd(recon_dirs, config_file, out_file) -> None:
+    """Fit the robot's anchors, centre of mass, drum scale and camera mount to reconstructions'
+    refined camera poses against their stacks' encoder readings; print the residuals."""
+    import numpy as np
+
+    from rig.devices.calibration.robot import calibrate_robot, load_observations, write_rig_file
+
+    cfg = load_config(config_file)
+    obs = load_observations([Path(d) for d in recon_dirs])
+    result = calibrate_robot(cfg, obs)
+    for label, pos, rot in (("before", result.before_position_m, result.before_rotation_deg),
+                            ("after", result.after_position_m, result.after_rotation_deg)):
+        click.echo(f"{label}: {len(pos)} images, position median {1000 * float(np.median(pos)):.2f} mm "
+                   f"max {1000 * float(pos.max()):.2f} mm, rotation median {float(np.median(rot)):.3f} deg "
+                   f"max {float(rot.max()):.3f} deg")
+    prm = result.params
+    for i, (new, old) in enumerate(zip(prm.anchors_m, cfg.cable.anchors_m)):
+        click.echo(f"anchor {i}: {np.round(new, 4).tolist()} m (moved {1000 * float(np.linalg.norm(new - old)):.1f} mm)")
+    click.echo(f"centre-of-mass offset {np.round(1000 * prm.com_offset_m, 1).tolist()} mm, drum scale {prm.drum_scale:.5f}, "
+               f"mount {np.round(1000 * prm.mount_xyz_m, 1).tolist()} mm / {np.round(np.degrees(prm.mount_rotvec), 3).tolist()} deg")
+    weak = [name for name, s in result.sensitivity.items() if s < 1e-3 * max(result.sensitivity.values())]
+    if weak:
+        click.echo(f"weakly identified: {', '.join(weak)}")
+    if out_file:
+        write_rig_file(result.corrected, out_file)
+        click.echo(f"wrote {out_file}")

@@ -28,12 +28,12 @@ DeviceFactory = Callable[[RigConfig, "Scene | None"], AbstractContextManager[tup
 def _real(rig: RigConfig, scene: Scene | None) -> Iterator[tuple[RigDevices, None]]:
     if scene is not None:
         raise ConfigError(f"{rig.source}: a scene can only be given to the simulated rig (backends are 'real')")
-    yield real_devices(rig.cable, rig.arm, rig.camera), None
+    yield real_devices(rig.cable, rig.arm, rig.camera, rig.imu), None
 
 
 @contextlib.contextmanager
 def _sim(rig: RigConfig, scene: Scene | None) -> Iterator[tuple[RigDevices, SimDevices]]:
-    with sim_devices(rig.cable, rig.arm, rig.camera_intrinsics(), rig.plants, rig.sim, scene) as pair:
+    with sim_devices(rig.cable, rig.arm, rig.camera_intrinsics(), rig.plants, rig.sim, scene, rig.imu) as pair:
         yield pair
 
 

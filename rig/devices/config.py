@@ -89,8 +89,11 @@ class CableConfig:
     fk_residual_tol_m: float = 0.005  # measured cable lengths that disagree more than this are a fault (slipped cable)
     backend: Backend = field(default_factory=Backend)
     body: BodyConfig = field(default_factory=BodyConfig)  # rigid-body statics (tilt)
+    drum_scale: float = 1.0  # cable really paid out per controller mm (the drums' true radius; `rig calibrate robot`)
 
     def __post_init__(self) -> None:
+        if not 0.5 < self.drum_scale < 2.0:
+            raise ValueError(f"drum_scale must be in (0.5, 2), got {self.drum_scale}")
         if self.body.arm_mass_kg >= self.base_mass_kg:
             raise ValueError(f"body.arm_mass_kg {self.body.arm_mass_kg} must be below base_mass_kg {self.base_mass_kg}")
         for name in ("drum_radius_m", "counts_per_m", "base_mass_kg", "max_speed_m_s", "max_accel_m_s2", "segment_m"):
@@ -164,6 +167,16 @@ class CameraConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class ImuConfig:
+    """An inclinometer on the base (the optional `imu` section): its roll and pitch replace the
+    statics' in the pose tags. kind: the protocol ("witmotion": the 0x55 packet stream of WT901 /
+    HWT905 sensors, mounted with its axes along the base frame's)."""
+
+    kind: Literal["witmotion"] = "witmotion"
+    backend: Backend = field(default_factory=lambda: Backend(baudrate=9600, timeout_s=1.0))
+
+
+@dataclass(frozen=True, slots=True)
 class SimConfig:
     """Simulation settings (used by `sim` backends only)."""
 
@@ -178,7 +191,8 @@ class SimConfig:
     # and drum radii are from the rig file's, so the pose tags are as wrong as a real calibration's.
     true_com_offset_m: Vec3 = (0.0, 0.0, 0.0)  # added to cable.body.com_xyz_m (base frame)
     true_anchor_offsets_m: tuple[Vec3, Vec3, Vec3, Vec3] = ((0.0, 0.0, 0.0),) * 4  # added to cable.anchors_m
-    true_drum_scale: float = 1.0  # cable really paid out per commanded metre
+    true_drum_scale: float = 1.0  # cable really paid out per controller mm
+    imu_noise_deg: float = 0.02  # std dev of the simulated inclinometer's angles
 
     def __post_init__(self) -> None:
         if self.time_scale <= 0:
@@ -220,6 +234,7 @@ class RigConfig:
     plants: tuple[PlantConfig, ...]
     capture: CaptureSettings = field(default_factory=CaptureSettings)
     sim: SimConfig = field(default_factory=SimConfig)
+    imu: ImuConfig | None = None  # tilt sensor on the base, when one is fitted
     data_dir: str | None = None  # where stacks go without --out (else $RIG_DATA_DIR, else ~/rig-data)
     source: str = "<built-in>"  # the file this was loaded from (set by the loader)
 

@@ -16,9 +16,10 @@ from rig.devices.cable.kinematics import cable_lengths_m
 from rig.devices.cable.robot import CableRobot
 from rig.devices.camera import Camera
 from rig.devices.camera.opencv_camera import OpenCVCamera
-from rig.devices.config import ArmConfig, CableConfig, CameraConfig
+from rig.devices.config import ArmConfig, CableConfig, CameraConfig, ImuConfig
 from rig.devices.dynamixel.driver import DynamixelBus
 from rig.devices.model import cable_geometry
+from rig.devices.imu.witmotion import WitMotionInclinometer
 from rig.devices.transport import SerialTransport
 
 
@@ -31,6 +32,7 @@ class RigDevices:
     arm: DynamixelBus
     camera: Camera
     time_scale: float = 1.0
+    imu: WitMotionInclinometer | None = None  # tilt sensor on the base, when fitted
 
 
 def cable_robot(cable: CableConfig, port: str) -> CableRobot:
@@ -44,6 +46,7 @@ def cable_robot(cable: CableConfig, port: str) -> CableRobot:
         winches=[WinchSpec(cable.drum_radius_m, cable.counts_per_m)] * 4,
         segment_m=cable.segment_m,
         fk_residual_tol_m=cable.fk_residual_tol_m,
+        drum_scale=cable.drum_scale,
     )
 
 
@@ -60,6 +63,14 @@ def opencv_camera(camera: CameraConfig) -> OpenCVCamera:
                         lock_focus=camera.lock_focus)
 
 
-def real_devices(cable: CableConfig, arm: ArmConfig, camera: CameraConfig) -> RigDevices:
+def inclinometer(imu: ImuConfig | None, port: str | None) -> WitMotionInclinometer | None:
+    """The `imu` section's tilt sensor at `port` (None when no sensor is fitted)."""
+    if imu is None:
+        return None
+    return WitMotionInclinometer(SerialTransport(port, imu.backend.baudrate), timeout_s=imu.backend.timeout_s)
+
+
+def real_devices(cable: CableConfig, arm: ArmConfig, camera: CameraConfig, imu: ImuConfig | None = None) -> RigDevices:
     """The drivers of a rig whose backends are all `real`, on the ports their sections name."""
-    return RigDevices(cable_robot(cable, cable.backend.port), servo_bus(arm, arm.backend.port), opencv_camera(camera))
+    return RigDevices(cable_robot(cable, cable.backend.port), servo_bus(arm, arm.backend.port), opencv_camera(camera),
+                      imu=inclinometer(imu, imu.backend.port if imu else None))

@@ -32,6 +32,7 @@ class RigHardware:
         self.robot = devices.robot
         self.arm = devices.arm
         self.camera = devices.camera
+        self.imu = devices.imu
         self.time_scale = devices.time_scale  # simulated seconds per wall second (1 on real hardware)
         self._cable_cfg = cable
         self._arm_cfg = arm
@@ -73,7 +74,10 @@ class RigHardware:
         lengths = self.robot.cable_lengths_m()
         present = self.arm.read_present_positions_rad()
         joints = np.array([present[i] for i in self._ids])
-        return self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m)
+        if self.imu is None:
+            return self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m)
+        return self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m, tilt_rad=self.imu.read_tilt_rad(),
+                                             tilt_source=f"imu:{self.imu.name}")
 
     def settle(self, duration_s: float) -> None:
         """Wait `duration_s` (of the rig's time: simulated seconds on the simulator) for vibrations
@@ -113,4 +117,7 @@ def opened(hw: RigHardware) -> Iterator[RigHardware]:
         stack.callback(hw.arm.close)
         hw.camera.open()
         stack.callback(hw.camera.close)
+        if hw.imu is not None:
+            hw.imu.open()
+            stack.callback(hw.imu.close)
         yield hw

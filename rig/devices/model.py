@@ -125,7 +125,7 @@ class RigModel:
             base = c - R @ self.arm.base_T_cam(q)[:3, 3]
             geom = self.geometry_for(q)
             R_new = base_rotation(geom, base)
-            done = rotation_angle_deg(R_new, R) < 1e-7
+            done = rotation_angle_deg(R_new, R) < 1e-6
             R = R_new
             if done:
                 break

@@ -28,9 +28,10 @@ from rig.devices.cable.kinematics import base_pose_from_lengths
 from rig.devices.cable.sim_grbl import SimGrblController
 from rig.devices.camera.scene import Scene, make_lettuce_scene
 from rig.devices.camera.sim_camera import SimCamera
-from rig.devices.config import ArmConfig, CableConfig, PlantConfig, SimConfig
-from rig.devices.drivers import RigDevices, cable_robot, servo_bus
+from rig.devices.config import ArmConfig, CableConfig, ImuConfig, PlantConfig, SimConfig
+from rig.devices.drivers import RigDevices, cable_robot, inclinometer, servo_bus
 from rig.devices.dynamixel.sim_bus import SimDynamixelBus
+from rig.devices.imu.sim_witmotion import SimWitMotion
 from rig.devices.model import RigModel
 
 
@@ -42,6 +43,7 @@ class SimDevices:
     bus: SimDynamixelBus
     camera: SimCamera
     scene: Scene
+    imu: SimWitMotion | None = None
 
 
 def merge_scenes(scenes: list[Scene]) -> Scene:
@@ -91,10 +93,12 @@ def sim_devices(
     plants: Sequence[PlantConfig],
     sim: SimConfig,
     scene: Scene | None = None,
+    imu: ImuConfig | None = None,
 ) -> Iterator[tuple[RigDevices, SimDevices]]:
     """Start the simulated winches, servos and camera of these sections, build the real drivers
     on their ptys, yield (drivers, simulated devices); the simulators stop on exit. `scene`
-    replaces the bed of `plants` (seeded from `sim.seed`) when given."""
+    replaces the bed of `plants` (seeded from `sim.seed`) when given; an `imu` section adds the
+    simulated inclinometer, reading the base's true orientation."""
     rng = np.random.default_rng(sim.seed)
     grbl = SimGrblController(
         (cable.counts_per_m / 1000.0,) * 4,
@@ -123,15 +127,26 @@ def sim_devices(
         stack.callback(bus.close)
         robot = cable_robot(cable, grbl.port_name)
 
-        def true_world_T_cam() -> np.ndarray:
+        def true_base() -> tuple[np.ndarray, np.ndarray]:
             # the cable really paid out since homing (the drums' true radius), from the homed lengths
             lengths = robot.home_lengths_m + sim.true_drum_scale * np.asarray(grbl.sim_true_axes_mm()) / 1000.0
             joints = np.array([bus.sim_true_position_rad(i) for i in ids])
             base, R = base_pose_from_lengths(truth.geometry_for(joints), lengths, last_base[0], residual_tol_m=1.0)
             last_base[0] = base
-            return make_transform(R, base) @ truth.arm.base_T_cam(joints)
+            return make_transform(R, base), joints
+
+        def true_world_T_cam() -> np.ndarray:
+            world_T_base, joints = true_base()
+            return world_T_base @ truth.arm.base_T_cam(joints)
+
+        sensor = None
+        if imu is not None:
+            sensor = SimWitMotion(lambda: true_base()[0][:3, :3], _child_rng(rng), sim.imu_noise_deg)
+            sensor.start()
+            stack.callback(sensor.close)
 
         camera = SimCamera(scene, intrinsics, true_world_T_cam, _child_rng(rng), noise_sigma=sim.image_noise_sigma,
                            sim_mount_offset=mount)
-        devices = RigDevices(robot, servo_bus(arm, bus.port_name), camera, sim.time_scale)
-        yield devices, SimDevices(grbl, bus, camera, scene)
+        devices = RigDevices(robot, servo_bus(arm, bus.port_name), camera, sim.time_scale,
+                             inclinometer(imu, sensor.port_name) if sensor is not None else None)
+        yield devices, SimDevices(grbl, bus, camera, scene, sensor)

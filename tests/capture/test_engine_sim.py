@@ -14,6 +14,7 @@ from capture.run import CaptureStopped, resume_capture, run_capture, stack_heade
 from capture.stack import StackWriter, read_stack
 from rig.core.errors import ChecksumError, DeviceError, DeviceTimeout, HardwareFault, LimitError, PortLost
 from rig.devices.backends import open_rig
+from rig.devices.model import RigModel
 from rig.core.geometry import rotation_angle_deg
 
 
@@ -80,9 +81,18 @@ def test_pose_tags_within_configured_encoder_noise(fast_sim, small_plan_file, tm
     # noise is really applied ...
     assert pos.max() > 1e-5 and rot.max() > 1e-3
     # ... and the tags stay within it: 0.5 mm cable noise moves the base a few mm at most,
-    # 1 count = 0.088 deg per joint (plus the lever arm of the 0.15 m arm).
+    # 1 count = 0.088 deg per joint (plus the lever arm of the 0.15 m arm). The base tilts with
+    # the lengths (about 0.6 deg per mm of one cable), so the rotation bound is 4 sigma through
+    # the model's own sensitivity to each cable, plus the servos'.
     assert np.median(pos) < 2.5e-3 and pos.max() < 6e-3
-    assert rot.max() < 4 * math.degrees(2 * math.pi / 4096) * math.sqrt(2)
+    model = RigModel.from_sections(cfg.cable, cfg.arm)
+    for im, err in zip(read_stack(tmp_path / "s").images, rot):
+        lengths, joints = np.array(im.record["cable_lengths_m"]), np.array(im.record["joints_rad"])
+        base = model.pose_from_encoders(lengths, joints).world_T_cam
+        per_cable = [rotation_angle_deg(model.pose_from_encoders(lengths + 1e-4 * np.eye(4)[i], joints).world_T_cam[:3, :3],
+                                        base[:3, :3]) / 0.1 for i in range(4)]  # deg per mm
+        bound = 4 * 0.5 * float(np.linalg.norm(per_cable)) + 4 * math.degrees(2 * math.pi / 4096) * math.sqrt(2)
+        assert err < bound, (im.index, err, bound)
 
 
 FAULTS = [

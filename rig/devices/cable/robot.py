@@ -31,7 +31,8 @@ logger = logging.getLogger(__name__)
 class CableRobot:
     """The base. `home_lengths_m`: (4,) cable lengths (m) at the homed position; `winches`, if
     given, are checked against the controller's $100.. steps/mm when homing; measured lengths
-    whose FK residual exceeds `fk_residual_tol_m` raise `LimitError` (a slipped cable)."""
+    whose FK residual exceeds `fk_residual_tol_m` raise `LimitError` (a slipped cable); `drum_scale`
+    is the cable really paid out per millimetre the controller counts (a drum-radius correction)."""
 
     def __init__(
         self,
@@ -43,6 +44,7 @@ class CableRobot:
         segment_m: float = 0.02,
         stop_settle_s: float = 1.0,
         fk_residual_tol_m: float = 0.005,
+        drum_scale: float = 1.0,
     ) -> None:
         home = np.array(home_lengths_m, dtype=np.float64)
         if home.shape != (4,) or not np.all(np.isfinite(home)) or np.any(home <= 0):
@@ -54,6 +56,7 @@ class CableRobot:
         if segment_m <= 0:
             raise ValueError(f"segment_m must be > 0, got {segment_m}")
         home.setflags(write=False)
+        self._drum_scale = float(drum_scale)  # metres of cable per metre the controller counts
         self._geom = geometry
         self._ctrl = controller
         self._home_lengths_m = home
@@ -84,10 +87,10 @@ class CableRobot:
         return self._home_xyz_m.copy()
 
     def axes_mm_for_lengths(self, lengths_m: np.ndarray) -> np.ndarray:
-        return (np.asarray(lengths_m, dtype=np.float64) - self._home_lengths_m) * 1000.0
+        return (np.asarray(lengths_m, dtype=np.float64) - self._home_lengths_m) * 1000.0 / self._drum_scale
 
     def lengths_for_axes_mm(self, axes_mm: np.ndarray) -> np.ndarray:
-        return self._home_lengths_m + np.asarray(axes_mm, dtype=np.float64) / 1000.0
+        return self._home_lengths_m + self._drum_scale * np.asarray(axes_mm, dtype=np.float64) / 1000.0
 
     # -- commands ------------------------------------------------------------------------------
     def home(self, timeout_s: float | None = None) -> np.ndarray:

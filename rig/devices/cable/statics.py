@@ -123,7 +123,7 @@ def tensions_for(A: np.ndarray, w: np.ndarray, taut: np.ndarray) -> np.ndarray:
     return np.einsum("nij,nj->ni", np.linalg.pinv(Am), w) * taut
 
 
-def _gauss_newton(residual, x0: np.ndarray, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+def _gauss_newton(residual, x0: np.ndarray, tol: float = 1e-11) -> tuple[np.ndarray, np.ndarray]:
     """Batched damped Gauss-Newton on residual(x (N, k)) -> (N, r); returns x and |r| per item."""
     x = x0.copy()
     r = residual(x)
@@ -145,7 +145,7 @@ def _gauss_newton(residual, x0: np.ndarray, tol: float = 1e-12) -> tuple[np.ndar
         better = cost_new < cost
         x[better], r[better], cost[better] = x_new[better], r_new[better], cost_new[better]
         lam = np.where(better, lam * 0.3, lam * 10.0)
-        if np.all(cost < tol**2) or np.all(np.max(np.abs(step), axis=1) < 1e-13):
+        if np.all((cost < tol**2) | (np.max(np.abs(step), axis=1) < tol)):
             break
     return x, np.sqrt(cost)
 

@@ -20,7 +20,7 @@ cable:
   drum_radius_m: 0.02
   counts_per_m: 80000
   base_mass_kg: 2.0
-  min_tension_n: 2.0
+  min_tension_n: 1.5  # the tilted base at circle15deg round the outer plants leaves 1.8 N in its slackest cable
   max_tension_n: 150.0
   margin_m: 0.05
   max_speed_m_s: 0.10
@@ -30,6 +30,12 @@ cable:
   # Simulated devices share the CPU with the renderer, so their reply timeouts are generous;
   # on real hardware 0.5 s (winches) and 0.1 s (servos) are ample.
   backend: {kind: sim, baudrate: 115200, timeout_s: 2.0}
+  # The base as a rigid body: an off-centre base is not moment-balanced level and settles tilted;
+  # the statics compute that tilt from where the mass sits (base frame, metres).
+  body:
+    com_xyz_m: [0.0, 0.0, -0.15]  # centre of mass of the base (without the arm's moving part)
+    arm_mass_kg: 0.4  # part of base_mass_kg that moves with the arm (at the camera)
+    max_tilt_deg: 20.0  # refuse positions where the base would tilt more
 
 arm:
   joints:
@@ -66,3 +72,8 @@ sim:
   cable_encoder_noise_mm: 0.0
   servo_encoder_noise_counts: 0.0
   image_noise_sigma: 2.0
+  # Hidden truth of the simulated base (the model does not know these): offsets of its real centre
+  # of mass (base frame) and anchors (world frame) from the values above, and its drum scale.
+  true_com_offset_m: [0.0, 0.0, 0.0]
+  true_anchor_offsets_m: [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+  true_drum_scale: 1.0

@@ -1,0 +1,236 @@
+"""Kinematic calibration of the cable robot from reconstructions (closing the loop).
+
+A reconstruction's refined camera poses (RECON_DIR/cameras.json) are measurements of where the
+camera really was; the stack's manifest holds the encoder readings of each shot (cable_lengths_m,
+joints_rad). `calibrate_robot` fits the rig's kinematic parameters so that the model's pose from
+the encoders matches the reconstruction, by least squares over every image of every
+reconstruction:
+
+- anchor positions (world frame), horizontally, with the gauge fixed the way the world frame is
+  defined: anchor 0 is the origin corner and anchor 1 lies along its x axis, so anchor 0 and
+  anchor 1's y stay. The anchors' heights stay the rig file's (measure them with a level): tilting
+  the anchors' plane is a tilt of gravity relative to the rig, which the base's equilibrium sees
+  only as a horizontal shift of its centre of mass, so the poses cannot tell the two apart;
+- the centre-of-mass offset (base frame), which sets the base's tilt;
+- the drum scale (cable per controller millimetre);
+- the camera mount (nominal_cam_T_cam, a rotation vector and a translation);
+- and a rigid transform recon_T_world per fit, because a reconstruction whose gauge came from the
+  tags sits wherever the tags' mean error put it.
+
+Pure computation on arrays; `load_observations` reads the JSON files (no reconstruct import).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+from scipy.optimize import least_squares
+
+from rig.core.atomic import atomic_write_text
+from rig.core.configio import to_plain
+from rig.core.errors import CalibrationError
+from rig.core.geometry import TOOL_R_CAM, rot_rpy_deg, rotation_from_rotvec, rotvec_from_rotation
+from rig.devices.cable import statics
+from rig.devices.cable.kinematics import cable_lengths_m
+from rig.devices.config import RigConfig
+from rig.devices.model import RigModel, cable_geometry
+
+logger = logging.getLogger(__name__)
+
+ROTATION_WEIGHT_M_PER_RAD = 0.1  # 1 degree of rotation residual weighs like 1.7 mm of position
+# (anchor, axis) fitted: anchor 0 and anchor 1's y fix the frame; the heights stay (see the module doc)
+_FREE_ANCHOR_COORDS = [(1, 0), (2, 0), (2, 1), (3, 0), (3, 1)]
+
+
+@dataclass(frozen=True, slots=True)
+class Observations:
+    """N shots. recon_T_cam: (N, 4, 4) refined poses; cable_lengths_m: (N, 4) and joints_rad
+    (N, J) encoder readings; names: (N,) "RECON_DIR:image" for messages."""
+
+    recon_T_cam: np.ndarray
+    cable_lengths_m: np.ndarray
+    joints_rad: np.ndarray
+    names: tuple[str, ...]
+
+
+def _stack_dir(recon_dir: Path) -> Path:
+    report = recon_dir / "report.json"
+    if report.is_file():
+        source = json.loads(report.read_text()).get("input", {}).get("source")
+        if source and (Path(source) / "manifest.json").is_file():
+            return Path(source)
+    if (recon_dir.parent / "manifest.json").is_file():
+        return recon_dir.parent
+    raise CalibrationError(f"{recon_dir}: cannot find the stack it reconstructs (report.json input.source, or its parent)")
+
+
+def load_observations(recon_dirs: list[Path]) -> Observations:
+    """Registered images of each reconstruction with their encoder readings from the stack's
+    manifest (matched by image file name)."""
+    poses, lengths, joints, names = [], [], [], []
+    for recon in map(Path, recon_dirs):
+        path = recon / "cameras.json"
+        if not path.is_file():
+            raise CalibrationError(f"{recon}: no cameras.json (is it a reconstruction's output directory?)")
+        cameras = json.loads(path.read_text())["cameras"]
+        stack = _stack_dir(recon)
+        manifest = json.loads((stack / "manifest.json").read_text())
+        by_name = {Path(rec["file"]).name: rec for rec in manifest["images"]}
+        for k, cam in enumerate(cameras):
+            if not cam.get("registered"):
+                continue
+            rec = by_name.get(Path(cam["name"]).name)
+            if rec is None or "cable_lengths_m" not in rec or "joints_rad" not in rec:
+                raise CalibrationError(f"{path}: cameras[{k}] {cam['name']!r}: no encoder readings in {stack / 'manifest.json'}")
+            poses.append(np.array(cam["world_T_cam"], dtype=np.float64))
+            lengths.append(rec["cable_lengths_m"])
+            joints.append(rec["joints_rad"])
+            names.append(f"{recon}:{cam['name']}")
+    if len(poses) < 12:
+        raise CalibrationError(f"{len(poses)} registered images in {', '.join(map(str, recon_dirs))}: need at least 12")
+    return Observations(np.array(poses), np.array(lengths, dtype=np.float64), np.array(joints, dtype=np.float64),
+                        tuple(names))
+
+
+@dataclass(frozen=True, slots=True)
+class RobotParameters:
+    """anchors_m (4, 3) world; com_offset_m (3,) base frame; drum_scale; mount_rotvec (3,) and
+    mount_xyz_m (3,): nominal_cam_T_cam; recon_T_world (4, 4)."""
+
+    anchors_m: np.ndarray
+    com_offset_m: np.ndarray
+    drum_scale: float
+    mount_rotvec: np.ndarray
+    mount_xyz_m: np.ndarray
+    recon_T_world: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationResult:
+    """Fitted parameters, the per-image residuals before and after (position m, rotation deg,
+    each (N,), after the best rigid alignment for "before"), the singular values of the scaled
+    Jacobian per parameter name (small = weakly identifiable) and the corrected rig."""
+
+    params: RobotParameters
+    before_position_m: np.ndarray
+    before_rotation_deg: np.ndarray
+    after_position_m: np.ndarray
+    after_rotation_deg: np.ndarray
+    sensitivity: dict[str, float]
+    corrected: RigConfig
+
+
+class _Problem:
+    """The parameter vector <-> parameters and the batched prediction of every camera pose."""
+
+    names = ([f"anchor{a}.{'xyz'[i]}" for a, i in _FREE_ANCHOR_COORDS] + ["com.x", "com.y", "com.z", "drum_scale"]
+             + [f"mount.r{'xyz'[i]}" for i in range(3)] + [f"mount.{'xyz'[i]}" for i in range(3)]
+             + [f"gauge.r{'xyz'[i]}" for i in range(3)] + [f"gauge.{'xyz'[i]}" for i in range(3)])
+
+    def __init__(self, rig: RigConfig, obs: Observations) -> None:
+        self.rig, self.obs = rig, obs
+        self.model = RigModel.from_sections(rig.cable, rig.arm)
+        self.home_lengths_m = cable_lengths_m(cable_geometry(rig.cable), rig.cable.home_xyz_m)
+        self.base_T_cam = np.array([self.model.arm.base_T_cam(q) for q in obs.joints_rad])  # (N, 4, 4)
+        share = self.model.arm_mass_kg / self.model.cable.base_mass_kg
+        self.com_nominal = np.array([self.model.com_m(q) for q in obs.joints_rad])  # (N, 3)
+        self.com_share = 1.0 - share  # the body's centre moves the whole centre by this fraction
+        self.p_guess = None
+
+    def unpack(self, x: np.ndarray) -> RobotParameters:
+        anchors = self.model.cable.anchors_m.copy()
+        for k, (a, i) in enumerate(_FREE_ANCHOR_COORDS):
+            anchors[a, i] += x[k]
+        j = len(_FREE_ANCHOR_COORDS)
+        G = np.eye(4)
+        G[:3, :3] = rotation_from_rotvec(x[j + 10:j + 13])
+        G[:3, 3] = x[j + 13:j + 16]
+        return RobotParameters(anchors, x[j:j + 3].copy(), float(1.0 + x[j + 3]), x[j + 4:j + 7].copy(),
+                               x[j + 7:j + 10].copy(), G)
+
+    def predict(self, prm: RobotParameters) -> np.ndarray:
+        """(N, 4, 4) predicted recon_T_cam."""
+        body = statics.RigidBase(prm.anchors_m, self.model.cable.attachments_m, self.model.cable.base_mass_kg, np.zeros(3))
+        lengths = self.home_lengths_m + prm.drum_scale * (self.obs.cable_lengths_m - self.home_lengths_m)
+        com = self.com_nominal + self.com_share * prm.com_offset_m
+        p0 = self.p_guess if self.p_guess is not None else np.broadcast_to(self.rig.cable.home_xyz_m, (len(lengths), 3))
+        eq = statics.settle(body, lengths, com, p0)
+        self.p_guess = eq.p_m
+        world_T_base = np.tile(np.eye(4), (len(lengths), 1, 1))
+        world_T_base[:, :3, :3], world_T_base[:, :3, 3] = eq.R, eq.p_m
+        mount = np.eye(4)
+        mount[:3, :3], mount[:3, 3] = rotation_from_rotvec(prm.mount_rotvec), prm.mount_xyz_m
+        return prm.recon_T_world @ world_T_base @ self.base_T_cam @ mount
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        return pose_residual(self.predict(self.unpack(x)), self.obs.recon_T_cam)
+
+
+def pose_residual(pred: np.ndarray, meas: np.ndarray) -> np.ndarray:
+    """Stacked (N * 6,) residual: centre difference (m) and rotation vector of pred^-1 meas (scaled)."""
+    dc = meas[:, :3, 3] - pred[:, :3, 3]
+    dR = np.einsum("nji,njk->nik", pred[:, :3, :3], meas[:, :3, :3])
+    rv = np.array([rotvec_from_rotation(r) for r in dR])
+    return np.concatenate([dc, ROTATION_WEIGHT_M_PER_RAD * rv], axis=1).ravel()
+
+
+def pose_errors(pred: np.ndarray, meas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-image centre error (m) and rotation error (deg)."""
+    r = pose_residual(pred, meas).reshape(-1, 6)
+    return np.linalg.norm(r[:, :3], axis=1), np.degrees(np.linalg.norm(r[:, 3:], axis=1) / ROTATION_WEIGHT_M_PER_RAD)
+
+
+def corrected_rig(rig: RigConfig, prm: RobotParameters) -> RigConfig:
+    """`rig` with the fitted anchors, centre of mass, drum scale and camera mount."""
+    cable, arm = rig.cable, rig.arm
+    com = tuple(float(c + d) for c, d in zip(cable.body.com_xyz_m, prm.com_offset_m))
+    cable = dataclasses.replace(cable, anchors_m=tuple(tuple(float(v) for v in a) for a in prm.anchors_m),
+                                body=dataclasses.replace(cable.body, com_xyz_m=com),
+                                drum_scale=float(cable.drum_scale * prm.drum_scale))
+    # last_T_cam = Trans(xyz) Rot(rpy) TOOL_R_CAM; the corrected one is last_T_cam @ mount.
+    R_link = rot_rpy_deg(*arm.camera_rpy_deg)
+    R_new = R_link @ TOOL_R_CAM @ rotation_from_rotvec(prm.mount_rotvec) @ TOOL_R_CAM.T
+    xyz = np.array(arm.camera_xyz_m) + R_link @ TOOL_R_CAM @ prm.mount_xyz_m
+    rpy = np.degrees(statics.roll_pitch_yaw(R_new))
+    arm = dataclasses.replace(arm, camera_xyz_m=tuple(float(v) for v in xyz), camera_rpy_deg=tuple(float(v) for v in rpy))
+    return dataclasses.replace(rig, cable=cable, arm=arm)
+
+
+def calibrate_robot(rig: RigConfig, obs: Observations) -> CalibrationResult:
+    """Least-squares fit of the robot's kinematic parameters to the reconstructed poses."""
+    problem = _Problem(rig, obs)
+    x0 = np.zeros(len(_Problem.names))
+    pred0 = problem.predict(problem.unpack(x0))
+    # "before": the rig file's model, only the gauge fitted (otherwise the frame offset dominates)
+    gauge = slice(len(x0) - 6, len(x0))
+    fit0 = least_squares(lambda g: problem.residual(np.r_[x0[:gauge.start], g]), x0[gauge], x_scale=0.01)
+    before = pose_errors(problem.predict(problem.unpack(np.r_[x0[:gauge.start], fit0.x])), obs.recon_T_cam)
+    del pred0
+    scale = np.r_[np.full(len(_FREE_ANCHOR_COORDS), 0.01), [0.01] * 3, [0.001], [0.01] * 3, [0.01] * 3, [0.01] * 3, [0.01] * 3]
+    fit = least_squares(problem.residual, np.r_[x0[:gauge.start], fit0.x], x_scale=scale, method="trf",
+                        diff_step=1e-6, xtol=1e-12, ftol=1e-12)
+    prm = problem.unpack(fit.x)
+    after = pose_errors(problem.predict(prm), obs.recon_T_cam)
+    J = fit.jac * scale[None, :]
+    _, sing, vt = np.linalg.svd(J, full_matrices=False)
+    # per parameter: the smallest singular value among the directions it dominates
+    sensitivity = {}
+    for k, name in enumerate(_Problem.names):
+        sensitivity[name] = float(sing[int(np.argmax(np.abs(vt[:, k])))])
+    logger.info("robot calibration: %d images, %d evaluations", len(obs.names), fit.nfev)
+    return CalibrationResult(prm, before[0], before[1], after[0], after[1], sensitivity, corrected_rig(rig, prm))
+
+
+def write_rig_file(rig: RigConfig, path: str | Path) -> Path:
+    """Write `rig` as a rig file (every key explicit; `rig config check` reads it back)."""
+    data = to_plain(rig)
+    data.pop("source", None)
+    text = f"# rig file corrected by `rig calibrate robot` from {rig.source}\n" + yaml.safe_dump(data, sort_keys=False)
+    atomic_write_text(Path(path), text)
+    return Path(path)

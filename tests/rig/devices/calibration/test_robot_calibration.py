@@ -1,0 +1,106 @@
+"""`rig calibrate robot`: the robot's kinematic parameters fitted to reconstructed camera poses
+recover the simulator's hidden ones.
+
+The shots are circle15deg round every plant of the bed. The encoder readings are what the rig
+commands (the rig file's model); the camera's true poses come from the simulator's own physics
+(`true_rig_model`: anchor 2 moved 1 cm, the centre of mass 3 cm, the drum scale 0.2 %, the camera
+mount 5 mm / 0.5 deg); the "reconstruction" holds those true poses in a frame moved by a rigid
+gauge transform (the reconstruction's frame is the tags', not the world's) with 0.3 mm / 0.02 deg
+of noise, which is what the bundle adjustment leaves.
+"""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from capture.plans import load_plan_params, make_plan
+from rig.cli import main
+from rig.core.geometry import make_transform, rot_rpy_deg, rotation_from_rotvec
+from rig.devices.calibration.robot import calibrate_robot, load_observations
+from rig.devices.config import default_rig_config, load_rig_config
+from rig.devices.model import RigModel
+from rig.devices.sim import true_rig_model
+
+ANCHOR_OFFSET = (0.006, -0.008, 0.0)
+HIDDEN = dict(true_com_offset_m=(0.02, 0.01, -0.02), true_anchor_offsets_m=((0, 0, 0), (0, 0, 0), ANCHOR_OFFSET, (0, 0, 0)),
+              true_drum_scale=1.002)
+MOUNT = make_transform(rot_rpy_deg(0.3, -0.4, 0.0), np.array([0.003, -0.004, 0.0]))
+GAUGE = make_transform(rotation_from_rotvec(np.radians([0.1, -0.05, 0.2])), np.array([0.004, -0.003, 0.002]))
+
+
+def _write_reconstructions(tmp_path, cfg, shots_per_plant=None):
+    """One stack + reconstruction directory per plant, from the nominal commands and the hidden truth."""
+    rng = np.random.default_rng(0)
+    nominal = RigModel.from_sections(cfg.cable, cfg.arm)
+    truth = true_rig_model(cfg.cable, cfg.arm, cfg.sim)
+    dirs = []
+    for plant in cfg.plants:
+        plan = make_plan(load_plan_params("circle15deg"), plant.id, plant.xyz_m)
+        stack = tmp_path / plant.id
+        (stack / "reconstruction").mkdir(parents=True)
+        images, cameras = [], []
+        from rig.devices.cable.kinematics import cable_lengths_m
+        from rig.devices.model import cable_geometry
+
+        home_lengths = cable_lengths_m(cable_geometry(cfg.cable), cfg.cable.home_xyz_m)
+        for k, shot in enumerate(plan.shots[:shots_per_plant]):
+            sol = nominal.solve_viewpoint(shot.camera_centre_m, shot.target_m)
+            true_lengths = home_lengths + cfg.sim.true_drum_scale * (sol.cable_lengths_m - home_lengths)
+            T = truth.pose_from_encoders(true_lengths, sol.joints_rad, sol.base_xyz_m).world_T_cam @ MOUNT
+            noise = make_transform(rotation_from_rotvec(np.radians(rng.normal(0, 0.02 / np.sqrt(3), 3))),
+                                   rng.normal(0, 0.0003 / np.sqrt(3), 3))
+            name = f"{k:04d}.png"
+            images.append({"index": k, "file": f"images/{name}", "cable_lengths_m": sol.cable_lengths_m.tolist(),
+                           "joints_rad": sol.joints_rad.tolist()})
+            cameras.append({"index": k, "name": name, "registered": True, "world_T_cam": (GAUGE @ T @ noise).tolist()})
+        (stack / "manifest.json").write_text(json.dumps({"images": images}))
+        recon = stack / "reconstruction"
+        (recon / "cameras.json").write_text(json.dumps({"cameras": cameras}))
+        (recon / "report.json").write_text(json.dumps({"input": {"source": str(stack)}}))
+        dirs.append(recon)
+    return dirs
+
+
+@pytest.mark.slow
+def test_calibration_recovers_the_hidden_parameters(tmp_path):
+    cfg = default_rig_config()
+    cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, **HIDDEN))
+    dirs = _write_reconstructions(tmp_path, cfg, shots_per_plant=20)
+    result = calibrate_robot(cfg, load_observations(dirs))
+    before, after = np.median(result.before_position_m), np.median(result.after_position_m)
+    assert before > 5 * after, (before, after)
+    assert np.median(result.before_rotation_deg) > 5 * np.median(result.after_rotation_deg)
+    true_anchor = np.array(cfg.cable.anchors_m[2]) + ANCHOR_OFFSET
+    assert np.linalg.norm(result.params.anchors_m[2] - true_anchor) < 0.003, result.params.anchors_m
+    for i in (0, 1, 3):
+        assert np.linalg.norm(result.params.anchors_m[i] - cfg.cable.anchors_m[i]) < 0.003
+    assert abs(result.params.drum_scale - 1.002) < 5e-4
+    np.testing.assert_allclose(result.params.com_offset_m, HIDDEN["true_com_offset_m"], atol=0.005)
+    np.testing.assert_allclose(result.params.mount_xyz_m, MOUNT[:3, 3], atol=0.002)
+
+
+@pytest.mark.slow
+def test_cli_writes_a_corrected_rig_file_that_loads(tmp_path):
+    cfg = default_rig_config()
+    cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, **HIDDEN))
+    dirs = _write_reconstructions(tmp_path, cfg, shots_per_plant=20)
+    out = tmp_path / "corrected.yaml"
+    r = CliRunner().invoke(main, ["calibrate", "robot", *map(str, dirs), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "before:" in r.output and "after:" in r.output and f"wrote {out}" in r.output
+    corrected = load_rig_config(out)
+    assert corrected.cable.drum_scale == pytest.approx(1.002, abs=1e-3)
+    assert np.linalg.norm(np.array(corrected.cable.anchors_m[2]) - np.array(cfg.cable.anchors_m[2]) - ANCHOR_OFFSET) < 0.004
+
+
+def test_missing_encoder_readings_are_named(tmp_path):
+    cfg = default_rig_config()
+    dirs = _write_reconstructions(tmp_path, cfg, shots_per_plant=4)
+    manifest = json.loads((tmp_path / "plant1" / "manifest.json").read_text())
+    del manifest["images"][3]["joints_rad"]
+    (tmp_path / "plant1" / "manifest.json").write_text(json.dumps(manifest))
+    r = CliRunner().invoke(main, ["calibrate", "robot", str(dirs[0])])
+    assert r.exit_code == 2 and "cameras[3] '0003.png': no encoder readings" in r.output, r.output
