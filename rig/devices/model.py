@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rig.devices.arm.kinematics import ArmModel, Joint, solve_aim
-from rig.core.geometry import make_transform, rotation_angle_deg
+from rig.core.geometry import make_transform, rot_axis_angle, rotation_angle_deg
 from rig.devices.cable.kinematics import (
     CableRobotGeometry,
     base_pose_from_lengths,
@@ -27,7 +27,6 @@ from rig.devices.cable.kinematics import (
     cable_lengths_m,
     require_reachable,
 )
-from rig.devices.cable.statics import roll_pitch_yaw, rpy_rotations
 from rig.devices.config import ArmConfig, CableConfig
 from rig.devices.dynamixel.control_table import COUNTS_PER_REV, counts_to_rad
 from rig.core.errors import LimitError
@@ -55,6 +54,21 @@ def cable_geometry(cable: CableConfig) -> CableRobotGeometry:
         com_m=np.array(cable.body.com_xyz_m, dtype=np.float64),
         max_tilt_deg=cable.body.max_tilt_deg,
     )
+
+
+def level_to_measured(world_R_base: np.ndarray, tilt_rad: tuple[float, float]) -> np.ndarray:
+    """The rotation nearest `world_R_base` (3, 3) whose vertical is the measured one. An
+    inclinometer's roll and pitch (Z-Y-X Euler) fix where "up" is in the base frame,
+    (-sin p, cos p sin r, cos p cos r), whatever the heading; the model's orientation is turned by
+    the smallest rotation that puts that direction on the world's z, so its heading is kept."""
+    roll, pitch = float(tilt_rad[0]), float(tilt_rad[1])
+    up_base = np.array([-math.sin(pitch), math.cos(pitch) * math.sin(roll), math.cos(pitch) * math.cos(roll)])
+    v = world_R_base @ up_base
+    axis = np.cross(v, [0.0, 0.0, 1.0])
+    s, c = float(np.linalg.norm(axis)), float(v[2])
+    if s < 1e-15:
+        return world_R_base.copy()
+    return rot_axis_angle(axis / s, math.atan2(s, c)) @ world_R_base
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,14 +158,13 @@ class RigModel:
     def pose_from_encoders(self, cable_lengths: np.ndarray, joints_rad: np.ndarray, initial_xyz_m=None,
                            tilt_rad: tuple[float, float] | None = None, tilt_source: str = "model") -> MeasuredPose:
         """The camera pose from measured cable lengths (4,) m and joint angles (J,) rad. `tilt_rad`
-        (roll, pitch) measured on the base replaces the model's (its yaw is kept); `tilt_source`
+        (roll, pitch) measured on the base sets its vertical (`level_to_measured`); `tilt_source`
         names where it came from."""
         q = np.asarray(joints_rad, dtype=np.float64)
         lengths = np.asarray(cable_lengths, dtype=np.float64)
         base, R = base_pose_from_lengths(self.geometry_for(q), lengths, initial_xyz_m, residual_tol_m=self.fk_residual_tol_m)
         if tilt_rad is not None:
-            yaw = roll_pitch_yaw(R)[2]
-            R = rpy_rotations(np.float64(tilt_rad[0]), np.float64(tilt_rad[1]), np.float64(yaw))
+            R = level_to_measured(R, tilt_rad)
         elif tilt_source != "model":
             raise ValueError(f"tilt_source {tilt_source!r} given without a measured tilt")
         world_T_cam = make_transform(R, base) @ self.arm.base_T_cam(q)

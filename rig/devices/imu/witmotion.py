@@ -4,8 +4,9 @@ The sensor streams 11-byte packets: 0x55, a type byte (0x51 acceleration, 0x52 a
 0x53 angle, ...), four little-endian int16 values and a checksum, the low byte of the sum of the
 first ten bytes. An angle packet holds roll (x), pitch (y) and yaw (z) as value / 32768 * 180
 degrees, Euler angles in Z-Y-X order (R = Rz(yaw) Ry(pitch) Rx(roll)), and the firmware version.
-The driver drops what is buffered, then reads until a valid angle packet arrives, resynchronising
-on 0x55 after a corrupt one, so every reading is fresh.
+The driver drops what is buffered and the first angle packet after it (it may have been sampled
+before the call), then returns the next valid one, resynchronising on 0x55 after a corrupt
+packet, so every reading was sampled after it was asked for.
 """
 
 from __future__ import annotations
@@ -75,6 +76,7 @@ class WitMotionInclinometer:
         """(roll, pitch, yaw) in degrees from the next valid angle packet."""
         self._transport.discard_input()
         deadline = time.monotonic() + self._timeout_s
+        skip = True
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -89,6 +91,9 @@ class WitMotionInclinometer:
                 logger.debug("%s: %s", self._transport.name, exc)
                 continue  # resynchronise on the next 0x55
             if kind == ANGLE:
+                if skip:
+                    skip = False
+                    continue
                 return tuple(v * ANGLE_LSB_DEG for v in values[:3])
 
     def read_tilt_rad(self) -> tuple[float, float]:
