@@ -14,7 +14,7 @@ reconstruction:
 - the centre-of-mass offset (base frame), which sets the base's tilt;
 - the drum scale (cable per controller millimetre);
 - the camera mount (nominal_cam_T_cam, a rotation vector and a translation);
-- and a rigid transform recon_T_world per fit, because a reconstruction whose gauge came from the
+- and a rigid transform recon_T_world per reconstruction, because a reconstruction whose gauge came from the
   tags sits wherever the tags' mean error put it.
 
 Pure computation on arrays; `load_observations` reads the JSON files (no reconstruct import).
@@ -51,12 +51,14 @@ _FREE_ANCHOR_COORDS = [(1, 0), (2, 0), (2, 1), (3, 0), (3, 1)]
 @dataclass(frozen=True, slots=True)
 class Observations:
     """N shots. recon_T_cam: (N, 4, 4) refined poses; cable_lengths_m: (N, 4) and joints_rad
-    (N, J) encoder readings; names: (N,) "RECON_DIR:image" for messages."""
+    (N, J) encoder readings; names: (N,) "RECON_DIR:image" for messages; recon_index: (N,) int,
+    which reconstruction (its own frame) each shot belongs to."""
 
     recon_T_cam: np.ndarray
     cable_lengths_m: np.ndarray
     joints_rad: np.ndarray
     names: tuple[str, ...]
+    recon_index: np.ndarray
 
 
 def _stack_dir(recon_dir: Path) -> Path:
@@ -73,8 +75,8 @@ def _stack_dir(recon_dir: Path) -> Path:
 def load_observations(recon_dirs: list[Path]) -> Observations:
     """Registered images of each reconstruction with their encoder readings from the stack's
     manifest (matched by image file name)."""
-    poses, lengths, joints, names = [], [], [], []
-    for recon in map(Path, recon_dirs):
+    poses, lengths, joints, names, which = [], [], [], [], []
+    for r, recon in enumerate(map(Path, recon_dirs)):
         path = recon / "cameras.json"
         if not path.is_file():
             raise CalibrationError(f"{recon}: no cameras.json (is it a reconstruction's output directory?)")
@@ -92,16 +94,17 @@ def load_observations(recon_dirs: list[Path]) -> Observations:
             lengths.append(rec["cable_lengths_m"])
             joints.append(rec["joints_rad"])
             names.append(f"{recon}:{cam['name']}")
+            which.append(r)
     if len(poses) < 12:
         raise CalibrationError(f"{len(poses)} registered images in {', '.join(map(str, recon_dirs))}: need at least 12")
     return Observations(np.array(poses), np.array(lengths, dtype=np.float64), np.array(joints, dtype=np.float64),
-                        tuple(names))
+                        tuple(names), np.array(which, dtype=int))
 
 
 @dataclass(frozen=True, slots=True)
 class RobotParameters:
     """anchors_m (4, 3) world; com_offset_m (3,) base frame; drum_scale; mount_rotvec (3,) and
-    mount_xyz_m (3,): nominal_cam_T_cam; recon_T_world (4, 4)."""
+    mount_xyz_m (3,): nominal_cam_T_cam; recon_T_world (R, 4, 4), one per reconstruction."""
 
     anchors_m: np.ndarray
     com_offset_m: np.ndarray
@@ -130,8 +133,7 @@ class _Problem:
     """The parameter vector <-> parameters and the batched prediction of every camera pose."""
 
     names = ([f"anchor{a}.{'xyz'[i]}" for a, i in _FREE_ANCHOR_COORDS] + ["com.x", "com.y", "com.z", "drum_scale"]
-             + [f"mount.r{'xyz'[i]}" for i in range(3)] + [f"mount.{'xyz'[i]}" for i in range(3)]
-             + [f"gauge.r{'xyz'[i]}" for i in range(3)] + [f"gauge.{'xyz'[i]}" for i in range(3)])
+             + [f"mount.r{'xyz'[i]}" for i in range(3)] + [f"mount.{'xyz'[i]}" for i in range(3)])
 
     def __init__(self, rig: RigConfig, obs: Observations) -> None:
         self.rig, self.obs = rig, obs
@@ -142,15 +144,19 @@ class _Problem:
         self.com_nominal = np.array([self.model.com_m(q) for q in obs.joints_rad])  # (N, 3)
         self.com_share = 1.0 - share  # the body's centre moves the whole centre by this fraction
         self.p_guess = None
+        self.n_recon = int(obs.recon_index.max()) + 1
+        self.names = _Problem.names + [f"gauge{r}.{k}" for r in range(self.n_recon)
+                                       for k in ("rx", "ry", "rz", "x", "y", "z")]
 
     def unpack(self, x: np.ndarray) -> RobotParameters:
         anchors = self.model.cable.anchors_m.copy()
         for k, (a, i) in enumerate(_FREE_ANCHOR_COORDS):
             anchors[a, i] += x[k]
         j = len(_FREE_ANCHOR_COORDS)
-        G = np.eye(4)
-        G[:3, :3] = rotation_from_rotvec(x[j + 10:j + 13])
-        G[:3, 3] = x[j + 13:j + 16]
+        G = np.tile(np.eye(4), (self.n_recon, 1, 1))
+        for r in range(self.n_recon):
+            g = x[j + 10 + 6 * r:j + 16 + 6 * r]
+            G[r, :3, :3], G[r, :3, 3] = rotation_from_rotvec(g[:3]), g[3:]
         return RobotParameters(anchors, x[j:j + 3].copy(), float(1.0 + x[j + 3]), x[j + 4:j + 7].copy(),
                                x[j + 7:j + 10].copy(), G)
 
@@ -166,7 +172,7 @@ class _Problem:
         world_T_base[:, :3, :3], world_T_base[:, :3, 3] = eq.R, eq.p_m
         mount = np.eye(4)
         mount[:3, :3], mount[:3, 3] = rotation_from_rotvec(prm.mount_rotvec), prm.mount_xyz_m
-        return prm.recon_T_world @ world_T_base @ self.base_T_cam @ mount
+        return prm.recon_T_world[self.obs.recon_index] @ world_T_base @ self.base_T_cam @ mount
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         return pose_residual(self.predict(self.unpack(x)), self.obs.recon_T_cam)
@@ -205,14 +211,12 @@ def corrected_rig(rig: RigConfig, prm: RobotParameters) -> RigConfig:
 def calibrate_robot(rig: RigConfig, obs: Observations) -> CalibrationResult:
     """Least-squares fit of the robot's kinematic parameters to the reconstructed poses."""
     problem = _Problem(rig, obs)
-    x0 = np.zeros(len(_Problem.names))
-    pred0 = problem.predict(problem.unpack(x0))
-    # "before": the rig file's model, only the gauge fitted (otherwise the frame offset dominates)
-    gauge = slice(len(x0) - 6, len(x0))
+    x0 = np.zeros(len(problem.names))
+    # "before": the rig file's model, only the gauges fitted (otherwise the frame offset dominates)
+    gauge = slice(len(_Problem.names), len(x0))
     fit0 = least_squares(lambda g: problem.residual(np.r_[x0[:gauge.start], g]), x0[gauge], x_scale=0.01)
     before = pose_errors(problem.predict(problem.unpack(np.r_[x0[:gauge.start], fit0.x])), obs.recon_T_cam)
-    del pred0
-    scale = np.r_[np.full(len(_FREE_ANCHOR_COORDS), 0.01), [0.01] * 3, [0.001], [0.01] * 3, [0.01] * 3, [0.01] * 3, [0.01] * 3]
+    scale = np.r_[np.full(len(_FREE_ANCHOR_COORDS), 0.01), [0.01] * 3, [0.001], [0.01] * 6, np.full(6 * problem.n_recon, 0.01)]
     fit = least_squares(problem.residual, np.r_[x0[:gauge.start], fit0.x], x_scale=scale, method="trf",
                         diff_step=1e-6, xtol=1e-12, ftol=1e-12)
     prm = problem.unpack(fit.x)
@@ -221,7 +225,7 @@ def calibrate_robot(rig: RigConfig, obs: Observations) -> CalibrationResult:
     _, sing, vt = np.linalg.svd(J, full_matrices=False)
     # per parameter: the smallest singular value among the directions it dominates
     sensitivity = {}
-    for k, name in enumerate(_Problem.names):
+    for k, name in enumerate(problem.names):
         sensitivity[name] = float(sing[int(np.argmax(np.abs(vt[:, k])))])
     logger.info("robot calibration: %d images, %d evaluations", len(obs.names), fit.nfev)
     return CalibrationResult(prm, before[0], before[1], after[0], after[1], sensitivity, corrected_rig(rig, prm))
