@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rig.devices.cable.statics import tilt_deg
 from rig.devices.arm.kinematics import ArmModel, Joint, solve_aim
 from rig.core.geometry import make_transform, rot_axis_angle, rotation_angle_deg
 from rig.devices.cable.kinematics import (
@@ -133,8 +134,17 @@ class RigModel:
         c = np.asarray(camera_centre_m, dtype=np.float64)
         d = np.asarray(target_m, dtype=np.float64) - c
         R = np.eye(3)
+        base = c
         for _ in range(iterations):
-            sol = solve_aim(self.arm, c, c + R.T @ d)  # the aim in the (tilted) base frame
+            try:
+                sol = solve_aim(self.arm, c, c + R.T @ d)  # the aim in the (tilted) base frame
+            except LimitError as exc:
+                if not np.any(R != np.eye(3)):
+                    raise
+                raise LimitError(
+                    f"viewpoint {np.round(c, 3).tolist()} m aimed at {np.round(c + d, 3).tolist()} m needs the base at "
+                    f"{np.round(base, 3).tolist()} m, tilted {float(tilt_deg(R)):.1f} deg: {str(exc).split(': ', 1)[-1]}"
+                ) from None
             q = sol.joints_rad
             base = c - R @ self.arm.base_T_cam(q)[:3, 3]
             geom = self.geometry_for(q)
