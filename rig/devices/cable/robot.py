@@ -8,7 +8,7 @@ the cable geometry (homing one winch while the others hold would drag the base).
 
 Axis convention (grbl's default homing direction, positive towards the switch): winch i is grbl
 axis `controller.axes[i]`, positive reels cable in, and its machine position is
-`axis_mm = ref_mm[i] - (L_i - park_lengths_m[i]) * 1000`, where `ref_mm` is the machine position
+`axis_mm = ref_mm[i] - (L_i - park_lengths_m[i]) * 1000 / drum_scale`, where `ref_mm` is the machine position
 of the switch trip point: the homed MPos read back after `$H` (minus the pull-off on stock grbl,
 zero with HOMING_FORCE_SET_ORIGIN) plus the pull-off. grbl's soft-limit window [-$130.., 0]
 is therefore the cable length range [L_park, L_park + max travel] on stock grbl (shifted by the
@@ -43,7 +43,8 @@ class CableRobot:
     """The base. `park_lengths_m`: (4,) cable lengths (m), taut, with the base in its parking
     fixture; `winches`, if given, are checked against the controller's $100.. steps/mm when
     homing; measured lengths whose FK residual exceeds `fk_residual_tol_m` raise `LimitError`
-    (a slipped cable)."""
+    (a slipped cable); `drum_scale` is the cable really paid out per millimetre the controller
+    counts (a drum-radius correction)."""
 
     def __init__(
         self,
@@ -56,6 +57,7 @@ class CableRobot:
         stop_settle_s: float = 1.0,
         fk_residual_tol_m: float = 0.005,
         force_set_origin: bool = False,
+        drum_scale: float = 1.0,
     ) -> None:
         home = np.array(park_lengths_m, dtype=np.float64)
         if home.shape != (4,) or not np.all(np.isfinite(home)) or np.any(home <= 0):
@@ -67,6 +69,7 @@ class CableRobot:
         if segment_m <= 0:
             raise ValueError(f"segment_m must be > 0, got {segment_m}")
         home.setflags(write=False)
+        self._drum_scale = float(drum_scale)  # metres of cable per metre the controller counts
         self._geom = geometry
         self._ctrl = controller
         self._home_lengths_m = home
@@ -114,10 +117,10 @@ class CableRobot:
         return self._ref_mm
 
     def axes_mm_for_lengths(self, lengths_m: np.ndarray) -> np.ndarray:
-        return self._ref() - (np.asarray(lengths_m, dtype=np.float64) - self._home_lengths_m) * 1000.0
+        return self._ref() - (np.asarray(lengths_m, dtype=np.float64) - self._home_lengths_m) * 1000.0 / self._drum_scale
 
     def lengths_for_axes_mm(self, axes_mm: np.ndarray) -> np.ndarray:
-        return self._home_lengths_m + (self._ref() - np.asarray(axes_mm, dtype=np.float64)) / 1000.0
+        return self._home_lengths_m + self._drum_scale * (self._ref() - np.asarray(axes_mm, dtype=np.float64)) / 1000.0
 
     # -- commands ------------------------------------------------------------------------------
     def home(self, timeout_s: float | None = None, park_speed_m_s: float = 0.05,
@@ -136,7 +139,7 @@ class CableRobot:
         if status.state == "Idle":
             if self._ref_mm is None:  # homed by an earlier process: the origin its build sets
                 self._ref_mm = np.full(4, pulloff if self._force_origin else 0.0)
-            parked = base_position_from_lengths(self._geom, self._home_lengths_m + pulloff / 1000.0, self._home_xyz_m)
+            parked = base_position_from_lengths(self._geom, self._home_lengths_m + self._drum_scale * pulloff / 1000.0, self._home_xyz_m)
             here = self._position_from_status(status)
             if np.linalg.norm(here - parked) > 1e-3:
                 logger.info("homing: base at %s m, returning to its parking fixture first", format_xyz(here))
@@ -171,27 +174,30 @@ class CableRobot:
         if bad.size:
             i = int(bad[0])
             length = self.lengths_for_axes_mm(axes_mm)[i]
-            lmin, lmax = sorted(self._home_lengths_m[i] + (self._ref_mm[i] - np.array([lo[i], hi[i]])) / 1000.0)
+            lmin, lmax = sorted(self.lengths_for_axes_mm(np.stack([lo, hi]))[:, i])
             raise LimitError(
                 f"{what}: winch {i} ({self._ctrl.axes[i]}) cable {length:.4f} m (axis {axes_mm[i]:.3f} mm) outside "
                 f"the controller's soft limits [{lo[i]:.1f}, {hi[i]:.1f}] mm = cable [{lmin:.4f}, {lmax:.4f}] m"
             )
 
     def move_to(
-        self, xyz_m: Sequence[float] | np.ndarray, max_speed_m_s: float, max_accel_m_s2: float, timeout_s: float
+        self, xyz_m: Sequence[float] | np.ndarray, max_speed_m_s: float, max_accel_m_s2: float, timeout_s: float,
+        com_m: np.ndarray | None = None,
     ) -> np.ndarray:
         """Move the base in a straight line to `xyz_m` (3,) world frame and return the measured
-        position once the controller is idle.
+        position once the controller is idle. `com_m` (3,) base frame: the suspended mass's centre
+        at the target (the arm's pose moves it), which sets the tilt the lengths are planned for.
 
         The target and the whole path are checked first (`LimitError`, before any motion byte
         is sent). Raises `EStop` if `stop()` interrupts the move, `GrblError`/`GrblAlarm`/
         `DeviceTimeout`/`PortLost` from the controller.
         """
         target = np.array(xyz_m, dtype=np.float64).reshape(3)
-        require_reachable(self._geom, target)
+        geom = self._geom if com_m is None or self._geom.com_m is None else self._geom.with_com(com_m)
+        require_reachable(geom, target)
         start = self._known_xyz_m.copy() if self._known_xyz_m is not None else self.position_m()
-        segments = plan_line(self._geom, start, target, max_speed_m_s, max_accel_m_s2, self._segment_m)
-        check_path(self._geom, segments)
+        segments = plan_line(geom, start, target, max_speed_m_s, max_accel_m_s2, self._segment_m)
+        check_path(geom, segments)
         for seg in segments:
             self.check_soft_limits(self.axes_mm_for_lengths(seg.cable_lengths_m), f"move to {format_xyz(target)} m")
         deadline = time.monotonic() + timeout_s
