@@ -141,6 +141,7 @@ class RigModel:
             except LimitError as exc:
                 if not np.any(R != np.eye(3)):
                     raise
+                self._require_base_reachable(geom, c, base)  # statics outside the footprint mean nothing
                 raise LimitError(
                     f"viewpoint {np.round(c, 3).tolist()} m aimed at {np.round(c + d, 3).tolist()} m needs the base at "
                     f"{np.round(base, 3).tolist()} m, tilted {float(tilt_deg(R)):.1f} deg: {str(exc).split(': ', 1)[-1]}"
@@ -154,6 +155,14 @@ class RigModel:
             if done:
                 break
         base = c - R @ self.arm.base_T_cam(q)[:3, 3]
+        self._require_base_reachable(geom, c, base)
+        R = base_rotation(geom, base)
+        world_T_cam = make_transform(R, base) @ self.arm.base_T_cam(q)
+        return ShotSolution(base, q, cable_lengths_m(geom, base), world_T_cam, R, geom.com_m)
+
+    @staticmethod
+    def _require_base_reachable(geom: CableRobotGeometry, c: np.ndarray, base: np.ndarray) -> None:
+        """`LimitError` naming the viewpoint and the base position if the base cannot go there."""
         try:
             require_reachable(geom, base)
         except LimitError as exc:
@@ -161,9 +170,6 @@ class RigModel:
                 f"viewpoint {np.round(c, 3).tolist()} m needs the base at "
                 f"{np.round(base, 3).tolist()} m: {exc}"
             ) from None
-        R = base_rotation(geom, base)
-        world_T_cam = make_transform(R, base) @ self.arm.base_T_cam(q)
-        return ShotSolution(base, q, cable_lengths_m(geom, base), world_T_cam, R, geom.com_m)
 
     def pose_from_encoders(self, cable_lengths: np.ndarray, joints_rad: np.ndarray, initial_xyz_m=None,
                            tilt_rad: tuple[float, float] | None = None, tilt_source: str = "model") -> MeasuredPose:
