@@ -39,7 +39,7 @@ def test_every_command_has_a_short_help_that_fits():
 def test_required_options_are_marked():
     r = run("capture", "--help")
     assert "[required unless --resume]" in r.output
-    r = run("calibrate", "-h")
+    r = run("calibrate", "camera", "-h")
     assert re.search(r"--square-mm FLOAT\s+Side of one board square \(or circle spacing\)\s+in mm.\s+\[required\]", r.output), r.output
 
 
