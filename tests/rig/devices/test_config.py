@@ -94,6 +94,7 @@ def test_winch_firmware_block_and_feed_hold_stopping_distance_within_the_margin(
     assert fw.stopping_distance_m(0.10) == pytest.approx(0.025)  # 100 mm/s of cable at 200 mm/s^2
     # a controller that brakes too gently for the margin is refused, naming the numbers
     text = sim_rig_text().replace("    accel_mm_s2: 200\n", "    accel_mm_s2: 50\n")
-    with pytest.raises(ConfigError, match=r"cable \(line \d+\): firmware.accel_mm_s2 50: a feed hold at max_speed_m_s "
-                                          r"0.1 runs on 100.0 mm, more than margin_m 0.05 m"):
+    line = text.splitlines().index("  firmware:") + 1  # the error points at the block it names
+    with pytest.raises(ConfigError, match=rf"cable.firmware \(line {line}\): firmware.accel_mm_s2 50: a feed hold at "
+                                          r"max_speed_m_s 0.1 runs on 100.0 mm, more than margin_m 0.05 m"):
         load_rig_config(write(tmp_path, text))
