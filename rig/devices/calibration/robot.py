@@ -138,7 +138,7 @@ class _Problem:
     def __init__(self, rig: RigConfig, obs: Observations) -> None:
         self.rig, self.obs = rig, obs
         self.model = RigModel.from_sections(rig.cable, rig.arm)
-        self.home_lengths_m = cable_lengths_m(cable_geometry(rig.cable), rig.cable.home_xyz_m)
+        self.park_lengths_m = cable_lengths_m(cable_geometry(rig.cable), rig.cable.home_xyz_m)
         self.base_T_cam = np.array([self.model.arm.base_T_cam(q) for q in obs.joints_rad])  # (N, 4, 4)
         share = self.model.arm_mass_kg / self.model.cable.base_mass_kg
         self.com_nominal = np.array([self.model.com_m(q) for q in obs.joints_rad])  # (N, 3)
@@ -163,7 +163,7 @@ class _Problem:
     def predict(self, prm: RobotParameters) -> np.ndarray:
         """(N, 4, 4) predicted recon_T_cam."""
         body = statics.RigidBase(prm.anchors_m, self.model.cable.attachments_m, self.model.cable.base_mass_kg, np.zeros(3))
-        lengths = self.home_lengths_m + prm.drum_scale * (self.obs.cable_lengths_m - self.home_lengths_m)
+        lengths = self.park_lengths_m + prm.drum_scale * (self.obs.cable_lengths_m - self.park_lengths_m)
         com = self.com_nominal + self.com_share * prm.com_offset_m
         p0 = self.p_guess if self.p_guess is not None else np.broadcast_to(self.rig.cable.home_xyz_m, (len(lengths), 3))
         eq = statics.settle(body, lengths, com, p0)

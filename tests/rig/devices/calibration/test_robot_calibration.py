@@ -45,10 +45,10 @@ def _write_reconstructions(tmp_path, cfg, shots_per_plant=None):
         from rig.devices.cable.kinematics import cable_lengths_m
         from rig.devices.model import cable_geometry
 
-        home_lengths = cable_lengths_m(cable_geometry(cfg.cable), cfg.cable.home_xyz_m)
+        park_lengths = cable_lengths_m(cable_geometry(cfg.cable), cfg.cable.home_xyz_m)
         for k, shot in enumerate(plan.shots[:shots_per_plant]):
             sol = nominal.solve_viewpoint(shot.camera_centre_m, shot.target_m)
-            true_lengths = home_lengths + cfg.sim.true_drum_scale * (sol.cable_lengths_m - home_lengths)
+            true_lengths = park_lengths + cfg.sim.true_drum_scale * (sol.cable_lengths_m - park_lengths)
             T = truth.pose_from_encoders(true_lengths, sol.joints_rad, sol.base_xyz_m).world_T_cam @ MOUNT
             noise = make_transform(rotation_from_rotvec(np.radians(rng.normal(0, 0.02 / np.sqrt(3), 3))),
                                    rng.normal(0, 0.0003 / np.sqrt(3), 3))
