@@ -37,6 +37,7 @@ class RigHardware:
         self.robot = devices.robot
         self.arm = devices.arm
         self.camera = devices.camera
+        self.imu = devices.imu
         self.time_scale = devices.time_scale  # simulated seconds per wall second (1 on real hardware)
         self._cable_cfg = cable
         self._arm_cfg = arm
@@ -100,7 +101,7 @@ class RigHardware:
         watcher.start()
         try:
             self._last_base_xyz_m = self.robot.move_to(
-                solution.base_xyz_m, cable.max_speed_m_s, cable.max_accel_m_s2, cable.move_timeout_s)
+                solution.base_xyz_m, cable.max_speed_m_s, cable.max_accel_m_s2, cable.move_timeout_s, solution.com_m)
         except RigError as exc:
             done.set()
             watcher.join()
@@ -118,7 +119,10 @@ class RigHardware:
         lengths = self.robot.cable_lengths_m()
         present = self.arm.read_present_positions_rad()
         joints = np.array([present[i] for i in self._ids])
-        return self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m)
+        if self.imu is None:
+            return self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m)
+        return self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m, tilt_rad=self.imu.read_tilt_rad(),
+                                             tilt_source=f"imu:{self.imu.name}")
 
     def settle(self, duration_s: float) -> None:
         """Wait `duration_s` (of the rig's time: simulated seconds on the simulator) for vibrations
@@ -185,4 +189,7 @@ def opened(hw: RigHardware) -> Iterator[RigHardware]:
         stack.callback(hw.arm.close)
         hw.camera.open()
         stack.callback(hw.camera.close)
+        if hw.imu is not None:
+            hw.imu.open()
+            stack.callback(hw.imu.close)
         yield hw
