@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -140,7 +141,7 @@ class CaptureEngine:
                 self.hardware.settle(self.settings.settle_s)
                 image = self.hardware.capture()
                 measured = self.hardware.measure_pose()
-                writer.add_image(shot.index, image, _record(shot, sol, measured))
+                writer.add_image(shot.index, image, _record(shot, sol, measured, self.settings))
                 logger.debug("shot %d/%d written", shot.index + 1, total)
                 if self.progress:
                     self.progress(len(writer.done_indices), total)
@@ -181,7 +182,17 @@ def _where(current: Shot | None, done: set[int]) -> str:
     return f"{when} shot {current.index} (stack {current.stack}, {current.sector_deg:.0f} deg, shot {current.shot_in_stack})"
 
 
-def _record(shot: Shot, sol: ShotSolution, measured: MeasuredPose) -> dict:
+def tag_sigmas(settings: CaptureSettings, measured: MeasuredPose) -> dict[str, float]:
+    """The tag's prior sigmas: the `capture` section's (encoders and arm chain) combined with
+    what the model's parameter uncertainty gives this pose (`MeasuredPose.uncertainty`), so a
+    tilt computed from an uncertain centre of mass is not trusted like a measured one."""
+    u = measured.uncertainty
+    pos, rot = (0.0, 0.0) if u is None else (u.position_sigma_m, u.rotation_sigma_deg)
+    return {"position_m": math.hypot(settings.pose_prior_position_m, pos),
+            "rotation_deg": math.hypot(settings.pose_prior_rotation_deg, rot)}
+
+
+def _record(shot: Shot, sol: ShotSolution, measured: MeasuredPose, settings: CaptureSettings) -> dict:
     return {
         "stack": shot.stack,
         "sector_deg": shot.sector_deg,
@@ -189,6 +200,7 @@ def _record(shot: Shot, sol: ShotSolution, measured: MeasuredPose) -> dict:
         "world_T_cam": measured.world_T_cam.tolist(),
         "world_T_cam_source": "encoders",
         "tilt_source": measured.tilt_source,
+        "pose_prior_sigmas": tag_sigmas(settings, measured),
         "world_R_base": measured.world_R_base.tolist(),
         "world_T_cam_commanded": sol.world_T_cam.tolist(),
         "base_xyz_m": measured.base_xyz_m.tolist(),

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from capture.errors import StackError
-from capture.stack_header import StackHeader
+from capture.stack_header import StackHeader, check_prior_sigmas
 from rig.core.atomic import atomic_write_bytes, atomic_writer, fsync_directory
 
 logger = logging.getLogger(__name__)
@@ -38,7 +38,8 @@ def utc_now() -> str:
 @dataclass(frozen=True, slots=True)
 class StackImage:
     """One image of a stack. world_T_cam: (4, 4) float64, the pose the shot was tagged with;
-    world_T_cam_commanded: (4, 4) the pose the plan asked for (None for imported stacks)."""
+    world_T_cam_commanded: (4, 4) the pose the plan asked for (None for imported stacks);
+    prior_sigmas: this tag's own (position_m, rotation_deg) sigmas, None where the stack's apply."""
 
     index: int
     file: str
@@ -46,6 +47,7 @@ class StackImage:
     world_T_cam_source: str
     world_T_cam_commanded: np.ndarray | None
     record: dict  # the full manifest entry (stack, sector_deg, joints_rad, ...)
+    prior_sigmas: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +105,7 @@ def read_stack(path: str | Path) -> Stack:
         where = f"{mpath}: images[{k}]"
         try:
             cmd = rec.get("world_T_cam_commanded")
+            sigmas = rec.get("pose_prior_sigmas")
             images.append(
                 StackImage(
                     int(rec["index"]),
@@ -111,6 +114,7 @@ def read_stack(path: str | Path) -> Stack:
                     str(rec.get("world_T_cam_source", "unknown")),
                     None if cmd is None else _matrix(cmd, (4, 4), f"{where}.world_T_cam_commanded"),
                     rec,
+                    None if sigmas is None else check_prior_sigmas(sigmas, where),
                 )
             )
         except KeyError as exc:

@@ -39,6 +39,20 @@ def _positive_int(value: Any, where: str) -> int:
     return int(value)
 
 
+def check_prior_sigmas(value: Any, where: str) -> tuple[float, float]:
+    """(position_m, rotation_deg) of a `pose_prior_sigmas` mapping (the stack's, or one image's);
+    StackError naming `where` unless both are finite numbers > 0."""
+    if not isinstance(value, Mapping):
+        raise StackError(f"{where}: pose_prior_sigmas must be a mapping with position_m and rotation_deg, got {value!r}")
+    out = []
+    for key in ("position_m", "rotation_deg"):
+        v = value.get(key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or not v > 0:
+            raise StackError(f"{where}: pose_prior_sigmas.{key} must be > 0, got {v!r}")
+        out.append(float(v))
+    return out[0], out[1]
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class StackCamera:
     """The camera a stack was shot with. K: (3, 3) and dist: (5,) [k1, k2, p1, p2, k3] in OpenCV's
@@ -92,10 +106,7 @@ class StackHeader:
         if self.camera is not None and self.image_size_px is not None:
             raise StackError(f"stack {self.stack_id!r}: image_size_px is for stacks without a camera section (the camera gives the size)")
         if self.pose_prior_sigmas is not None:
-            for key in ("position_m", "rotation_deg"):
-                value = self.pose_prior_sigmas.get(key)
-                if not isinstance(value, (int, float)) or not value > 0:
-                    raise StackError(f"stack {self.stack_id!r}: pose_prior_sigmas.{key} must be > 0, got {value!r}")
+            check_prior_sigmas(self.pose_prior_sigmas, f"stack {self.stack_id!r}")
         clash = (set(self.extra) & WRITER_KEYS) | (set(self.extra) & set(_HEADER_KEYS))
         if clash:
             raise StackError(f"stack {self.stack_id!r}: extra sections {sorted(clash)} are fields of the format itself")

@@ -158,10 +158,12 @@ def problem_from_landmarks(
     world_T_cams: Sequence[np.ndarray | None],
     prior_world_T_cams: Sequence[np.ndarray | None] | None = None,
     gauge_images: tuple[int, int] | None = None,
+    prior_sigmas: np.ndarray | None = None,
 ) -> BundleProblem:
     """BundleProblem over the posed images (world_T_cams[i] not None), observations from the
     landmarks' tracks (observations in unposed images are skipped). `gauge_images` are image
-    indices (default: the first two posed images). Bookkeeping fields are filled."""
+    indices (default: the first two posed images); `prior_sigmas` (images, 2) per-image tag
+    sigmas (position m, rotation deg). Bookkeeping fields are filled."""
     images = [i for i, T in enumerate(world_T_cams) if T is not None]
     cam_of_image = np.full(len(world_T_cams), -1, dtype=np.int64)
     cam_of_image[images] = np.arange(len(images))
@@ -187,7 +189,8 @@ def problem_from_landmarks(
         world_T_cams=np.array([world_T_cams[i] for i in images], dtype=np.float64).reshape(-1, 4, 4),
         prior_world_T_cams=tuple(priors[i] for i in images),
         points_world=landmarks.points_world.copy(), obs_cam=obs_cam, obs_point=obs_point,
-        obs_px=obs_px.astype(np.float64), gauge_cameras=gauge, camera_images=img, obs_feature=obs_feat)
+        obs_px=obs_px.astype(np.float64), gauge_cameras=gauge, camera_images=img, obs_feature=obs_feat,
+        prior_sigmas=None if prior_sigmas is None else np.asarray(prior_sigmas, dtype=np.float64)[img])
 
 
 def landmarks_after_bundle(landmarks: Landmarks, problem: BundleProblem, result: BundleResult) -> Landmarks:

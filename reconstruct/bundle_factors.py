@@ -14,7 +14,8 @@ Factors:
   fx = fy), its manifold is (f, k1, k2) and (u0, v0) stay fixed at the given principal point.
   k2 is pinned by a tight prior; f gets a weak prior `focal_prior_sigma_rel * f0`.
 - Pose priors on every camera with a tag (`prior_world_T_cams[i]`), sigmas `prior_rotation_sigma_deg`
-  and `prior_position_sigma_m` (GTSAM's Pose3 tangent order: rotation, then translation). With
+  and `prior_position_sigma_m`, or the camera's own (`BundleProblem.prior_sigmas`: a tag from a
+  model states its pose's uncertainty) (GTSAM's Pose3 tangent order: rotation, then translation). With
   `hand_eye`, the tag is world_T_tag and the prior becomes a custom factor on (x_i, m_0) with
   error Log(world_T_tag^-1 * x_i * m_0^-1), plus a weak prior on m_0 at its initial value.
 - Gauge when there are fewer than two tags: camera `gauge_cameras[0]` is fixed by a tight prior
@@ -68,9 +69,9 @@ def _pose_sigmas(rotation_deg: float, position_m: float) -> gtsam.noiseModel.Dia
     return gtsam.noiseModel.Diagonal.Sigmas(np.r_[np.full(3, np.radians(rotation_deg)), np.full(3, position_m)])
 
 
-def _stacked(noise: gtsam.noiseModel.Diagonal, copies: int) -> gtsam.noiseModel.Diagonal:
-    """The diagonal noise model of `copies` stacked errors that each have `noise`."""
-    return gtsam.noiseModel.Diagonal.Sigmas(np.tile(noise.sigmas(), copies))
+def _stacked(noises: Sequence[gtsam.noiseModel.Diagonal]) -> gtsam.noiseModel.Diagonal:
+    """The diagonal noise model of the stacked errors that each have their own of `noises`."""
+    return gtsam.noiseModel.Diagonal.Sigmas(np.concatenate([n.sigmas() for n in noises]))
 
 
 def _pixel_noise(config: BundleConfig):
@@ -185,18 +186,20 @@ def build_graph(problem: BundleProblem, config: BundleConfig, tags: Sequence[int
                                                            KEY_L(int(problem.obs_point[m])), cals[c]))
 
     # priors, hand-eye, gauge
-    prior_noise = _pose_sigmas(config.prior_rotation_sigma_deg, config.prior_position_sigma_m)
+    sigmas = problem.prior_sigmas
+    prior_noise = [_pose_sigmas(config.prior_rotation_sigma_deg, config.prior_position_sigma_m) if sigmas is None
+                   else _pose_sigmas(sigmas[i, 1], sigmas[i, 0]) for i in tags]
     if config.hand_eye:
         mount0 = problem.initial_tag_T_cam if problem.initial_tag_T_cam is not None else np.eye(4)
         values.insert(KEY_M(0), _pose3(mount0))
         graph.add(gtsam.PriorFactorPose3(KEY_M(0), _pose3(mount0), _pose_sigmas(
             config.hand_eye_prior_rotation_sigma_deg, config.hand_eye_prior_position_sigma_m)))
         invs = [_pose3(problem.prior_world_T_cams[i]).inverse() for i in tags]
-        graph.add(gtsam.CustomFactor(_stacked(prior_noise, len(tags)), [KEY_X(i) for i in tags] + [KEY_M(0)],
+        graph.add(gtsam.CustomFactor(_stacked(prior_noise), [KEY_X(i) for i in tags] + [KEY_M(0)],
                                      partial(_tag_errors, invs)))
     else:
-        for i in tags:
-            graph.add(gtsam.PriorFactorPose3(KEY_X(i), _pose3(problem.prior_world_T_cams[i]), prior_noise))
+        for i, noise in zip(tags, prior_noise):
+            graph.add(gtsam.PriorFactorPose3(KEY_X(i), _pose3(problem.prior_world_T_cams[i]), noise))
     gauge = "tags"
     if len(tags) < 2:
         g0, g1 = problem.gauge_cameras

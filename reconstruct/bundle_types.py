@@ -83,6 +83,8 @@ class BundleProblem:
     initial_tag_T_cam: (4, 4) start of the hand-eye mount (identity when None).
     camera_images, obs_feature: optional bookkeeping (N,) / (M,) int64 image index per camera and
     feature index per observation, used by `landmarks_after_bundle`.
+    prior_sigmas: (N, 2) float64 per-camera tag sigmas (position m, rotation deg) replacing the
+    config's, or None.
     """
 
     intrinsics: tuple[Intrinsics, ...]
@@ -96,6 +98,7 @@ class BundleProblem:
     initial_tag_T_cam: np.ndarray | None = None
     camera_images: np.ndarray | None = None
     obs_feature: np.ndarray | None = None
+    prior_sigmas: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.intrinsics)
@@ -111,6 +114,10 @@ class BundleProblem:
                                  f"{getattr(arr, 'dtype', type(arr).__name__)} {getattr(arr, 'shape', '')}")
         if len(self.prior_world_T_cams) != n:
             raise InputError(f"BundleProblem: {len(self.prior_world_T_cams)} priors for {n} cameras")
+        if self.prior_sigmas is not None and (not isinstance(self.prior_sigmas, np.ndarray)
+                                              or self.prior_sigmas.shape != (n, 2) or not np.all(self.prior_sigmas > 0)):
+            raise InputError(f"BundleProblem.prior_sigmas must be an (N={n}, 2) array of sigmas > 0, got "
+                             f"{getattr(self.prior_sigmas, 'shape', type(self.prior_sigmas).__name__)}")
         if m and (self.obs_cam.min() < 0 or self.obs_cam.max() >= n):
             raise InputError(f"BundleProblem.obs_cam out of range [0, {n}): {self.obs_cam.min()}..{self.obs_cam.max()}")
         p = self.points_world.shape[0]

@@ -265,7 +265,8 @@ def _with_gps_priors(dataset: Dataset, paths: list[Path], required: bool) -> Dat
 def dataset_from_stack(stack_dir: str | Path, intrinsics_file: str | Path | None = None,
                        no_priors: bool = False) -> Dataset:
     """Dataset from a rig stack: manifest intrinsics (unless `intrinsics_file`), `world_T_cam` pose
-    priors (ignored with `no_priors`), `pose_prior_sigmas`. A stack without a `camera` section
+    priors (ignored with `no_priors`), `pose_prior_sigmas` (the stack's, and each image's own where
+    it has them). A stack without a `camera` section
     falls back to EXIF or the focal guess (reported through `intrinsics_source`)."""
     from capture.errors import StackError
     from capture.stack import read_stack
@@ -297,7 +298,7 @@ def dataset_from_stack(stack_dir: str | Path, intrinsics_file: str | Path | None
             continue
         intr, src = _intrinsics_for(p, image_size_px(p), K, dist, file_size)
         prior = None if no_priors else np.ascontiguousarray(im.world_T_cam, dtype=np.float64)
-        views.append(ViewInput(name, str(p), intr, prior))
+        views.append(ViewInput(name, str(p), intr, prior, None if no_priors else im.prior_sigmas))
         sources.append(src)
     if not views:
         raise InputError(f"stack {stack.path}: no image on disk ({len(stack.images)} listed)")

@@ -216,9 +216,10 @@ def _back_end(dataset: Dataset, config: PipelineConfig, front: FrontEnd,
     calibrate = dataset.intrinsics_estimated if config.calibrate is None else config.calibrate
     try:
         if front.priors is not None and dataset.prior_rotation_known and n >= 2:
-            return reconstruct_with_priors(front.tracks, front.features, front.intrinsics, front.priors,
-                                           _prior_bundle(dataset, config.bundle, config.priors, calibrate),
-                                           config.triangulation, config.priors, timer), []
+            bundle = _prior_bundle(dataset, config.bundle, config.priors, calibrate)
+            return reconstruct_with_priors(front.tracks, front.features, front.intrinsics, front.priors, bundle,
+                                           config.triangulation, config.priors, timer,
+                                           _view_prior_sigmas(dataset, front.loaded, bundle)), []
         if n >= 2 and any(r.valid() for r in front.results):
             names = [dataset.views[i].name for i in front.loaded]
             back = reconstruct_incremental(front.results, front.matches, front.features, front.intrinsics, names,
@@ -237,6 +238,18 @@ def _prior_bundle(dataset: Dataset, bundle: BundleConfig, priors: PriorBackEndCo
     return replace(bundle, calibrate=calibrate, hand_eye=hand_eye,
                    prior_position_sigma_m=dataset.prior_position_sigma_m or bundle.prior_position_sigma_m,
                    prior_rotation_sigma_deg=dataset.prior_rotation_sigma_deg or bundle.prior_rotation_sigma_deg)
+
+
+def _view_prior_sigmas(dataset: Dataset, loaded: tuple[int, ...], bundle: BundleConfig) -> np.ndarray | None:
+    """(n, 2) per loaded view (position m, rotation deg) prior sigmas when some view states its
+    own (`bundle`'s fill the rest), else None: one setting for every tag."""
+    views = [dataset.views[i] for i in loaded]
+    if all(v.prior_sigmas is None for v in views):
+        return None
+    default = (bundle.prior_position_sigma_m, bundle.prior_rotation_sigma_deg)
+    logger.info("pose priors: the tags' own sigmas, position %.4g-%.4g m, rotation %.3g-%.3g deg",
+                *(f(v.prior_sigmas[k] for v in views if v.prior_sigmas is not None) for k in (0, 1) for f in (min, max)))
+    return np.array([v.prior_sigmas if v.prior_sigmas is not None else default for v in views], dtype=np.float64)
 
 
 def _submit_plot(plot_pool: WorkerPool, back: BackEndResult, path: Path) -> Future:

@@ -123,10 +123,11 @@ def landmark_subset(landmarks: Landmarks, num_images: int, max_points: int) -> L
 
 def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features], intrinsics: Sequence[Intrinsics],
                             priors: Sequence[np.ndarray], bundle: BundleConfig, triangulation: TriangulationConfig,
-                            config: PriorBackEndConfig, timer) -> BackEndResult:
+                            config: PriorBackEndConfig, timer, prior_sigmas: np.ndarray | None = None) -> BackEndResult:
     """Poses and landmarks of the loaded images from their (4, 4) world_T_cam `priors`: the
     initial triangulation, then `round_schedule`'s adjustments (`bundle` carries the
-    calibration, hand-eye and prior sigmas already resolved for the dataset). `timer` is the
+    calibration, hand-eye and prior sigmas already resolved for the dataset; `prior_sigmas`,
+    (n, 2) position m / rotation deg, are per-tag ones that replace them). `timer` is the
     pipeline's `LapTimer`."""
     tri0 = replace(triangulation, max_reprojection_error_px=max(config.initial_triangulation_px,
                                                                 triangulation.max_reprojection_error_px))
@@ -141,7 +142,7 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
             tagged = list(priors) if mount is None else [T @ mount for T in priors]
             sub = landmark_subset(lm, len(features), config.initial_bundle_max_points) if spec.landmarks == "subset" \
                 else lm
-            problem = problem_from_landmarks(sub, features, intr_now, poses, tagged)
+            problem = problem_from_landmarks(sub, features, intr_now, poses, tagged, prior_sigmas=prior_sigmas)
             res = bundle_adjust(problem, replace(bundle, hand_eye=bundle.hand_eye and spec.estimate_mount,
                                                  inlier_gate_sigmas=spec.inlier_gate_sigmas,
                                                  max_iterations=spec.max_iterations))

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from reconstruct.errors import InputError
 from rig.core.arrays import check_array
 from rig.core.camera import Intrinsics
 
@@ -26,16 +27,23 @@ class ViewInput:
     """One image handed to the engine.
 
     path: image file. prior_world_T_cam: (4, 4) float64 pose tag, or None when unknown.
+    prior_sigmas: the tag's own (position m, rotation deg) per-axis sigmas, or None when the
+    dataset's apply (a stack whose tags come from a model with a per-pose uncertainty).
     """
 
     name: str
     path: str
     intrinsics: Intrinsics | None
     prior_world_T_cam: np.ndarray | None = None
+    prior_sigmas: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.prior_world_T_cam is not None:
             check_array("prior_world_T_cam", self.prior_world_T_cam, (4, 4), np.float64)
+        if self.prior_sigmas is not None and not (len(self.prior_sigmas) == 2 and all(
+                np.isfinite(v) and v > 0 for v in self.prior_sigmas)):
+            raise InputError(f"view {self.name}: prior_sigmas must be two numbers > 0 (position m, rotation deg), "
+                             f"got {self.prior_sigmas!r}")
 
 
 @dataclass(frozen=True, slots=True)

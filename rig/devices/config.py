@@ -83,17 +83,23 @@ class BodyConfig:
     com_xyz_m: centre of mass of the suspended mass except the arm's moving part, base frame (m).
     arm_mass_kg: the part of `base_mass_kg` that moves with the arm, at the camera's position.
     max_tilt_deg: the workspace check refuses positions where the base would tilt more.
+    com_sigma_m: how well com_xyz_m is known, per axis (m): the pose tags' prior sigmas include
+        the tilt and position error this uncertainty gives through the statics (a centre of mass
+        measured by hand is known to a few cm; `rig calibrate robot` fits it).
     """
 
     com_xyz_m: Vec3 = (0.0, 0.0, -0.15)
     arm_mass_kg: float = 0.0
     max_tilt_deg: float = 20.0
+    com_sigma_m: float = 0.02
 
     def __post_init__(self) -> None:
         if self.arm_mass_kg < 0:
             raise ValueError(f"arm_mass_kg must be >= 0, got {self.arm_mass_kg}")
         if not 0 < self.max_tilt_deg < 90:
             raise ValueError(f"max_tilt_deg must be in (0, 90), got {self.max_tilt_deg}")
+        if not (np.isfinite(self.com_sigma_m) and 0 <= self.com_sigma_m < 0.5):
+            raise ValueError(f"com_sigma_m must be in [0, 0.5) m, got {self.com_sigma_m}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,6 +9,7 @@ decided where they are built (`backends`). `opened(hw)` opens every device and a
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import threading
@@ -120,9 +121,11 @@ class RigHardware:
         present = self.arm.read_present_positions_rad()
         joints = np.array([present[i] for i in self._ids])
         if self.imu is None:
-            return self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m)
-        return self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m, tilt_rad=self.imu.read_tilt_rad(),
-                                             tilt_source=f"imu:{self.imu.name}")
+            pose = self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m)
+        else:
+            pose = self.model.pose_from_encoders(lengths, joints, self._last_base_xyz_m, tilt_rad=self.imu.read_tilt_rad(),
+                                                 tilt_source=f"imu:{self.imu.name}")
+        return dataclasses.replace(pose, uncertainty=self.model.tag_uncertainty(pose))
 
     def settle(self, duration_s: float) -> None:
         """Wait `duration_s` (of the rig's time: simulated seconds on the simulator) for vibrations

@@ -8,7 +8,8 @@ joint angles that aim the camera from the base's equilibrium tilt (a fixed-point
 in the tilted base frame, move the base, recompute the tilt), refusing (LimitError) a viewpoint
 whose base position leaves the cable robot's workspace or whose aim breaks a joint limit.
 `pose_from_encoders` is the forward model used to tag every shot; a measured tilt (an
-inclinometer on the base) replaces the model's roll and pitch.
+inclinometer on the base) replaces the model's roll and pitch. `tag_uncertainty` says how wrong
+such a tag can be because the centre of mass is only known to `cable.body.com_sigma_m`.
 """
 
 from __future__ import annotations
@@ -18,9 +19,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rig.devices.cable import statics
 from rig.devices.cable.statics import tilt_deg
 from rig.devices.arm.kinematics import ArmModel, Joint, solve_aim
-from rig.core.geometry import make_transform, rot_axis_angle, rotation_angle_deg
+from rig.core.geometry import make_transform, rot_axis_angle, rotation_angle_deg, rotvec_from_rotation
 from rig.devices.cable.kinematics import (
     CableRobotGeometry,
     base_pose_from_lengths,
@@ -87,10 +89,22 @@ class ShotSolution:
 
 
 @dataclass(frozen=True, slots=True)
+class TagUncertainty:
+    """Per-axis standard deviations of a tag's camera centre (m, world) and orientation (deg,
+    camera frame) that the model's own parameter uncertainty gives (the RMS over the three axes
+    of each covariance, so a scalar sigma per kind)."""
+
+    position_sigma_m: float
+    rotation_sigma_deg: float
+
+
+@dataclass(frozen=True, slots=True)
 class MeasuredPose:
     """The pose read back from the encoders. world_T_cam (4, 4); base_xyz_m (3,) from the cable
     lengths by forward kinematics; joints_rad (J,); cable_lengths_m (4,); world_R_base (3, 3);
-    tilt_source: "model" (the statics' equilibrium tilt) or the sensor that measured it."""
+    tilt_source: "model" (the statics' equilibrium tilt) or the sensor that measured it.
+    tilt_rad: the measured (roll, pitch) when a sensor gave them, else None. uncertainty: what
+    the model's parameter uncertainty makes of the tag (`RigModel.tag_uncertainty`), when computed."""
 
     world_T_cam: np.ndarray
     base_xyz_m: np.ndarray
@@ -98,6 +112,8 @@ class MeasuredPose:
     cable_lengths_m: np.ndarray
     world_R_base: np.ndarray = field(default_factory=lambda: np.eye(3))
     tilt_source: str = "model"
+    tilt_rad: tuple[float, float] | None = None
+    uncertainty: TagUncertainty | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,6 +124,7 @@ class RigModel:
     fk_residual_tol_m: float = 0.005
 
     arm_mass_kg: float = 0.0
+    com_sigma_m: float = 0.0  # per-axis uncertainty of the body's centre of mass (base frame)
 
     @classmethod
     def from_sections(cls, cable: CableConfig, arm: ArmConfig) -> "RigModel":
@@ -118,7 +135,7 @@ class RigModel:
         )
         chain = ArmModel(joints, arm.camera_xyz_m, arm.camera_rpy_deg)
         return cls(chain, cable_geometry(cable), np.array(cable.home_xyz_m, dtype=np.float64), cable.fk_residual_tol_m,
-                   cable.body.arm_mass_kg)
+                   cable.body.arm_mass_kg, cable.body.com_sigma_m)
 
     def com_m(self, joints_rad: np.ndarray) -> np.ndarray:
         """(3,) centre of the suspended mass (base frame) with the arm at `joints_rad`."""
@@ -184,4 +201,33 @@ class RigModel:
         elif tilt_source != "model":
             raise ValueError(f"tilt_source {tilt_source!r} given without a measured tilt")
         world_T_cam = make_transform(R, base) @ self.arm.base_T_cam(q)
-        return MeasuredPose(world_T_cam, base, q, lengths, R, tilt_source)
+        tilt = None if tilt_rad is None else (float(tilt_rad[0]), float(tilt_rad[1]))
+        return MeasuredPose(world_T_cam, base, q, lengths, R, tilt_source, tilt)
+
+    def tag_uncertainty(self, measured: MeasuredPose) -> TagUncertainty:
+        """How far the tag `measured` can be off because the body's centre of mass is known only
+        to `com_sigma_m` per axis: the tag recomputed with the centre moved by one sigma along
+        each base axis (one batched statics solve, linear at this scale), the covariance of the
+        three changes. With a measured tilt only the heading (and the base position) stays the
+        model's, so the sensor's tag comes out tighter by the same computation."""
+        if self.com_sigma_m <= 0 or self.cable.com_m is None:
+            return TagUncertainty(0.0, 0.0)
+        q = measured.joints_rad
+        geom = self.geometry_for(q)
+        body_share = 1.0 - self.arm_mass_kg / self.cable.base_mass_kg  # the body's part of the centre
+        com = geom.com_m[None] + body_share * self.com_sigma_m * np.eye(3)
+        eq = statics.settle(geom.body, np.broadcast_to(measured.cable_lengths_m, (3, 4)), com,
+                            np.broadcast_to(measured.base_xyz_m, (3, 3)),
+                            np.broadcast_to(rotvec_from_rotation(measured.world_R_base), (3, 3)))
+        base_T_cam = self.arm.base_T_cam(q)
+        d_pos, d_rot = np.zeros((3, 3)), np.zeros((3, 3))
+        for k in range(3):
+            R = eq.R[k] if measured.tilt_rad is None else level_to_measured(eq.R[k], measured.tilt_rad)
+            T = make_transform(R, eq.p_m[k]) @ base_T_cam
+            d_pos[k] = T[:3, 3] - measured.world_T_cam[:3, 3]
+            d_rot[k] = rotvec_from_rotation(measured.world_T_cam[:3, :3].T @ T[:3, :3])
+        if not (np.all(np.isfinite(d_pos)) and np.all(np.isfinite(d_rot))):
+            raise LimitError(f"the statics do not settle the base at {np.round(measured.base_xyz_m, 3).tolist()} m "
+                             f"with its centre of mass moved by {self.com_sigma_m} m")
+        # covariance = sum over the axes of d d^T; its mean diagonal is the per-axis variance
+        return TagUncertainty(float(np.sqrt(np.sum(d_pos**2) / 3.0)), float(np.degrees(np.sqrt(np.sum(d_rot**2) / 3.0))))

@@ -80,6 +80,19 @@ def test_read_errors(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(StackError, match=r"images\[0\].world_T_cam: expected shape \(4, 4\)"):
         read_stack(tmp_path)
+    m["images"] = [{"index": 0, "file": "a", "world_T_cam": np.eye(4).tolist(),
+                    "pose_prior_sigmas": {"position_m": 0.006, "rotation_deg": -1}}]
+    (tmp_path / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(StackError, match=r"images\[0\]: pose_prior_sigmas.rotation_deg must be > 0, got -1"):
+        read_stack(tmp_path)
+
+
+def test_an_images_own_prior_sigmas_are_read(tmp_path):
+    w = StackWriter.create(tmp_path / "s", header())
+    w.add_image(0, image(1), {**record(), "pose_prior_sigmas": {"position_m": 0.006, "rotation_deg": 3.2}})
+    w.add_image(1, image(2), record())
+    first, second = read_stack(tmp_path / "s").images
+    assert first.prior_sigmas == (0.006, 3.2) and second.prior_sigmas is None
 
 
 def test_resume_detects_missing_image_file(tmp_path):

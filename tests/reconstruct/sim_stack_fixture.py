@@ -9,7 +9,9 @@ isotropic Gaussian noise of a given RMS magnitude: "1 cm / 1 degree" means E|dc|
 the centre error and E|w|^2 = (1 deg)^2 for the rotation vector w, i.e. per-axis sigmas of
 1 cm / sqrt(3) and 1 deg / sqrt(3). The rotation is applied on the right
 (world_T_cam @ [Exp(w), 0; 0, 1], camera frame). `pose_prior_sigmas` of the copy are the
-per-axis sigmas, which is what the bundle adjustment's diagonal prior noise model means.
+per-axis sigmas, which is what the bundle adjustment's diagonal prior noise model means (the
+images' own sigmas, which describe the encoder tags' uncertainty, are dropped: the copy's tags
+carry the test noise instead).
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ def perturb_stack(src: Path, dst: Path, position_rms_m: float, rotation_rms_deg:
         T[:3, 3] += rng.normal(0.0, position_sigma_m, 3)
         rec["world_T_cam"] = T.tolist()
         rec["world_T_cam_source"] = "encoders + test noise"
+        rec.pop("pose_prior_sigmas", None)
         noisy[int(rec["index"])] = T
     manifest["pose_prior_sigmas"] = {"position_m": position_sigma_m, "rotation_deg": rotation_sigma_deg}
     (dst / "manifest.json").write_text(json.dumps(manifest))

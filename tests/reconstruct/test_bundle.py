@@ -252,6 +252,29 @@ def test_gauge_without_priors_fixes_first_camera_and_scale(circle):
     assert res.report.num_priors == 0 and "camera 0 fixed" in res.report.gauge
 
 
+@pytest.mark.parametrize("hand_eye", [False, True])
+def test_tags_own_sigmas_let_exact_centres_outweigh_a_systematic_rotation_error(circle, hand_eye):
+    """Every tag's rotation 4 deg off about one world axis, its centre exact: what a rigid-body
+    model's tilt gives with a wrong centre of mass. Held at 0.5 deg, the rotations win and drag
+    the cameras ~1 cm off their exact centres; with the sigma such a model states (3 deg per
+    axis, `BundleProblem.prior_sigmas`) the centres and the images set the frame."""
+    R_err = rotation_from_rotvec(np.radians([3.5, 2.0, 0.0]))
+    tags = [make_transform(R_err @ T[:3, :3], T[:3, 3]) for T in circle.world_T_cams]
+    _, problem = _setup(circle, tags)
+    config = BundleConfig(hand_eye=hand_eye)
+    errors = []
+    for sigmas in (None, np.tile([0.005, 3.0], (24, 1))):
+        res = bundle_adjust(dataclasses.replace(problem, prior_sigmas=sigmas), config)
+        centre = np.linalg.norm(_centres(res.world_T_cams) - _centres(circle.world_T_cams), axis=1)
+        rot = [rotation_angle_deg(a[:3, :3], b[:3, :3]) for a, b in zip(res.world_T_cams, circle.world_T_cams)]
+        errors.append((np.median(centre), np.median(rot)))
+    (tight_c, tight_r), (own_c, own_r) = errors
+    assert tight_c > 0.008 and tight_r > 3.0, errors  # measured 11-15 mm, 3.7 deg
+    assert own_c < 0.35 * tight_c and own_r < 0.3 * tight_r, errors  # measured 2.8-3.3 mm, 0.9 deg
+    with pytest.raises(InputError, match="prior_sigmas"):
+        dataclasses.replace(problem, prior_sigmas=np.ones((23, 2)))
+
+
 def test_problem_validation_names_the_field(circle, tags):
     _, problem = _setup(circle, tags)
     with pytest.raises(InputError, match="obs_point"):

@@ -50,6 +50,7 @@ cable:
     com_xyz_m: [0.0, 0.0, -0.15]  # centre of mass of the base (without the arm's moving part)
     arm_mass_kg: 0.4  # part of base_mass_kg that moves with the arm (at the camera)
     max_tilt_deg: 20.0  # refuse positions where the base would tilt more
+    com_sigma_m: 0.02  # how well com_xyz_m is known per axis (by hand); widens the tags' prior sigmas
 
 arm:
   joints:

@@ -50,6 +50,18 @@ def test_tags_carry_the_tilt_and_are_as_wrong_as_the_hidden_parameters_make_them
     assert np.median(level) > 10.0 and np.all(level > 4.0), level
     assert np.all(rot < 6.0) and np.median(rot) < 0.5 * np.median(level), (rot, level)
     assert np.median(pos) > 0.001 and pos.max() < 0.015, pos  # the hidden parameters are visible
+    # each tag states the uncertainty its model has (the centre of mass known to 2 cm per axis):
+    # wider than the encoders' 5 mm / 0.5 deg, and covering the hidden parameters' error
+    sig_pos, sig_rot = prior_sigmas(images)
+    assert np.all(sig_rot > 2.0) and np.all(sig_pos > 0.005), (sig_pos, sig_rot)
+    assert np.all(rot < 3.0 * sig_rot) and np.all(pos < 3.0 * sig_pos), (rot / sig_rot, pos / sig_pos)
+
+
+def prior_sigmas(images):
+    """Per shot: the tag's own (position m, rotation deg) prior sigmas from the manifest."""
+    s = np.array([[im.record["pose_prior_sigmas"]["position_m"], im.record["pose_prior_sigmas"]["rotation_deg"]]
+                  for im in images])
+    return s[:, 0], s[:, 1]
 
 
 def test_inclinometer_tilt_replaces_the_models(tmp_path):
@@ -67,6 +79,11 @@ def test_inclinometer_tilt_replaces_the_models(tmp_path):
     assert np.max(vertical_errors_deg(stack)) < 0.1, vertical_errors_deg(stack)
     assert np.median(vertical_errors_deg(model_only)) > 1.0
     assert np.median(rot) < 0.5 * np.median(rot_model), (rot, rot_model)
+    # the measured tilt leaves only the heading to the model: its tags state a tighter rotation
+    imu_pos, imu_rot = prior_sigmas(images)
+    _, model_rot = prior_sigmas(read_stack(model_only.path).images)
+    assert np.median(imu_rot) < 0.5 * np.median(model_rot) and np.all(rot < 3.0 * imu_rot), (imu_rot, model_rot, rot)
+    assert np.all(pos < 3.0 * imu_pos), (pos, imu_pos)
 
 
 def vertical_errors_deg(stack):
