@@ -29,9 +29,12 @@ _SUMMARY = re.compile(r"^(before|after): (\d+) images, position median ([\d.]+) 
 
 
 def hidden_rig_file(path: Path) -> Path:
-    """The shipped simulated rig's file with the hidden parameters set in its `sim` section."""
+    """The shipped simulated rig's file with the hidden parameters set in its `sim` section. The
+    simulated servos' reply timeout is 3 s instead of 0.5 s: 360 shots on two cores shared with
+    other jobs starve the simulator threads now and then (a real bus answers in a millisecond)."""
     data = yaml.safe_load(resources.files("rig.devices.presets").joinpath("sim_rig.yaml").read_text(encoding="utf-8"))
     data["sim"].update(HIDDEN_SIM)
+    data["arm"]["backend"]["timeout_s"] = 3.0
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return path
 
