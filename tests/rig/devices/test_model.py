@@ -53,3 +53,24 @@ def test_pan_gap_of_the_servo_is_named():
     centre = target + np.array([0.25 * math.cos(-1e-5), 0.25 * math.sin(-1e-5), 0.25])
     with pytest.raises(LimitError, match=r"joint 'pan' \(servo 1\) needs -180.00 deg"):
         MODEL.solve_viewpoint(centre, target)
+
+
+def test_tag_uncertainty_follows_the_centre_of_mass_uncertainty():
+    """The tag's sigmas are the pose's response to the centre of mass moved by its stated
+    uncertainty: none when it is exact, half for half the uncertainty (linear at this scale), and
+    a measured tilt leaves only the heading's share of the rotation."""
+    import dataclasses
+
+    sol = MODEL.solve_viewpoint(np.array([1.35, 0.7, 0.25]), np.array([1.2, 0.7, 0.05]))
+    pose = MODEL.pose_from_encoders(sol.cable_lengths_m, sol.joints_rad, sol.base_xyz_m)
+    full = MODEL.tag_uncertainty(pose)
+    assert MODEL.com_sigma_m == 0.02 and full.rotation_sigma_deg > 1.0 and full.position_sigma_m > 0.001, full
+    half = dataclasses.replace(MODEL, com_sigma_m=0.01).tag_uncertainty(pose)
+    assert half.rotation_sigma_deg == pytest.approx(full.rotation_sigma_deg / 2, rel=0.05)
+    assert half.position_sigma_m == pytest.approx(full.position_sigma_m / 2, rel=0.05)
+    exact = dataclasses.replace(MODEL, com_sigma_m=0.0).tag_uncertainty(pose)
+    assert (exact.position_sigma_m, exact.rotation_sigma_deg) == (0.0, 0.0)
+    roll_pitch = (0.1, -0.05)
+    sensed = MODEL.pose_from_encoders(sol.cable_lengths_m, sol.joints_rad, sol.base_xyz_m, tilt_rad=roll_pitch,
+                                      tilt_source="imu:test")
+    assert MODEL.tag_uncertainty(sensed).rotation_sigma_deg < 0.6 * full.rotation_sigma_deg
