@@ -5,9 +5,10 @@ simulated camera renders.
 - winches: `SimGrblController` (grblHAL protocol on a pty) driven by the real `GrblController`;
 - arm: `SimDynamixelBus` (Protocol 2.0 on a pty) driven by the real `DynamixelBus` through the
   unmodified dynamixel-sdk;
-- camera: `SimCamera` rendering the bed from the pose the simulated devices really reached (their
-  true axis and servo positions through the rig's kinematics, times the `sim` section's mount
-  error).
+- camera: `SimCamera` rendering the bed from the pose the simulated devices really reached: the
+  base settled (rigid-body statics) under the cable the winches really paid out, with the
+  simulator's own hidden anchors, centre of mass and drum scale (`true_rig_model`), the arm at
+  its true servo positions, times the `sim` section's mount error.
 
 Nothing is created at import time; `sim_devices(...)` builds, starts and always stops them.
 """
@@ -24,13 +25,14 @@ import numpy as np
 from rig.core.camera import Intrinsics
 from rig.core.errors import ConfigError
 from rig.core.geometry import make_transform, rot_rpy_deg
-from rig.devices.cable.kinematics import base_position_from_lengths
+from rig.devices.cable.kinematics import base_pose_from_lengths
 from rig.devices.cable.sim_grbl import SimGrblController
 from rig.devices.camera.scene import Scene, make_lettuce_scene
 from rig.devices.camera.sim_camera import SimCamera
-from rig.devices.config import ArmConfig, CableConfig, PlantConfig, SimConfig
-from rig.devices.drivers import RigDevices, cable_robot, servo_bus
+from rig.devices.config import ArmConfig, CableConfig, ImuConfig, PlantConfig, SimConfig
+from rig.devices.drivers import RigDevices, cable_robot, inclinometer, servo_bus
 from rig.devices.dynamixel.sim_bus import SimDynamixelBus
+from rig.devices.imu.sim_witmotion import SimWitMotion
 from rig.devices.model import RigModel
 
 
@@ -42,6 +44,7 @@ class SimDevices:
     bus: SimDynamixelBus
     camera: SimCamera
     scene: Scene
+    imu: SimWitMotion | None = None
 
 
 def merge_scenes(scenes: list[Scene]) -> Scene:
@@ -76,6 +79,20 @@ def _child_rng(rng: np.random.Generator, needed: bool = True) -> np.random.Gener
     return np.random.default_rng(rng.integers(2**32)) if needed else None
 
 
+def true_cable_section(cable: CableConfig, sim: SimConfig) -> CableConfig:
+    """The `cable` section as the simulated robot really is: anchors and centre of mass moved by
+    the `sim` section's hidden offsets."""
+    anchors = tuple(tuple(float(a + d) for a, d in zip(anchor, delta))
+                    for anchor, delta in zip(cable.anchors_m, sim.true_anchor_offsets_m))
+    com = tuple(float(c + d) for c, d in zip(cable.body.com_xyz_m, sim.true_com_offset_m))
+    return dataclasses.replace(cable, anchors_m=anchors, body=dataclasses.replace(cable.body, com_xyz_m=com))
+
+
+def true_rig_model(cable: CableConfig, arm: ArmConfig, sim: SimConfig) -> RigModel:
+    """The simulator's physics: the rig's model built from `true_cable_section`."""
+    return RigModel.from_sections(true_cable_section(cable, sim), arm)
+
+
 @contextlib.contextmanager
 def sim_devices(
     cable: CableConfig,
@@ -84,10 +101,12 @@ def sim_devices(
     plants: Sequence[PlantConfig],
     sim: SimConfig,
     scene: Scene | None = None,
+    imu: ImuConfig | None = None,
 ) -> Iterator[tuple[RigDevices, SimDevices]]:
     """Start the simulated winches, servos and camera of these sections, build the real drivers
     on their ptys, yield (drivers, simulated devices); the simulators stop on exit. `scene`
-    replaces the bed of `plants` (seeded from `sim.seed`) when given."""
+    replaces the bed of `plants` (seeded from `sim.seed`) when given; an `imu` section adds the
+    simulated inclinometer, reading the base's true orientation."""
     rng = np.random.default_rng(sim.seed)
     fw = cable.firmware
     grbl = SimGrblController(
@@ -112,7 +131,8 @@ def sim_devices(
     )
     scene = scene if scene is not None else make_bed_scene(plants, _child_rng(rng))
     mount = make_transform(rot_rpy_deg(*sim.camera_mount_rpy_deg), np.array(sim.camera_mount_xyz_m))
-    model = RigModel.from_sections(cable, arm)
+    truth = true_rig_model(cable, arm, sim)
+    last_base = [np.array(cable.home_xyz_m, dtype=np.float64)]
     with contextlib.ExitStack() as stack:
         grbl.start()
         stack.callback(grbl.close)
@@ -120,13 +140,27 @@ def sim_devices(
         stack.callback(bus.close)
         robot = cable_robot(cable, grbl.port_name)
 
-        def true_world_T_cam() -> np.ndarray:
-            lengths = robot.park_lengths_m + grbl.sim_true_payout_mm() / 1000.0  # the winches' physical state
-            base = base_position_from_lengths(model.cable, lengths, model.home_xyz_m)
+        def true_base() -> tuple[np.ndarray, np.ndarray]:
+            # the winches' physical state: the cable really paid out beyond the parking lengths
+            # (the drums' true radius turns the emulator's motor mm into cable)
+            lengths = robot.park_lengths_m + sim.true_drum_scale * grbl.sim_true_payout_mm() / 1000.0
             joints = np.array([bus.sim_true_position_rad(i) for i in ids])
-            return model.arm.world_T_cam(base, joints)
+            base, R = base_pose_from_lengths(truth.geometry_for(joints), lengths, last_base[0], residual_tol_m=1.0)
+            last_base[0] = base
+            return make_transform(R, base), joints
+
+        def true_world_T_cam() -> np.ndarray:
+            world_T_base, joints = true_base()
+            return world_T_base @ truth.arm.base_T_cam(joints)
+
+        sensor = None
+        if imu is not None:
+            sensor = SimWitMotion(lambda: true_base()[0][:3, :3], _child_rng(rng), sim.imu_noise_deg)
+            sensor.start()
+            stack.callback(sensor.close)
 
         camera = SimCamera(scene, intrinsics, true_world_T_cam, _child_rng(rng), noise_sigma=sim.image_noise_sigma,
                            sim_mount_offset=mount)
-        devices = RigDevices(robot, servo_bus(arm, bus.port_name), camera, sim.time_scale)
-        yield devices, SimDevices(grbl, bus, camera, scene)
+        devices = RigDevices(robot, servo_bus(arm, bus.port_name), camera, sim.time_scale,
+                             inclinometer(imu, sensor.port_name) if sensor is not None else None)
+        yield devices, SimDevices(grbl, bus, camera, scene, sensor)
