@@ -12,6 +12,7 @@ from rig.devices.cable.kinematics import (
     base_position_from_lengths,
     cable_lengths_m,
     check_workspace,
+    check_workspace_points,
     require_reachable,
 )
 from rig.devices.cable.robot import CableRobot
@@ -33,6 +34,7 @@ __all__ = [
     "cable_lengths_m",
     "check_path",
     "check_workspace",
+    "check_workspace_points",
     "plan_line",
     "require_reachable",
 ]

@@ -287,22 +287,26 @@ def base_position_from_lengths(
     return result.x
 
 
-def _rigid_tensions(geom: CableRobotGeometry, p: np.ndarray) -> tuple[np.ndarray, str]:
-    """Tilting base: the equilibrium tensions (4,) at p and "" or the violated limit."""
-    R, tensions, res = statics.level_yaw_pose(geom.body, p[None], geom.com_m)
-    tensions, tilt = tensions[0], float(statics.tilt_deg(R[0]))
-    if res[0] > 1e-6:
-        return tensions, "no tilted pose balances the base with four cables"
-    if tilt > geom.max_tilt_deg:
-        return tensions, f"the base would tilt {tilt:.1f} deg, above the {geom.max_tilt_deg:.1f} deg limit"
+def _rigid_tensions(geom: CableRobotGeometry, points: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Tilting base: the equilibrium tensions (N, 4) at positions (N, 3), one batched solve, and
+    per position "" or the violated limit."""
+    R, tensions, res = statics.level_yaw_pose(geom.body, points, geom.com_m)
+    tilts = statics.tilt_deg(R)
     lo_t, hi_t = geom.min_tension_n, geom.max_tension_n
-    i = int(np.argmin(tensions))
-    if tensions[i] < lo_t:
-        return tensions, f"cable {i} tension {tensions[i]:.1f} N below the {lo_t:.1f} N minimum"
-    i = int(np.argmax(tensions))
-    if tensions[i] > hi_t:
-        return tensions, f"cable {i} tension {tensions[i]:.1f} N above the {hi_t:.1f} N maximum"
-    return tensions, ""
+    reasons = []
+    for t, tilt, r in zip(tensions, tilts, res):
+        i, j = int(np.argmin(t)), int(np.argmax(t))
+        if r > 1e-6:
+            reasons.append("no tilted pose balances the base with four cables")
+        elif tilt > geom.max_tilt_deg:
+            reasons.append(f"the base would tilt {tilt:.1f} deg, above the {geom.max_tilt_deg:.1f} deg limit")
+        elif t[i] < lo_t:
+            reasons.append(f"cable {i} tension {t[i]:.1f} N below the {lo_t:.1f} N minimum")
+        elif t[j] > hi_t:
+            reasons.append(f"cable {j} tension {t[j]:.1f} N above the {hi_t:.1f} N maximum")
+        else:
+            reasons.append("")
+    return tensions, reasons
 
 
 def _tension_distribution(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> tuple[np.ndarray | None, str]:
@@ -358,24 +362,40 @@ def check_workspace(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> Workspa
     p = np.asarray(base_xyz_m, dtype=np.float64)
     if p.shape != (3,) or not np.all(np.isfinite(p)):
         return WorkspaceCheck(False, f"base position {p.tolist()} is not a finite 3-vector", None)
-    normals, offsets = _footprint_halfplanes(geom.anchors_m[:, :2])
-    offsets = offsets + geom.margin_m
+    return check_workspace_points(geom, p[None])[0]
+
+
+def _geometric_reason(geom: CableRobotGeometry, normals: np.ndarray, offsets: np.ndarray, p: np.ndarray) -> str:
+    """"" when p (3,) is inside the shrunk footprint and below the height limit, else why not."""
     for axis, label in ((0, "x"), (1, "y")):
         lo, hi = _interval_along(normals, offsets, axis, float(p[1 - axis]))
         if not lo <= p[axis] <= hi:
             if lo > hi:
-                return WorkspaceCheck(False, f"{'xy'[1 - axis]} {p[1 - axis]:.2f} m outside the anchors' footprint", None)
-            return WorkspaceCheck(False, f"{label} {p[axis]:.2f} m outside [{lo:.2f}, {hi:.2f}] m", None)
+                return f"{'xy'[1 - axis]} {p[1 - axis]:.2f} m outside the anchors' footprint"
+            return f"{label} {p[axis]:.2f} m outside [{lo:.2f}, {hi:.2f}] m"
     z_max = geom.max_base_z_m
     if p[2] > z_max:
-        return WorkspaceCheck(
-            False, f"z {p[2]:.2f} m above the {z_max:.2f} m limit ({geom.margin_m:.2f} m below the anchors)", None
-        )
-    if geom.com_m is not None:
-        tensions, reason = _rigid_tensions(geom, p)
+        return f"z {p[2]:.2f} m above the {z_max:.2f} m limit ({geom.margin_m:.2f} m below the anchors)"
+    return ""
+
+
+def check_workspace_points(geom: CableRobotGeometry, points_m: np.ndarray) -> tuple[WorkspaceCheck, ...]:
+    """`check_workspace` of each of the finite positions `points_m` (N, 3), with the statics of
+    every position inside the geometric limits solved in one batch (a path's samples)."""
+    points = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    normals, offsets = _footprint_halfplanes(geom.anchors_m[:, :2])
+    offsets = offsets + geom.margin_m
+    reasons = [_geometric_reason(geom, normals, offsets, p) for p in points]
+    inside = np.flatnonzero([r == "" for r in reasons])
+    tensions: list[np.ndarray | None] = [None] * len(points)
+    if len(inside) and geom.com_m is not None:
+        batch, batch_reasons = _rigid_tensions(geom, points[inside])
+        for k, i in enumerate(inside):
+            tensions[i], reasons[i] = batch[k], batch_reasons[k]
     else:
-        tensions, reason = _tension_distribution(geom, p)
-    return WorkspaceCheck(reason == "", reason, tensions)
+        for i in inside:
+            tensions[i], reasons[i] = _tension_distribution(geom, points[i])
+    return tuple(WorkspaceCheck(r == "", r, t) for r, t in zip(reasons, tensions))
 
 
 def require_reachable(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> WorkspaceCheck:

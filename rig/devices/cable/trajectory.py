@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig.devices.cable.kinematics import CableRobotGeometry, cable_lengths_m, check_workspace, format_xyz
+from rig.devices.cable.kinematics import CableRobotGeometry, cable_lengths_m, check_workspace_points, format_xyz
 from rig.core.errors import LimitError
 
 _MIN_DISTANCE_M = 1e-9
@@ -128,14 +128,19 @@ def plan_line(
 def check_path(geom: CableRobotGeometry, segments: tuple[Segment, ...], sample_m: float = 0.005) -> None:
     """Raise `LimitError` if any sample (spacing <= `sample_m`, both ends included) along the
     segments leaves the workspace; the message names the sample and the violated limit."""
+    samples, where = [], []
     for index, seg in enumerate(segments):
         n = max(1, math.ceil(seg.length_m / sample_m))
-        for f in np.linspace(0.0, 1.0, n + 1):
-            p = seg.start_xyz_m + f * (seg.end_xyz_m - seg.start_xyz_m)
-            check = check_workspace(geom, p)
-            if not check.ok:
-                goal = segments[-1].end_xyz_m
-                raise LimitError(
-                    f"path to {format_xyz(goal)} m leaves the workspace at {format_xyz(p)} m "
-                    f"(segment {index}): {check.reason}"
-                )
+        f = np.linspace(0.0, 1.0, n + 1)[:, None]
+        samples.append(seg.start_xyz_m + f * (seg.end_xyz_m - seg.start_xyz_m))
+        where.extend([index] * (n + 1))
+    if not samples:
+        return
+    points = np.concatenate(samples)
+    for p, index, check in zip(points, where, check_workspace_points(geom, points)):  # one batched statics solve
+        if not check.ok:
+            goal = segments[-1].end_xyz_m
+            raise LimitError(
+                f"path to {format_xyz(goal)} m leaves the workspace at {format_xyz(p)} m "
+                f"(segment {index}): {check.reason}"
+            )
