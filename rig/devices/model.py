@@ -18,14 +18,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rig.devices.cable.statics import tilt_deg
+from rig.devices.cable.statics import cable_vectors, roll_pitch_yaw, rpy_rotations, tilt_deg
 from rig.devices.arm.kinematics import ArmModel, Joint, solve_aim
 from rig.core.geometry import make_transform, rot_axis_angle, rotation_angle_deg
 from rig.devices.cable.kinematics import (
     CableRobotGeometry,
     base_pose_from_lengths,
     base_rotation,
-    cable_lengths_m,
     require_reachable,
 )
 from rig.devices.config import ArmConfig, CableConfig
@@ -70,6 +69,18 @@ def level_to_measured(world_R_base: np.ndarray, tilt_rad: tuple[float, float]) -
     if s < 1e-15:
         return world_R_base.copy()
     return rot_axis_angle(axis / s, math.atan2(s, c)) @ world_R_base
+
+
+def _anderson_step(tilts: list[np.ndarray], settled: list[np.ndarray], depth: int = 2) -> np.ndarray:
+    """Next (roll, pitch) of the viewpoint's fixed-point iteration tilt -> aim -> base -> tilt:
+    Anderson mixing of the last `depth` steps (the plain iteration gains about one digit per
+    round; the mixed one is a secant method in the two angles)."""
+    g, f = np.array(settled[-depth - 1:]), np.array(settled[-depth - 1:]) - np.array(tilts[-depth - 1:])
+    if len(f) == 1:
+        return g[-1]
+    dF, dG = np.diff(f, axis=0).T, np.diff(g, axis=0).T
+    gamma = np.linalg.lstsq(dF, f[-1], rcond=None)[0]
+    return g[-1] - dG @ gamma
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,9 +146,11 @@ class RigModel:
         d = np.asarray(target_m, dtype=np.float64) - c
         R = np.eye(3)
         base = c
+        q = None
+        tilts, settled = [], []  # (roll, pitch) the aim assumed and the equilibrium it led to
         for _ in range(iterations):
-            try:
-                sol = solve_aim(self.arm, c, c + R.T @ d)  # the aim in the (tilted) base frame
+            try:  # the aim in the (tilted) base frame, from the last iteration's joints
+                sol = solve_aim(self.arm, c, c + R.T @ d, initial_joints_rad=q)
             except LimitError as exc:
                 if not np.any(R != np.eye(3)):
                     raise
@@ -149,16 +162,21 @@ class RigModel:
             q = sol.joints_rad
             base = c - R @ self.arm.base_T_cam(q)[:3, 3]
             geom = self.geometry_for(q)
-            R_new = base_rotation(geom, base)
-            done = rotation_angle_deg(R_new, R) < 1e-6
-            R = R_new
-            if done:
+            tilt = roll_pitch_yaw(R)[:2]
+            R_new = base_rotation(geom, base, tilt)
+            if rotation_angle_deg(R_new, R) < 1e-6:
                 break
+            tilts.append(tilt)
+            settled.append(roll_pitch_yaw(R_new)[:2])
+            roll, pitch = _anderson_step(tilts, settled)
+            R = rpy_rotations(roll, pitch, 0.0)
+        R = R_new
         base = c - R @ self.arm.base_T_cam(q)[:3, 3]
         self._require_base_reachable(geom, c, base)
-        R = base_rotation(geom, base)
+        R = base_rotation(geom, base, roll_pitch_yaw(R)[:2])
         world_T_cam = make_transform(R, base) @ self.arm.base_T_cam(q)
-        return ShotSolution(base, q, cable_lengths_m(geom, base), world_T_cam, R, geom.com_m)
+        lengths = np.linalg.norm(cable_vectors(geom.body, base[None], R[None])[0][0], axis=-1)  # at R, solved once
+        return ShotSolution(base, q, lengths, world_T_cam, R, geom.com_m)
 
     @staticmethod
     def _require_base_reachable(geom: CableRobotGeometry, c: np.ndarray, base: np.ndarray) -> None:

@@ -12,7 +12,7 @@ the camera looks along the last link's +x axis with image "up" along +z (OpenCV 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -51,15 +51,20 @@ class ArmModel:
     joints: tuple[Joint, ...]
     camera_xyz_m: tuple[float, float, float]
     camera_rpy_deg: tuple[float, float, float]
+    _last_T_cam: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not self.joints:
             raise ValueError("the arm needs at least one joint")
+        # built once: the IK evaluates base_T_cam thousands of times per viewpoint
+        T = make_transform(rot_rpy_deg(*self.camera_rpy_deg) @ TOOL_R_CAM, np.array(self.camera_xyz_m, dtype=np.float64))
+        T.setflags(write=False)
+        object.__setattr__(self, "_last_T_cam", T)
 
     @property
     def last_T_cam(self) -> np.ndarray:
         """(4, 4) camera pose in the last link's frame."""
-        return make_transform(rot_rpy_deg(*self.camera_rpy_deg) @ TOOL_R_CAM, np.array(self.camera_xyz_m, dtype=np.float64))
+        return self._last_T_cam.copy()
 
     def base_T_cam(self, joints_rad: np.ndarray) -> np.ndarray:
         """(4, 4) camera pose in the base frame for joint angles (J,) rad."""
@@ -69,7 +74,19 @@ class ArmModel:
         T = np.eye(4)
         for joint, angle in zip(self.joints, q):
             T = T @ make_transform(rot_axis_angle(np.array(joint.axis), angle), np.array(joint.origin_xyz_m))
-        return T @ self.last_T_cam
+        return T @ self._last_T_cam
+
+    def optical_axis_and_jacobian(self, joints_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The camera's optical axis z (3,) in the base frame and its derivative (3, J) by the
+        joint angles: joint j turns z about its own axis, so dz/dq_j = axis_j (base frame) x z."""
+        q = np.asarray(joints_rad, dtype=np.float64)
+        R = np.eye(3)
+        axes = []
+        for joint, angle in zip(self.joints, q):
+            axes.append(R @ np.array(joint.axis))
+            R = R @ rot_axis_angle(np.array(joint.axis), angle)
+        z = R @ self._last_T_cam[:3, 2]
+        return z, np.cross(np.array(axes), z).T
 
     def world_T_cam(self, base_xyz_m: np.ndarray, joints_rad: np.ndarray) -> np.ndarray:
         """(4, 4) camera pose in the world for a base position (3,) m and joint angles (J,) rad."""
@@ -118,11 +135,14 @@ def _wrap_into_limits(q: np.ndarray, joints: tuple[Joint, ...]) -> np.ndarray:
 
 
 def solve_aim(
-    arm: ArmModel, camera_centre_m: np.ndarray, target_m: np.ndarray, aim_tol_rad: float = 1e-6
+    arm: ArmModel, camera_centre_m: np.ndarray, target_m: np.ndarray, aim_tol_rad: float = 1e-6,
+    initial_joints_rad: np.ndarray | None = None,
 ) -> ArmSolution:
     """Joint angles and base position that put the camera centre at `camera_centre_m` (3,) with its
     optical axis through `target_m` (3,). Joint limits are enforced: LimitError names the joint,
-    the angle it would need and its limits when the aim is impossible within them."""
+    the angle it would need and its limits when the aim is impossible within them.
+    `initial_joints_rad` (J,): tried first (a nearby aim's solution, so an iteration that moves
+    the aim a little stays on its branch and converges in a few steps)."""
     c = np.asarray(camera_centre_m, dtype=np.float64)
     p = np.asarray(target_m, dtype=np.float64)
     d = p - c
@@ -132,8 +152,13 @@ def solve_aim(
     d /= dist
 
     def residual(q: np.ndarray) -> np.ndarray:
-        z_cam = arm.base_T_cam(q)[:3, 2]
+        z_cam = arm.optical_axis_and_jacobian(q)[0]
         return np.cross(z_cam, d) + np.maximum(0.0, -np.dot(z_cam, d)) * np.ones(3)
+
+    def jacobian(q: np.ndarray) -> np.ndarray:  # exact: a finite difference cost a chain per joint
+        z_cam, dz = arm.optical_axis_and_jacobian(q)
+        J = np.cross(dz.T, d).T
+        return J - np.outer(np.ones(3), d @ dz) if np.dot(z_cam, d) < 0 else J
 
     n = len(arm.joints)
     rest = np.array([0.5 * (j.limits_rad[0] + j.limits_rad[1]) for j in arm.joints])
@@ -145,10 +170,12 @@ def solve_aim(
     if n > 1:
         guess[1] = pitch
     starts += [guess, guess + np.r_[math.pi, np.zeros(n - 1)] * 1.0]
+    if initial_joints_rad is not None:
+        starts.insert(0, np.asarray(initial_joints_rad, dtype=np.float64).reshape(n))
     best_violation: tuple[float, str] | None = None
     best_err = math.inf
     for q0 in starts:
-        sol = least_squares(residual, q0, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+        sol = least_squares(residual, q0, jac=jacobian, xtol=1e-14, ftol=1e-14, gtol=1e-14)
         q = _wrap_into_limits(sol.x, arm.joints)
         z_cam = arm.base_T_cam(q)[:3, 2]
         err = math.acos(float(np.clip(np.dot(z_cam, d), -1.0, 1.0)))

@@ -179,15 +179,17 @@ def _interval_along(normals: np.ndarray, offsets: np.ndarray, axis: int, other: 
     return lo, hi
 
 
-def base_rotation(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> np.ndarray:
+def base_rotation(geom: CableRobotGeometry, base_xyz_m: np.ndarray, initial_rp_rad: np.ndarray | None = None) -> np.ndarray:
     """world_R_base (..., 3, 3) the base holds at position(s) (..., 3): the equilibrium roll and
-    pitch (world yaw) for a tilting base, the identity for a level one."""
+    pitch (world yaw) for a tilting base, the identity for a level one. initial_rp_rad (..., 2):
+    roll and pitch to start the solve from (a nearby position's)."""
     p = np.asarray(base_xyz_m, dtype=np.float64)
     if p.shape[-1:] != (3,):
         raise ValueError(f"base_xyz_m must have shape (..., 3), got {p.shape}")
     if geom.com_m is None:
         return np.broadcast_to(np.eye(3), p.shape[:-1] + (3, 3)).copy()
-    R, _, _ = statics.level_yaw_pose(geom.body, p.reshape(-1, 3), geom.com_m)
+    rp0 = None if initial_rp_rad is None else np.asarray(initial_rp_rad, dtype=np.float64).reshape(-1, 2)
+    R, _, _ = statics.level_yaw_pose(geom.body, p.reshape(-1, 3), geom.com_m, rp0)
     return R.reshape(p.shape[:-1] + (3, 3))
 
 

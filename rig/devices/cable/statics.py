@@ -260,12 +260,13 @@ def settle(body: RigidBase, lengths_m: np.ndarray, com_m: np.ndarray, p0_m: np.n
     return Equilibrium(p, R, t, taut, res)
 
 
-def level_yaw_pose(body: RigidBase, p_m: np.ndarray, com_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def level_yaw_pose(body: RigidBase, p_m: np.ndarray, com_m: np.ndarray, rp0_rad: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Inverse statics: for base positions p_m (N, 3) and centres of mass com_m (N, 3) base frame,
     the rotation (N, 3, 3) with the world's yaw at which all four cables can hold the base, its
     tensions (N, 4) (least squares, may be negative where no such pose exists) and the residual
     (N,) of the wrench balance (0 when the pose is an equilibrium). Unknowns roll and pitch,
-    started level."""
+    started level or at rp0_rad (N, 2) (a nearby pose's, to save iterations)."""
     p = np.asarray(p_m, dtype=np.float64).reshape(-1, 3)
     n = len(p)
     com = np.broadcast_to(np.asarray(com_m, dtype=np.float64), (n, 3))
@@ -282,7 +283,8 @@ def level_yaw_pose(body: RigidBase, p_m: np.ndarray, com_m: np.ndarray) -> tuple
         _, _, r, dr = _projected_system(body, p[idx], R, com[idx], taut[idx], np.zeros_like(turns), turns)
         return r, dr
 
-    (rp,), res = _levenberg_marquardt(evaluate, lambda st, step: (st[0] + step,), (np.zeros((n, 2)),))
+    rp0 = np.zeros((n, 2)) if rp0_rad is None else np.broadcast_to(np.asarray(rp0_rad, dtype=np.float64), (n, 2)).copy()
+    (rp,), res = _levenberg_marquardt(evaluate, lambda st, step: (st[0] + step,), (rp0,))
     R = rotation(rp)
     A, _ = wrench_matrix(body, p, R)
     return R, tensions_for(A, gravity_wrench(body, R, com), taut), res
