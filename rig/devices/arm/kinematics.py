@@ -18,7 +18,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from rig.core.errors import LimitError
-from rig.core.geometry import TOOL_R_CAM, make_transform, rot_axis_angle, rot_rpy_deg
+from rig.core.geometry import TOOL_R_CAM, make_transform, rot_axis_angle, rot_rpy_deg, skew
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,7 +86,7 @@ class ArmModel:
             axes.append(R @ np.array(joint.axis))
             R = R @ rot_axis_angle(np.array(joint.axis), angle)
         z = R @ self._last_T_cam[:3, 2]
-        return z, np.cross(np.array(axes), z).T
+        return z, -skew(z) @ np.array(axes).T  # axis_j x z = -[z]x axis_j
 
     def world_T_cam(self, base_xyz_m: np.ndarray, joints_rad: np.ndarray) -> np.ndarray:
         """(4, 4) camera pose in the world for a base position (3,) m and joint angles (J,) rad."""
@@ -151,14 +151,16 @@ def solve_aim(
         raise LimitError(f"viewpoint {np.round(c, 4).tolist()} m coincides with its target")
     d /= dist
 
+    d_cross = skew(d)
+
     def residual(q: np.ndarray) -> np.ndarray:
         z_cam = arm.optical_axis_and_jacobian(q)[0]
-        return np.cross(z_cam, d) + np.maximum(0.0, -np.dot(z_cam, d)) * np.ones(3)
+        return -d_cross @ z_cam + max(0.0, -float(z_cam @ d))  # z x d, plus a push away from -d
 
     def jacobian(q: np.ndarray) -> np.ndarray:  # exact: a finite difference cost a chain per joint
         z_cam, dz = arm.optical_axis_and_jacobian(q)
-        J = np.cross(dz.T, d).T
-        return J - np.outer(np.ones(3), d @ dz) if np.dot(z_cam, d) < 0 else J
+        J = -d_cross @ dz
+        return J - (d @ dz)[None, :] if float(z_cam @ d) < 0 else J
 
     n = len(arm.joints)
     rest = np.array([0.5 * (j.limits_rad[0] + j.limits_rad[1]) for j in arm.joints])
