@@ -26,6 +26,7 @@ from rig.devices.cable.kinematics import (
     base_pose_from_lengths,
     base_rotation,
     require_reachable,
+    within_anchor_footprint,
 )
 from rig.devices.config import ArmConfig, CableConfig
 from rig.devices.dynamixel.control_table import COUNTS_PER_REV, counts_to_rad
@@ -162,6 +163,8 @@ class RigModel:
             q = sol.joints_rad
             base = c - R @ self.arm.base_T_cam(q)[:3, 3]
             geom = self.geometry_for(q)
+            if not within_anchor_footprint(geom, base):  # its statics would mean nothing: refuse it here
+                self._require_base_reachable(geom, c, base)
             tilt = roll_pitch_yaw(R)[:2]
             R_new = base_rotation(geom, base, tilt)
             if rotation_angle_deg(R_new, R) < 1e-6:

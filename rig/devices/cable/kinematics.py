@@ -193,6 +193,13 @@ def base_rotation(geom: CableRobotGeometry, base_xyz_m: np.ndarray, initial_rp_r
     return R.reshape(p.shape[:-1] + (3, 3))
 
 
+def within_anchor_footprint(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> bool:
+    """Is the base position's xy (3,) inside the anchors' horizontal footprint (no margin)?
+    Outside it every cable pulls the base the same way: no equilibrium there means anything."""
+    normals, offsets = _footprint_halfplanes(geom.anchors_m[:, :2])
+    return bool(np.all(normals @ np.asarray(base_xyz_m, dtype=np.float64)[:2] >= offsets))
+
+
 def cable_lengths_m(geom: CableRobotGeometry, base_xyz_m: np.ndarray) -> np.ndarray:
     """Cable lengths (m) for base position(s) `base_xyz_m` (..., 3) world frame -> (..., 4), at
     the orientation the base holds there (`base_rotation`)."""
