@@ -21,7 +21,7 @@ from gtsam.symbol_shorthand import L as KEY_L
 from gtsam.symbol_shorthand import M as KEY_M
 from gtsam.symbol_shorthand import X as KEY_X
 
-from reconstruct.bundle_factors import build_graph, schur_ordering
+from reconstruct.bundle_factors import build_graph, elimination_ordering
 from reconstruct.bundle_types import BundleConfig, BundleProblem, BundleReport, BundleResult
 from reconstruct.errors import InputError
 from reconstruct.types import Features, Landmarks, Track
@@ -102,7 +102,7 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
     params.setUseFixedLambdaFactor(False)
     params.setlambdaUpperBound(1e12)
     params.setLinearSolverType(config.linear_solver.upper())
-    params.setOrdering(schur_ordering(n, num_points, config))
+    params.setOrdering(elimination_ordering(graph, n, num_points, config))
     optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
     initial_graph_error = float(graph.error(values))
     result = optimizer.optimize()
@@ -146,9 +146,10 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig())
         focal_px=focal, k1=k1,
         hand_eye_translation_mm=he_t, hand_eye_rotation_deg=he_r,
         lap_times_s={"build": t_build - t0, "optimize": t_opt - t_build, "filter": t_end - t_opt})
-    logger.info("bundle: %d cameras, %d points, %d obs; rmse %.3f -> %.3f px in %d iterations (%.2f s); "
-                "removed %d obs, %d points", n, num_points, err.size, report.initial_rmse_px, report.final_rmse_px,
-                report.iterations, t_opt - t_build, report.observations_removed, report.points_removed)
+    logger.info("bundle: %d cameras, %d points, %d obs; rmse %.3f -> %.3f px in %d iterations (%.2f s, %.3f s per "
+                "iteration); removed %d obs, %d points", n, num_points, err.size, report.initial_rmse_px,
+                report.final_rmse_px, report.iterations, t_opt - t_build, report.seconds_per_iteration or 0.0,
+                report.observations_removed, report.points_removed)
     return BundleResult(poses, points, point_kept, inlier, intrinsics_out, tag_T_cam, report)
 
 def problem_from_landmarks(
@@ -166,19 +167,22 @@ def problem_from_landmarks(
     cam_of_image = np.full(len(world_T_cams), -1, dtype=np.int64)
     cam_of_image[images] = np.arange(len(images))
     priors = prior_world_T_cams if prior_world_T_cams is not None else [None] * len(world_T_cams)
-    cams, pts, feats = [], [], []
-    for p, track in enumerate(landmarks.tracks):
-        ob = track.observations
-        c = cam_of_image[ob[:, 0]]
-        keep = c >= 0
-        cams.append(c[keep])
-        feats.append(ob[keep, 1])
-        pts.append(np.full(int(keep.sum()), p, dtype=np.int64))
-    obs_cam = np.concatenate(cams) if cams else np.zeros(0, np.int64)
-    obs_feat = np.concatenate(feats) if feats else np.zeros(0, np.int64)
-    obs_point = np.concatenate(pts) if pts else np.zeros(0, np.int64)
+    tracks = landmarks.tracks
+    obs = np.concatenate([t.observations for t in tracks]).astype(np.int64) if tracks else np.zeros((0, 2), np.int64)
+    point_of_obs = np.repeat(np.arange(len(tracks), dtype=np.int64), [len(t.observations) for t in tracks])
+    keep = cam_of_image[obs[:, 0]] >= 0
+    obs_cam, obs_feat, obs_point = cam_of_image[obs[keep, 0]], obs[keep, 1], point_of_obs[keep]
     img = np.asarray(images, dtype=np.int64)
-    obs_px = np.array([features[img[c]].points_px[f] for c, f in zip(obs_cam, obs_feat)]).reshape(-1, 2)
+    # every posed image's keypoints in one array, so the observations' pixels are one gather
+    start = np.zeros(len(img) + 1, np.int64)
+    start[1:] = np.cumsum([features[i].points_px.shape[0] for i in img])
+    all_px = np.concatenate([features[i].points_px for i in img]).reshape(-1, 2) if len(img) else np.zeros((0, 2))
+    bad = (obs_feat < 0) | (obs_feat >= np.diff(start)[obs_cam])
+    if bad.any():
+        m = int(np.flatnonzero(bad)[0])
+        raise InputError(f"landmark {int(obs_point[m])} observes feature {int(obs_feat[m])} of image "
+                         f"{int(img[obs_cam[m]])}, which has {int(np.diff(start)[obs_cam[m]])} features")
+    obs_px = all_px[start[obs_cam] + obs_feat]
     gauge = (0, 1) if gauge_images is None else (int(cam_of_image[gauge_images[0]]), int(cam_of_image[gauge_images[1]]))
     if min(gauge) < 0:
         raise InputError(f"gauge images {gauge_images} are not both posed")

@@ -117,19 +117,26 @@ def _tag_errors(world_T_tag_invs: Sequence[gtsam.Pose3], this: gtsam.CustomFacto
     return e
 
 
-def schur_ordering(num_cameras: int, num_points: int, config: BundleConfig) -> gtsam.Ordering:
-    """Elimination order landmarks, cameras, then the shared calibration and mount: each landmark
-    only touches its cameras, so eliminating them first leaves the reduced camera system (the
-    Schur complement), faster per iteration than COLAMD (bench/RESULTS.md)."""
+def elimination_ordering(graph: gtsam.NonlinearFactorGraph, num_cameras: int, num_points: int,
+                         config: BundleConfig) -> gtsam.Ordering:
+    """GTSAM's elimination order for `config.ordering`. "schur": landmarks, cameras, then the
+    shared calibration and mount: each landmark only touches its cameras, so eliminating them
+    first leaves the reduced camera system (the Schur complement), faster per iteration than
+    COLAMD (bench/RESULTS.md). "schur_colamd": the landmarks first, the rest in COLAMD's order
+    (fill-reducing on the reduced camera system); "colamd" / "metis": GTSAM's orderings."""
+    if config.ordering == "colamd":
+        return gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
+    if config.ordering == "metis":
+        return gtsam.Ordering.MetisNonlinearFactorGraph(graph)
+    last = [KEY_X(i) for i in range(num_cameras)] + ([KEY_K(0)] if config.calibrate else []) + \
+        ([KEY_M(0)] if config.hand_eye else [])
+    if config.ordering == "schur_colamd":
+        return gtsam.Ordering.ColamdConstrainedLastNonlinearFactorGraph(graph, last)
     ordering = gtsam.Ordering()
     for j in range(num_points):
         ordering.push_back(KEY_L(j))
-    for i in range(num_cameras):
-        ordering.push_back(KEY_X(i))
-    if config.calibrate:
-        ordering.push_back(KEY_K(0))
-    if config.hand_eye:
-        ordering.push_back(KEY_M(0))
+    for key in last:
+        ordering.push_back(key)
     return ordering
 
 

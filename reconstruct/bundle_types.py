@@ -11,6 +11,10 @@ import numpy as np
 from reconstruct.errors import InputError
 from rig.core.camera import Intrinsics
 
+LINEAR_SOLVERS = ("sequential_cholesky", "multifrontal_cholesky", "sequential_qr", "multifrontal_qr")
+ORDERINGS = ("schur", "schur_colamd", "colamd", "metis")
+
+
 @dataclass(frozen=True, slots=True)
 class BundleConfig:
     """Bundle adjustment settings.
@@ -27,7 +31,10 @@ class BundleConfig:
     calibrate: estimate a shared (f, k1) in the graph. hand_eye: estimate a shared tag_T_cam.
     linear_solver: GTSAM's elimination for each Levenberg-Marquardt step: "sequential_cholesky"
         (a Bayes net) is faster than "multifrontal_cholesky" (a Bayes tree) for the same result
-        (bench/RESULTS.md).
+        (bench/RESULTS.md); the QR variants factor the Jacobian instead of the normal equations.
+    ordering: GTSAM's elimination order (`bundle_factors.elimination_ordering`): "schur"
+        (landmarks, then cameras in index order), "schur_colamd" (landmarks, then the cameras in
+        COLAMD's order), or GTSAM's own "colamd" / "metis" over all variables.
     """
 
     pixel_sigma_px: float = 1.0
@@ -50,7 +57,9 @@ class BundleConfig:
     hand_eye: bool = False
     hand_eye_prior_position_sigma_m: float = 0.05
     hand_eye_prior_rotation_sigma_deg: float = 10.0
-    linear_solver: Literal["sequential_cholesky", "multifrontal_cholesky"] = "sequential_cholesky"
+    linear_solver: Literal["sequential_cholesky", "multifrontal_cholesky", "sequential_qr",
+                           "multifrontal_qr"] = "sequential_cholesky"
+    ordering: Literal["schur", "schur_colamd", "colamd", "metis"] = "schur"
 
     def __post_init__(self) -> None:
         for name in ("pixel_sigma_px", "robust_threshold", "prior_position_sigma_m", "prior_rotation_sigma_deg",
@@ -61,9 +70,11 @@ class BundleConfig:
                 raise InputError(f"BundleConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.robust_loss not in ("huber", "cauchy", "none"):
             raise InputError(f"BundleConfig.robust_loss must be huber, cauchy or none, got {self.robust_loss!r}")
-        if self.linear_solver not in ("sequential_cholesky", "multifrontal_cholesky"):
-            raise InputError("BundleConfig.linear_solver must be sequential_cholesky or multifrontal_cholesky, "
+        if self.linear_solver not in LINEAR_SOLVERS:
+            raise InputError(f"BundleConfig.linear_solver must be one of {', '.join(LINEAR_SOLVERS)}, "
                              f"got {self.linear_solver!r}")
+        if self.ordering not in ORDERINGS:
+            raise InputError(f"BundleConfig.ordering must be one of {', '.join(ORDERINGS)}, got {self.ordering!r}")
         if not self.inlier_gate_sigmas >= 0:
             raise InputError(f"BundleConfig.inlier_gate_sigmas must be >= 0, got {self.inlier_gate_sigmas}")
         if self.max_iterations < 1 or self.min_measurements < 1:
@@ -125,7 +136,9 @@ class BundleProblem:
 class BundleReport:
     """What the optimisation did. Errors are RMSE in pixels over observations (initial: all of
     them; final_rmse_px: the inliers kept by the post filter; final_rmse_all_px: all).
-    robust_sigma_px: `robust_sigma_px` of the final errors; inlier_gate_px: the post filter's gate."""
+    robust_sigma_px: `robust_sigma_px` of the final errors; inlier_gate_px: the post filter's gate.
+    iterations: Levenberg-Marquardt iterations; lap_times_s: wall seconds of "build" (graph and
+    initial errors), "optimize" (the iterations) and "filter"."""
 
     num_cameras: int
     num_points: int
@@ -147,6 +160,12 @@ class BundleReport:
     hand_eye_translation_mm: float | None
     hand_eye_rotation_deg: float | None
     lap_times_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def seconds_per_iteration(self) -> float | None:
+        """Wall seconds of the optimisation per Levenberg-Marquardt iteration (None before any)."""
+        optimize_s = self.lap_times_s.get("optimize")
+        return None if optimize_s is None or self.iterations < 1 else optimize_s / self.iterations
 
 
 @dataclass(frozen=True, slots=True)

@@ -152,6 +152,8 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
             mount = res.tag_T_cam
         rounds.append(res.report)
         names.append(spec.name)
+        logger.info("bundle round %s: %d landmarks, %d iterations, %.3f s per iteration", spec.name,
+                    res.report.num_points, res.report.iterations, res.report.seconds_per_iteration or 0.0)
         if spec.retriangulate_after:
             with timer.lap("triangulation"):
                 lm, rep = triangulate_tracks(tracks, features, intr_now, poses, triangulation)

@@ -155,14 +155,17 @@ def tracks_section(report: TrackReport, tracks: Sequence[Track]) -> dict:
 
 
 def bundle_summary(r: BundleReport) -> dict:
-    """One bundle adjustment: size, errors before / after, iterations, filter, calibration, mount."""
+    """One bundle adjustment: size, errors before / after, iterations and seconds per iteration,
+    filter, calibration, mount, its lap times."""
     return {"cameras": r.num_cameras, "points": r.num_points, "observations": r.num_observations,
             "priors": r.num_priors, "gauge": r.gauge, "rmse_before_px": r.initial_rmse_px,
             "rmse_after_px": r.final_rmse_px, "rmse_after_all_px": r.final_rmse_all_px,
             "iterations": r.iterations, "robust_sigma_px": r.robust_sigma_px, "inlier_gate_px": r.inlier_gate_px,
             "observations_removed": r.observations_removed, "points_removed": r.points_removed,
             "focal_px": r.focal_px, "k1": r.k1, "hand_eye_translation_mm": r.hand_eye_translation_mm,
-            "hand_eye_rotation_deg": r.hand_eye_rotation_deg}
+            "hand_eye_rotation_deg": r.hand_eye_rotation_deg,
+            "optimize_s": r.lap_times_s.get("optimize"), "seconds_per_iteration": r.seconds_per_iteration,
+            "lap_times_s": dict(r.lap_times_s)}
 
 
 def triangulation_summary(r: TriangulationReport) -> dict:

@@ -226,12 +226,31 @@ def test_inlier_gate_drops_moderate_outliers_the_fixed_gate_keeps(circle, tags):
     np.testing.assert_allclose(gated.world_T_cams, fixed.world_T_cams, atol=1e-9)
 
 
-def test_linear_solvers_agree(circle, tags):
+@pytest.mark.parametrize("change", [{"linear_solver": "multifrontal_cholesky"}, {"linear_solver": "sequential_qr"},
+                                    {"ordering": "schur_colamd"}, {"ordering": "colamd"}, {"ordering": "metis"}])
+def test_linear_solvers_and_orderings_agree(circle, tags, change):
     _, problem = _setup(circle, tags)
     seq = bundle_adjust(problem, TAG_CFG)
-    multi = bundle_adjust(problem, dataclasses.replace(TAG_CFG, linear_solver="multifrontal_cholesky"))
-    np.testing.assert_allclose(seq.world_T_cams, multi.world_T_cams, atol=1e-8)
-    np.testing.assert_allclose(seq.points_world, multi.points_world, atol=1e-8)
+    other = bundle_adjust(problem, dataclasses.replace(TAG_CFG, **change))
+    np.testing.assert_allclose(seq.world_T_cams, other.world_T_cams, atol=1e-8)
+    np.testing.assert_allclose(seq.points_world, other.points_world, atol=1e-8)
+    assert other.report.iterations == seq.report.iterations
+
+
+def test_report_gives_seconds_per_iteration(circle, tags):
+    _, problem = _setup(circle, tags)
+    rep = bundle_adjust(problem, TAG_CFG).report
+    assert rep.seconds_per_iteration == pytest.approx(rep.lap_times_s["optimize"] / rep.iterations)
+    assert dataclasses.replace(rep, iterations=0).seconds_per_iteration is None
+
+
+def test_problem_from_landmarks_names_a_missing_feature(circle, tags):
+    lm, _ = _setup(circle, tags)
+    obs = lm.tracks[0].observations.copy()
+    obs[0, 1] = len(circle.features[obs[0, 0]])
+    broken = dataclasses.replace(lm, tracks=(dataclasses.replace(lm.tracks[0], observations=obs),) + lm.tracks[1:])
+    with pytest.raises(InputError, match=f"landmark 0 observes feature {obs[0, 1]} of image {obs[0, 0]}"):
+        problem_from_landmarks(broken, circle.features, [circle.intrinsics] * len(circle.features), tags, tags)
 
 
 def test_gauge_without_priors_fixes_first_camera_and_scale(circle):
@@ -262,6 +281,8 @@ def test_problem_validation_names_the_field(circle, tags):
         BundleConfig(robust_loss="tukey")
     with pytest.raises(InputError, match="linear_solver"):
         BundleConfig(linear_solver="qr")
+    with pytest.raises(InputError, match="ordering"):
+        BundleConfig(ordering="amd")
     with pytest.raises(InputError, match="inlier_gate_sigmas"):
         BundleConfig(inlier_gate_sigmas=-1.0)
     with pytest.raises(InputError, match="hand-eye"):

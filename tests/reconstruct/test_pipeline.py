@@ -100,6 +100,9 @@ def test_stack_with_priors(tmp_path, fountain):
     rounds = rep["reconstruction"]["bundle_rounds"]
     assert len(rounds) == 3 and rounds[-1]["priors"] == 4 and rounds[-1]["rmse_after_px"] < 1.0
     assert [r["round"] for r in rounds] == ["coarse", "gated", "polish"]
+    for r in rounds:  # each round's iterations and their time
+        assert r["iterations"] >= 1 and r["seconds_per_iteration"] == pytest.approx(r["optimize_s"] / r["iterations"])
+        assert set(r["lap_times_s"]) == {"build", "optimize", "filter"}
     assert result.mount_offset is None and "hand_eye_tag_T_cam" not in rep["reconstruction"]
     # the full round's filter at 3 robust sigmas, the polish on exactly what it kept
     full, polish = rounds[1], rounds[2]
