@@ -24,7 +24,7 @@ from gtsam.symbol_shorthand import X as KEY_X
 from reconstruct.bundle_factors import build_graph, elimination_ordering
 from reconstruct.bundle_types import BundleConfig, BundleProblem, BundleReport, BundleResult
 from reconstruct.errors import InputError
-from reconstruct.types import Features, Landmarks, Track
+from reconstruct.types import Features, Landmarks, Track, stack_observations
 from rig.core.camera import Intrinsics
 from rig.core.geometry import invert_transform, rotation_angle_deg
 
@@ -167,9 +167,7 @@ def problem_from_landmarks(
     cam_of_image = np.full(len(world_T_cams), -1, dtype=np.int64)
     cam_of_image[images] = np.arange(len(images))
     priors = prior_world_T_cams if prior_world_T_cams is not None else [None] * len(world_T_cams)
-    tracks = landmarks.tracks
-    obs = np.concatenate([t.observations for t in tracks]).astype(np.int64) if tracks else np.zeros((0, 2), np.int64)
-    point_of_obs = np.repeat(np.arange(len(tracks), dtype=np.int64), [len(t.observations) for t in tracks])
+    obs, point_of_obs = stack_observations(landmarks.tracks)
     keep = cam_of_image[obs[:, 0]] >= 0
     obs_cam, obs_feat, obs_point = cam_of_image[obs[keep, 0]], obs[keep, 1], point_of_obs[keep]
     img = np.asarray(images, dtype=np.int64)
@@ -209,5 +207,6 @@ def landmarks_after_bundle(landmarks: Landmarks, problem: BundleProblem, result:
     img, feat, pt = img[order], feat[order], pt[order]
     bounds = np.searchsorted(pt, np.r_[keep, keep + 1] if keep.size else np.zeros(0, np.int64))
     starts, ends = bounds[: keep.size], bounds[keep.size:]
-    tracks = tuple(Track(np.column_stack([img[s:e], feat[s:e]]).astype(np.int64)) for s, e in zip(starts, ends))
+    pairs = np.column_stack([img, feat]).astype(np.int64)
+    tracks = tuple(Track(pairs[s:e]) for s, e in zip(starts.tolist(), ends.tolist()))
     return Landmarks(np.ascontiguousarray(result.points_world[keep]), landmarks.colors_rgb[keep].copy(), tracks)

@@ -160,8 +160,13 @@ def build_graph(problem: BundleProblem, config: BundleConfig, tags: Sequence[int
     values = gtsam.Values()
     for i in range(n):
         values.insert(KEY_X(i), _pose3(problem.world_T_cams[i]))
-    for j in range(problem.points_world.shape[0]):
-        values.insert(KEY_L(j), problem.points_world[j].copy())
+    point_keys = [KEY_L(j) for j in range(problem.points_world.shape[0])]
+    for key, point in zip(point_keys, problem.points_world):
+        values.insert(key, point.copy())
+    # per observation: its camera's key and its landmark's key (one Python int each, looked up once)
+    camera_keys = [KEY_X(i) for i in range(n)]
+    obs_cam = problem.obs_cam.tolist()
+    obs_point_keys = [point_keys[j] for j in problem.obs_point.tolist()]
 
     # measurements in the model's pixel convention
     pixel_noise = _pixel_noise(config)
@@ -174,9 +179,9 @@ def build_graph(problem: BundleProblem, config: BundleConfig, tags: Sequence[int
         graph.add(gtsam.PriorFactorCal3Bundler(KEY_K(0), cal, gtsam.noiseModel.Diagonal.Sigmas(
             np.array([config.focal_prior_sigma_rel * f0, config.k1_prior_sigma, 1e-8]))))
         meas = problem.obs_px
-        for m in range(meas.shape[0]):
-            graph.add(gtsam.GeneralSFMFactor2Cal3Bundler(meas[m], pixel_noise, KEY_X(int(problem.obs_cam[m])),
-                                                         KEY_L(int(problem.obs_point[m])), KEY_K(0)))
+        key_k = KEY_K(0)
+        for uv, c, key_l in zip(meas, obs_cam, obs_point_keys):
+            graph.add(gtsam.GeneralSFMFactor2Cal3Bundler(uv, pixel_noise, camera_keys[c], key_l, key_k))
     else:
         meas = problem.obs_px.copy()
         cals = []
@@ -186,10 +191,8 @@ def build_graph(problem: BundleProblem, config: BundleConfig, tags: Sequence[int
                 meas[sel] = undistorted_pixels(problem.obs_px[sel], intr.K, intr.dist)
             Kc = intr.K
             cals.append(gtsam.Cal3_S2(Kc[0, 0], Kc[1, 1], Kc[0, 1], Kc[0, 2], Kc[1, 2]))
-        for m in range(meas.shape[0]):
-            c = int(problem.obs_cam[m])
-            graph.add(gtsam.GenericProjectionFactorCal3_S2(meas[m], pixel_noise, KEY_X(c),
-                                                           KEY_L(int(problem.obs_point[m])), cals[c]))
+        for uv, c, key_l in zip(meas, obs_cam, obs_point_keys):
+            graph.add(gtsam.GenericProjectionFactorCal3_S2(uv, pixel_noise, camera_keys[c], key_l, cals[c]))
 
     # priors, hand-eye, gauge
     prior_noise = _pose_sigmas(config.prior_rotation_sigma_deg, config.prior_position_sigma_m)
