@@ -43,6 +43,8 @@ class PriorBackEndConfig:
         `TriangulationConfig`).
     initial_bundle_max_iterations / initial_bundle_max_points: iteration cap and landmark count
         (`landmark_subset`; 0 = all) of the coarse round.
+    initial_bundle_max_track_length: observations kept per landmark of that subset (evenly spaced
+        over its images; 0 = all), which keeps the coarse round's cost growing with the stack.
     final_gate_sigmas: the gated round drops observations beyond this many robust sigmas of its
         errors (`BundleConfig.inlier_gate_sigmas`) and a polish follows; 0 = no gated round.
     gated_bundle_max_iterations: iteration cap of the gated round: it only has to bring the
@@ -54,6 +56,7 @@ class PriorBackEndConfig:
     initial_triangulation_px: float = 10.0
     initial_bundle_max_iterations: int = 15
     initial_bundle_max_points: int = 3000
+    initial_bundle_max_track_length: int = 8
     final_gate_sigmas: float = 3.0
     gated_bundle_max_iterations: int = 6
     min_landmark_observations: int = 6
@@ -67,6 +70,9 @@ class PriorBackEndConfig:
             raise InputError(f"PriorBackEndConfig.final_gate_sigmas must be >= 0, got {self.final_gate_sigmas}")
         if self.initial_bundle_max_points < 0 or self.min_landmark_observations < 0:
             raise InputError("PriorBackEndConfig: initial_bundle_max_points and min_landmark_observations must be >= 0")
+        if self.initial_bundle_max_track_length != 0 and self.initial_bundle_max_track_length < 2:
+            raise InputError("PriorBackEndConfig.initial_bundle_max_track_length must be 0 (whole tracks) or >= 2, "
+                             f"got {self.initial_bundle_max_track_length}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,24 +107,39 @@ def round_schedule(config: PriorBackEndConfig, bundle: BundleConfig) -> tuple[Bu
             BundleRound("polish", "all", False, 0.0, cap))
 
 
-def landmark_subset(landmarks: Landmarks, num_images: int, max_points: int) -> Landmarks:
+def _spread(observations: np.ndarray, max_length: int) -> np.ndarray:
+    """At most `max_length` of a track's (T, 2) observations, evenly spaced over its images."""
+    if max_length <= 0 or len(observations) <= max_length:
+        return observations
+    order = np.argsort(observations[:, 0], kind="stable")
+    return observations[order[np.round(np.linspace(0, len(observations) - 1, max_length)).astype(np.int64)]]
+
+
+def landmark_subset(landmarks: Landmarks, num_images: int, max_points: int, max_track_length: int = 0) -> Landmarks:
     """At most about `max_points` landmarks for a coarse adjustment: the longest tracks first,
     then any further landmark seen by an image that has fewer than its share
-    (2 * max_points / num_images observations) so that every image keeps its constraints."""
+    (2 * max_points / num_images observations) so that every image keeps its constraints. With
+    `max_track_length` > 0 a longer track keeps only that many of its observations, evenly spaced
+    over its images: eliminating a landmark costs the square of its observations, and on a dense
+    circle the longest tracks grow with the number of images, so uncapped they made the coarse
+    round grow faster than the stack."""
     if max_points <= 0 or len(landmarks.tracks) <= max_points:
         return landmarks
     lengths = np.array([len(t.observations) for t in landmarks.tracks])
     order = np.argsort(-lengths, kind="stable")
     quota = max(1, 2 * max_points // max(1, num_images))
     counts = np.zeros(num_images, np.int64)
-    chosen = []
-    for p in order:
-        cams = landmarks.tracks[p].observations[:, 0]
+    chosen: dict[int, np.ndarray] = {}
+    for p in order.tolist():
+        obs = _spread(landmarks.tracks[p].observations, max_track_length)
+        cams = obs[:, 0]
         if len(chosen) < max_points or np.any(counts[cams] < quota):
-            chosen.append(p)
+            chosen[p] = obs
             counts[cams] += 1
-    idx = np.sort(np.asarray(chosen, dtype=np.int64))
-    return Landmarks(landmarks.points_world[idx], landmarks.colors_rgb[idx], tuple(landmarks.tracks[i] for i in idx))
+    idx = np.sort(np.fromiter(chosen, dtype=np.int64, count=len(chosen)))
+    return Landmarks(landmarks.points_world[idx], landmarks.colors_rgb[idx],
+                     tuple(landmarks.tracks[i] if len(chosen[i]) == len(landmarks.tracks[i].observations)
+                           else Track(chosen[i]) for i in idx.tolist()))
 
 
 def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features], intrinsics: Sequence[Intrinsics],
@@ -139,8 +160,8 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
             break
         with timer.lap("bundle"):
             tagged = list(priors) if mount is None else [T @ mount for T in priors]
-            sub = landmark_subset(lm, len(features), config.initial_bundle_max_points) if spec.landmarks == "subset" \
-                else lm
+            sub = landmark_subset(lm, len(features), config.initial_bundle_max_points,
+                                  config.initial_bundle_max_track_length) if spec.landmarks == "subset" else lm
             problem = problem_from_landmarks(sub, features, intr_now, poses, tagged)
             res = bundle_adjust(problem, replace(bundle, hand_eye=bundle.hand_eye and spec.estimate_mount,
                                                  inlier_gate_sigmas=spec.inlier_gate_sigmas,

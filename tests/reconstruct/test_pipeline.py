@@ -163,6 +163,15 @@ def test_landmark_subset_keeps_the_longest_tracks_and_every_image():
     seen = np.bincount(np.concatenate([t.observations[:, 0] for t in sub.tracks]), minlength=10)
     assert seen[9] >= 2 * 100 // 10  # the short-track image keeps its share
     assert landmark_subset(lm, 10, 0) is lm and landmark_subset(lm, 10, 1000) is lm
+    capped = landmark_subset(lm, 10, 100, max_track_length=3)  # long tracks keep 3 observations, spread
+    assert max(len(t.observations) for t in capped.tracks) == 3 and len(capped.tracks) >= 100
+    for track in capped.tracks:
+        whole = lm.tracks[track.observations[0, 1]].observations
+        assert set(map(tuple, track.observations)) <= set(map(tuple, whole))
+        if len(whole) > 3:  # the first and last of its images are kept
+            assert {whole[:, 0].min(), whole[:, 0].max()} <= set(track.observations[:, 0])
+    seen = np.bincount(np.concatenate([t.observations[:, 0] for t in capped.tracks]), minlength=10)
+    assert seen.min() >= 2 * 100 // 10  # every image keeps its share
 
 
 def test_round_schedule_is_coarse_gated_polish():
