@@ -8,18 +8,18 @@ A size is a shot count, optionally with a camera (`N@WxH`, default the shipped s
 N / s stacks of s shots (s = 5 when N allows, else the nearest count of 3-9 shots that divides
 N), its stacks spread evenly over the circle and its shot heights and aims spread evenly over
 the preset's range, written as a plan YAML and captured as `rig capture` does on the shipped
-simulated rig (`capture.run`: real drivers against the emulators, device timeouts of 5 s, resumed
-when an emulator starves on a loaded machine). A
-captured stack is cached under --cache (default: the temp dir's rig-bench-scale) and reused by a
-rerun. Each reconstruction is `python -m rig.cli reconstruct STACK` in a child process: its wall
-time, its peak RSS (os.wait4: the largest process of the child's tree) and the peak of the
-tree's summed RSS (sampled with psutil every 0.2 s). Per size the script prints those, every
-lap of report.json, every bundle round (iterations, seconds per iteration), the landmarks and
-the median camera-centre error against the stack's tags (the
-sim rig's encoder noise is off, so they are the true rendering poses to a micrometre); at the end the least-squares exponent
-b of time = a * N^b and of peak RSS against N over the 640x480 sizes. With --repeat each size
-runs N times; the median wall time is printed with the range, the other figures are the first
-run's.
+simulated rig (`capture.run`: real drivers against the emulators, device timeouts of 5 s,
+resumed when an emulator starves on a loaded machine). A captured stack is cached under --cache
+(default: the temp dir's rig-bench-scale) and reused by a rerun. Each reconstruction is
+`python -m rig.cli reconstruct STACK` in a child process: its wall time, its peak RSS (os.wait4:
+the largest process of the child's tree) and the peak of the tree's summed RSS (sampled with
+psutil every 0.2 s). Per size the script prints those, every lap of report.json, every bundle
+round (landmarks, observations, iterations, seconds per iteration), the landmarks and the median
+camera-centre error against the stack's tags (the sim rig's encoder noise is off, so they are
+the true rendering poses to a micrometre); at the end the least-squares exponent b of
+value = a * N^b for the wall time, the peak RSS and each lap over the 640x480 sizes. With
+--repeat each size runs that many times; the median wall time is printed with the range, the
+other figures are the first run's.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """The back end for datasets with pose priors: triangulation at the tag poses, then bundle
 adjustments with pose priors run from an explicit schedule of rounds (`round_schedule`).
 
-The default schedule has three rounds. "coarse": a subset of the landmarks, a capped number of
-iterations, the hand-eye mount offset estimated when asked for; it only has to bring the cameras
+The default schedule has three rounds. "coarse": a subset of the landmarks (`landmark_subset`,
+at most `initial_bundle_max_track_length` observations each, so that its cost does not grow
+with the track lengths of a denser stack), a capped number of iterations, the hand-eye mount offset estimated when asked for; it only has to bring the cameras
 and the calibration close, because every track is re-triangulated with the refined cameras after
 it. "gated": every landmark, the mount offset held (priors = tag * offset: estimating the shared
 variable again couples every camera for no change of the poses), its filter gated at
