@@ -184,6 +184,8 @@ def test_round_schedule_is_coarse_gated_polish():
     # no gate: one full round after the coarse one; caps never above the bundle's own
     rounds = round_schedule(PriorBackEndConfig(final_gate_sigmas=0.0), BundleConfig(max_iterations=10))
     assert [r.name for r in rounds] == ["coarse", "full"] and [r.max_iterations for r in rounds] == [10, 10]
+    with pytest.raises(InputError, match="initial_bundle_max_track_length must be 0 .* got 1"):
+        PriorBackEndConfig(initial_bundle_max_track_length=1)
 
 
 def test_max_image_px_defaults_to_the_library_value():
