@@ -118,19 +118,26 @@ def _tag_errors(world_T_tag_invs: Sequence[gtsam.Pose3], this: gtsam.CustomFacto
     return e
 
 
-def schur_ordering(num_cameras: int, num_points: int, config: BundleConfig) -> gtsam.Ordering:
-    """Elimination order landmarks, cameras, then the shared calibration and mount: each landmark
-    only touches its cameras, so eliminating them first leaves the reduced camera system (the
-    Schur complement), faster per iteration than COLAMD (bench/RESULTS.md)."""
+def elimination_ordering(graph: gtsam.NonlinearFactorGraph, num_cameras: int, num_points: int,
+                         config: BundleConfig) -> gtsam.Ordering:
+    """GTSAM's elimination order for `config.ordering`. "schur": landmarks, cameras, then the
+    shared calibration and mount: each landmark only touches its cameras, so eliminating them
+    first leaves the reduced camera system (the Schur complement), faster per iteration than
+    COLAMD (bench/RESULTS.md). "schur_colamd": the landmarks first, the rest in COLAMD's order
+    (fill-reducing on the reduced camera system); "colamd" / "metis": GTSAM's orderings."""
+    if config.ordering == "colamd":
+        return gtsam.Ordering.ColamdNonlinearFactorGraph(graph)
+    if config.ordering == "metis":
+        return gtsam.Ordering.MetisNonlinearFactorGraph(graph)
+    last = [KEY_X(i) for i in range(num_cameras)] + ([KEY_K(0)] if config.calibrate else []) + \
+        ([KEY_M(0)] if config.hand_eye else [])
+    if config.ordering == "schur_colamd":
+        return gtsam.Ordering.ColamdConstrainedLastNonlinearFactorGraph(graph, last)
     ordering = gtsam.Ordering()
     for j in range(num_points):
         ordering.push_back(KEY_L(j))
-    for i in range(num_cameras):
-        ordering.push_back(KEY_X(i))
-    if config.calibrate:
-        ordering.push_back(KEY_K(0))
-    if config.hand_eye:
-        ordering.push_back(KEY_M(0))
+    for key in last:
+        ordering.push_back(key)
     return ordering
 
 
@@ -154,8 +161,13 @@ def build_graph(problem: BundleProblem, config: BundleConfig, tags: Sequence[int
     values = gtsam.Values()
     for i in range(n):
         values.insert(KEY_X(i), _pose3(problem.world_T_cams[i]))
-    for j in range(problem.points_world.shape[0]):
-        values.insert(KEY_L(j), problem.points_world[j].copy())
+    point_keys = [KEY_L(j) for j in range(problem.points_world.shape[0])]
+    for key, point in zip(point_keys, problem.points_world):
+        values.insert(key, point.copy())
+    # per observation: its camera's key and its landmark's key (one Python int each, looked up once)
+    camera_keys = [KEY_X(i) for i in range(n)]
+    obs_cam = problem.obs_cam.tolist()
+    obs_point_keys = [point_keys[j] for j in problem.obs_point.tolist()]
 
     # measurements in the model's pixel convention
     pixel_noise = _pixel_noise(config)
@@ -168,9 +180,9 @@ def build_graph(problem: BundleProblem, config: BundleConfig, tags: Sequence[int
         graph.add(gtsam.PriorFactorCal3Bundler(KEY_K(0), cal, gtsam.noiseModel.Diagonal.Sigmas(
             np.array([config.focal_prior_sigma_rel * f0, config.k1_prior_sigma, 1e-8]))))
         meas = problem.obs_px
-        for m in range(meas.shape[0]):
-            graph.add(gtsam.GeneralSFMFactor2Cal3Bundler(meas[m], pixel_noise, KEY_X(int(problem.obs_cam[m])),
-                                                         KEY_L(int(problem.obs_point[m])), KEY_K(0)))
+        key_k = KEY_K(0)
+        for uv, c, key_l in zip(meas, obs_cam, obs_point_keys):
+            graph.add(gtsam.GeneralSFMFactor2Cal3Bundler(uv, pixel_noise, camera_keys[c], key_l, key_k))
     else:
         meas = problem.obs_px.copy()
         cals = []
@@ -180,10 +192,8 @@ def build_graph(problem: BundleProblem, config: BundleConfig, tags: Sequence[int
                 meas[sel] = undistorted_pixels(problem.obs_px[sel], intr.K, intr.dist)
             Kc = intr.K
             cals.append(gtsam.Cal3_S2(Kc[0, 0], Kc[1, 1], Kc[0, 1], Kc[0, 2], Kc[1, 2]))
-        for m in range(meas.shape[0]):
-            c = int(problem.obs_cam[m])
-            graph.add(gtsam.GenericProjectionFactorCal3_S2(meas[m], pixel_noise, KEY_X(c),
-                                                           KEY_L(int(problem.obs_point[m])), cals[c]))
+        for uv, c, key_l in zip(meas, obs_cam, obs_point_keys):
+            graph.add(gtsam.GenericProjectionFactorCal3_S2(uv, pixel_noise, camera_keys[c], key_l, cals[c]))
 
     # priors, hand-eye, gauge
     sigmas = problem.prior_sigmas

@@ -100,6 +100,9 @@ def test_stack_with_priors(tmp_path, fountain):
     rounds = rep["reconstruction"]["bundle_rounds"]
     assert len(rounds) == 3 and rounds[-1]["priors"] == 4 and rounds[-1]["rmse_after_px"] < 1.0
     assert [r["round"] for r in rounds] == ["coarse", "gated", "polish"]
+    for r in rounds:  # each round's iterations and their time
+        assert r["iterations"] >= 1 and r["seconds_per_iteration"] == pytest.approx(r["optimize_s"] / r["iterations"])
+        assert set(r["lap_times_s"]) == {"build", "optimize", "filter"}
     assert result.mount_offset is None and "hand_eye_tag_T_cam" not in rep["reconstruction"]
     # the full round's filter at 3 robust sigmas, the polish on exactly what it kept
     full, polish = rounds[1], rounds[2]
@@ -160,6 +163,15 @@ def test_landmark_subset_keeps_the_longest_tracks_and_every_image():
     seen = np.bincount(np.concatenate([t.observations[:, 0] for t in sub.tracks]), minlength=10)
     assert seen[9] >= 2 * 100 // 10  # the short-track image keeps its share
     assert landmark_subset(lm, 10, 0) is lm and landmark_subset(lm, 10, 1000) is lm
+    capped = landmark_subset(lm, 10, 100, max_track_length=3)  # long tracks keep 3 observations, spread
+    assert max(len(t.observations) for t in capped.tracks) == 3 and len(capped.tracks) >= 100
+    for track in capped.tracks:
+        whole = lm.tracks[track.observations[0, 1]].observations
+        assert set(map(tuple, track.observations)) <= set(map(tuple, whole))
+        if len(whole) > 3:  # the first and last of its images are kept
+            assert {whole[:, 0].min(), whole[:, 0].max()} <= set(track.observations[:, 0])
+    seen = np.bincount(np.concatenate([t.observations[:, 0] for t in capped.tracks]), minlength=10)
+    assert seen.min() >= 2 * 100 // 10  # every image keeps its share
 
 
 def test_round_schedule_is_coarse_gated_polish():
@@ -172,6 +184,8 @@ def test_round_schedule_is_coarse_gated_polish():
     # no gate: one full round after the coarse one; caps never above the bundle's own
     rounds = round_schedule(PriorBackEndConfig(final_gate_sigmas=0.0), BundleConfig(max_iterations=10))
     assert [r.name for r in rounds] == ["coarse", "full"] and [r.max_iterations for r in rounds] == [10, 10]
+    with pytest.raises(InputError, match="initial_bundle_max_track_length must be 0 .* got 1"):
+        PriorBackEndConfig(initial_bundle_max_track_length=1)
 
 
 def test_max_image_px_defaults_to_the_library_value():
