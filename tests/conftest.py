@@ -8,9 +8,17 @@ need a data set skip with a message naming the missing folder.
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import pytest
+
+# A suite started in the background of a non-interactive shell inherits SIGINT ignored, and an
+# ignored SIGINT is inherited across exec: the Ctrl-C tests (a SIGINT sent to a real `rig`
+# process, or to this one inside a dynamixel-sdk call) would then test nothing. Python's own
+# handler here makes the children start with the default disposition, as from a terminal.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def shared_data_dir() -> Path:
