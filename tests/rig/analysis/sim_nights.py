@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "reconstruct"))
 from sim_stack_fixture import capture_sim_stack, sim_config  # noqa: E402
 
 from reconstruct.inputs import load_dataset  # noqa: E402
+from reconstruct.config import ImagesConfig  # noqa: E402
 from reconstruct.pipeline import PipelineConfig, reconstruct  # noqa: E402
 from reconstruct.two_view import TwoSetRansacConfig  # noqa: E402
 from rig.core.atomic import atomic_write_text  # noqa: E402
@@ -56,7 +57,7 @@ def simulate_night(data_dir: Path, night: dt.date, plant_id: str, stage: float, 
     manifest = json.loads(manifest_path.read_text())
     manifest["created_utc"] = f"{night:%Y-%m-%d}T22:00:00Z"
     atomic_write_text(manifest_path, json.dumps(manifest))
-    config = PipelineConfig(workers=2, max_image_px=None, plot=False, ransac=TwoSetRansacConfig(max_iters=500))
+    config = PipelineConfig(workers=2, images=ImagesConfig(max_image_px=None), plot=False, ransac=TwoSetRansacConfig(max_iters=500))
     t0 = time.perf_counter()
     reconstruct(load_dataset(stack.path), config, stack.path / "reconstruction")
     seconds = time.perf_counter() - t0
