@@ -27,6 +27,7 @@ from rig.analysis.ground_cells import CellsConfig, GroundCells, ground_cells
 from rig.analysis.plane import PlaneConfig, fit_plane, tray_frame
 from rig.analysis.settings import GrassProfile, HsvFilter, RgbFilter
 from rig.core.atomic import atomic_write_with
+from rig.core.geometry import transform_points
 
 Method = Literal["rgb", "hsv"]
 HIGHLIGHT_RGB = (255, 0, 0)  # the paper paints the properly cut points red
@@ -115,7 +116,7 @@ def ground_frame(recon: Reconstruction, plane_config: PlaneConfig = PlaneConfig(
     except AnalysisError:
         return None
     T = tray_frame(plane, pts[plane.inliers].mean(axis=0), recon.scale == "metric")
-    return pts @ T[:3, :3].T + T[:3, 3], T
+    return transform_points(T, pts), T
 
 
 def analyze_grass(recon: Reconstruction, profile_name: str, profile: GrassProfile, method: Method = "rgb",

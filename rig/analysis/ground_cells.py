@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from rig.core.arrays import check_array
-from rig.core.geometry import invert_transform
+from rig.core.geometry import invert_transform, transform_points
 
 NOT_COVERED, NOT_GRASS, LONG, CUT = -1, 0, 1, 2
 
@@ -81,8 +81,7 @@ class GroundCells:
         ij = np.argwhere(mask)
         xy = self.origin_xy + (ij + 0.5) * self.cell_size
         ground = np.column_stack([xy, np.zeros(len(ij))])
-        world_T_ground = invert_transform(self.ground_T_world)
-        return ground @ world_T_ground[:3, :3].T + world_T_ground[:3, 3]
+        return transform_points(invert_transform(self.ground_T_world), ground)
 
 
 def ground_cells(ground_points: np.ndarray, vegetation: np.ndarray, cut: np.ndarray, ground_T_world: np.ndarray,

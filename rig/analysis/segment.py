@@ -22,6 +22,7 @@ from rig.analysis.cloud import Reconstruction
 from rig.analysis.colour import excess_green, rgb_to_hsv
 from rig.analysis.errors import AnalysisError
 from rig.analysis.plane import Plane, PlaneConfig, fit_plane, robust_extent, tray_frame
+from rig.core.geometry import transform_points
 
 logger = logging.getLogger(__name__)
 
@@ -152,16 +153,17 @@ def segment_plant(recon: Reconstruction, config: SegmentConfig = SegmentConfig()
         T = tray_frame(plane, base if base is not None else pts[ground].mean(axis=0), metric)
         return _empty(f"no plant: {plant.size} green points above the tray (need {config.min_plant_points})",
                       counts, plane, T)
-    eps = config.cluster_eps_m if metric else config.cluster_eps_fraction * robust_extent(pts[plant])
-    labels = DBSCAN(eps=max(eps, 1e-12), min_samples=4).fit_predict(pts[plant])
+    candidates = pts[plant]
+    eps = config.cluster_eps_m if metric else config.cluster_eps_fraction * robust_extent(candidates)
+    labels = DBSCAN(eps=max(eps, 1e-12), min_samples=4).fit_predict(candidates)
     sizes = np.bincount(labels[labels >= 0]) if np.any(labels >= 0) else np.zeros(0, np.int64)
     keep_labels = np.flatnonzero(sizes >= config.min_cluster_points)
     if base is None and keep_labels.size:  # a photo folder: the largest cluster and those around it
         main = int(np.argmax(sizes))
-        centre = pts[plant][labels == main].mean(axis=0)
-        spread = np.percentile(np.linalg.norm(pts[plant][labels == main] - centre, axis=1), 95)
+        centre = candidates[labels == main].mean(axis=0)
+        spread = np.percentile(np.linalg.norm(candidates[labels == main] - centre, axis=1), 95)
         near = [lab for lab in keep_labels
-                if np.linalg.norm(pts[plant][labels == lab].mean(axis=0) - centre) <= 1.5 * spread]
+                if np.linalg.norm(candidates[labels == lab].mean(axis=0) - centre) <= 1.5 * spread]
         keep_labels = np.array(near, np.int64)
     plant = plant[np.isin(labels, keep_labels)]
     counts["clustered"] = int(plant.size)
@@ -172,5 +174,5 @@ def segment_plant(recon: Reconstruction, config: SegmentConfig = SegmentConfig()
     if plant.size < config.min_plant_points:
         return _empty(f"no plant: {plant.size} points left after clustering and outlier removal "
                       f"(need {config.min_plant_points})", counts, plane, T)
-    local = pts[plant] @ T[:3, :3].T + T[:3, 3]
+    local = transform_points(T, pts[plant])
     return Segmentation(plane, T, plant.astype(np.int64), local, counts)
