@@ -70,6 +70,13 @@ _STATE_LENGTH = int(ControlTable.PRESENT_POSITION) + 4 - _STATE_ADDRESS
 _T = TypeVar("_T")
 
 
+def hardware_fault(servo_id: int, bits: int, when: str) -> HardwareFault:
+    """The fault for a servo whose Hardware Error Status reads `bits`, naming the set bits and
+    when it was seen (the driver's alert check and the safety watch raise the same text)."""
+    names = ", ".join(hardware_error_names(bits)) or "no bits set"
+    return HardwareFault(f"servo {servo_id} hardware error: {names} (status 0x{bits:02X}, {when})", code=bits)
+
+
 class _PortHandler(PortHandler):
     """sdk PortHandler whose packet timeout uses `timeout_ms` instead of 2 x LATENCY_TIMER + 2."""
 
@@ -359,9 +366,7 @@ class DynamixelBus:
                               code=result)
         if error & ALERT_BIT and not allow_alert:
             bits = self._read(servo_id, ControlTable.HARDWARE_ERROR_STATUS, allow_alert=True)
-            names = ", ".join(hardware_error_names(bits)) or "no bits set"
-            raise HardwareFault(f"servo {servo_id} hardware error: {names} "
-                                f"(status 0x{bits:02X}, during {op})", code=bits)
+            raise hardware_fault(servo_id, bits, f"during {op}")
         number = error & ~ALERT_BIT
         if number:
             name = StatusError(number).name.lower().replace("_", " ") \

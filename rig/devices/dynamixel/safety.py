@@ -6,9 +6,8 @@ from __future__ import annotations
 import logging
 import time
 
-from rig.core.errors import HardwareFault, PortLost, RigError
-from rig.devices.dynamixel.control_table import hardware_error_names
-from rig.devices.dynamixel.driver import DynamixelBus
+from rig.core.errors import PortLost, RigError
+from rig.devices.dynamixel.driver import DynamixelBus, hardware_fault
 
 logger = logging.getLogger(__name__)
 
@@ -46,5 +45,4 @@ def check_hardware_errors(bus: DynamixelBus, when: str) -> None:
     bus.read_present_positions_rad(allow_alert=True)  # kept for a safe stop's hold
     for sid, bits in bus.read_hardware_errors().items():
         if bits:
-            names = ", ".join(hardware_error_names(bits)) or "no bits set"
-            raise HardwareFault(f"servo {sid} hardware error: {names} (status 0x{bits:02X}, {when})", code=bits)
+            raise hardware_fault(sid, bits, when)
