@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rig.core.geometry import skew
+
 GRAVITY_M_S2 = 9.80665
 _MAX_ITERS = 40
 
@@ -62,9 +64,7 @@ def rotations(rotvec: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotation matrices of rotation vectors (N, 3) (Rodrigues, batched)."""
     w = np.asarray(rotvec, dtype=np.float64)
     theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = np.zeros(w.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    K = skew(w)
     small = theta < 1e-12
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 1.0, np.sin(safe) / safe)
