@@ -55,12 +55,6 @@ class Extracted:
     peak_rss_mb: float
 
 
-def slim(features: Features) -> Features:
-    """`features` without descriptors, keypoints rounded to float32 as the store keeps them."""
-    return Features(features.points_px.astype(np.float32).astype(np.float64),
-                    np.zeros((len(features), 0), np.float32), features.colors_rgb)
-
-
 def extract_image(index: int, view: ViewInput, max_image_px: int | None, sift: SiftConfig,
                   texture: TextureFilterConfig | None) -> Extracted:
     """`extract_features` of one view, packed for the store; the keypoints are rounded to

@@ -74,25 +74,11 @@ class WorkerPool:
 
     def submit(self, fn: Callable, *args) -> Future:
         """fn(*args) in a worker process (with workers = 0: in this process, done on return)."""
-        if self.workers >= 1:
-            return self._pool().submit(fn, *args)
-        future: Future = Future()
-        try:
-            future.set_result(fn(*args))
-        except Exception as exc:  # handed to the caller through the future, as a pool would
-            future.set_exception(exc)
-        return future
+        return self._pool().submit(fn, *args) if self.workers >= 1 else _done_here(fn, *args)
 
     def run(self, fn: Callable, *args) -> Future:
         """fn(*args) in a worker when there are more than one, else in this process (done on return)."""
-        if self.workers > 1:
-            return self._pool().submit(fn, *args)
-        future: Future = Future()
-        try:
-            future.set_result(fn(*args))
-        except Exception as exc:  # raised by `result()`, as from a worker
-            future.set_exception(exc)
-        return future
+        return self._pool().submit(fn, *args) if self.workers > 1 else _done_here(fn, *args)
 
     @staticmethod
     def completed(futures: Sequence[Future]) -> list[Future]:
@@ -112,3 +98,14 @@ class WorkerPool:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _done_here(fn: Callable, *args) -> Future:
+    """fn(*args) run in this process, as a finished future: its exception is raised by
+    `result()`, as from a worker."""
+    future: Future = Future()
+    try:
+        future.set_result(fn(*args))
+    except Exception as exc:  # handed to the caller through the future, as a pool would
+        future.set_exception(exc)
+    return future
