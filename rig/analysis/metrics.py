@@ -3,20 +3,25 @@ rests on (pure: tray-frame points in, numbers out).
 
 Points are in the tray frame (`plane.tray_frame`): z is the height above the tray. On the
 simulated lettuce a few per cent of the reconstructed points are mismatches (repeated leaf
-texture, leaf outlines against a changing background) up to a centimetre off the leaves, and the
-highest of them float above the plant. So the top is the highest *supported* point, one with at
-least `min_support` other points within `support` (a radius outlier test), and the geometric
-metrics use the points up to that top: sparse points at the leaf rims are kept (a support test on
-every point would cut the rims and the hull with them).
+texture, leaf outlines against a changing background) up to a centimetre off the leaves; the
+segmentation drops those standing apart (`segment`), and of those left floating above the plant
+the top rule drops the highest: the top is the highest *supported* point, one with at least
+`min_support` other points within `support` (a radius outlier test), and the geometric metrics use
+the points up to that top (sparse points at the leaf rims are kept: a support test on every point
+would cut the rims and the hull with them).
 
-- height: the highest supported point above the tray.
+The outermost points lie inside the plant's true outline (a point is the centre of an image
+feature), so the extents are those of the points grown by the cloud's point spacing (`extent`;
+`surface_radius_spacings` 0 measures the bare points):
+
+- height: the top plus that radius.
 - projected_area: the top-down footprint, the cells of a `voxel` grid holding a point, closed by
   one cell (morphological closing) to bridge the gaps between sparse points.
-- hull_volume: the convex hull of the points together with their footprint on the tray (the
+- hull_volume: the convex hull of the grown points together with their footprint on the tray (the
   canopy's space down to the tray: a rosette's leaves do not close it from below).
 - voxel_volume: per occupied grid cell, a column of voxels from the tray up to the cell's highest
   point (the volume under the canopy's top surface).
-- canopy_diameter: the largest horizontal distance between two points.
+- canopy_diameter: the largest horizontal distance between two points, plus the radius at each end.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from rig.analysis.colour import colour_statistics
+from rig.analysis.extent import grown_hull_volume, largest_width, point_spacing
 from rig.analysis.plane import robust_extent
 
 
@@ -49,11 +55,13 @@ class Metric:
 class MetricsConfig:
     """voxel_m: grid cell / voxel edge, and the support radius of the top, for metric clouds;
     voxel_fraction: the same for unitless clouds, as a fraction of the plant's robust extent;
-    min_support: neighbours within that radius that make a point a supported top."""
+    min_support: neighbours within that radius that make a point a supported top;
+    surface_radius_spacings: the radius of surface each point stands for, in point spacings."""
 
     voxel_m: float = 0.005
     voxel_fraction: float = 0.02
     min_support: int = 3
+    surface_radius_spacings: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,23 +133,24 @@ def plant_metrics(points: np.ndarray, colors_rgb: np.ndarray, length_unit: str,
         return PlantMetrics(Metric(None, lin, 0, none), Metric(None, area_u, 0, none), Metric(None, vol_u, 0, none),
                             Metric(None, vol_u, 0, none), Metric(None, lin, 0, none), colour_statistics(colors_rgb),
                             int(points.shape[0]), 0, length_unit)
-    height = Metric(float(geo[:, 2].max()), lin, n, note)
+    grow = config.surface_radius_spacings * point_spacing(geo)
+    grown = f"{note}; points grown by {grow:.4g} {lin}"
+    height = Metric(float(geo[:, 2].max()) + grow, lin, n, grown)
     occupied, top = _grid(geo, cell)
     closed = cv2.morphologyEx(occupied, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
     area = Metric(float(closed.sum()) * cell * cell, area_u, n, f"{note}; {cell:.4g} {lin} cells, closed by one cell")
     columns = top[np.isfinite(top)]
     voxel = Metric(float(np.ceil(np.maximum(columns, 0.0) / cell).sum()) * cell ** 3, vol_u, n,
                    f"{note}; {cell:.4g} {lin} voxels from the tray to each column's top")
+    footprint = geo.copy()
+    footprint[:, 2] = 0.0
     try:
-        footprint = geo.copy()
-        footprint[:, 2] = 0.0
-        hull = Metric(float(ConvexHull(np.vstack([geo, footprint])).volume), vol_u, n, f"{note}; hull with the footprint on the tray")
+        hull = Metric(grown_hull_volume([geo, footprint], grow, floor_z=0.0), vol_u, n, f"{grown}; hull with the footprint on the tray")
     except (QhullError, ValueError) as exc:
-        hull = Metric(None, vol_u, n, f"no convex hull: {str(exc).splitlines()[0]}")
+        hull = Metric(None, vol_u, n, f"no convex hull: {str(exc).strip().splitlines()[0]}")
     try:
-        xy = geo[ConvexHull(geo[:, :2]).vertices, :2]
-        diameter = Metric(float(np.max(np.linalg.norm(xy[:, None] - xy[None], axis=2))), lin, n, note)
+        diameter = Metric(largest_width(geo[:, :2]) + 2.0 * grow, lin, n, grown)
     except (QhullError, ValueError) as exc:
-        diameter = Metric(None, lin, n, f"no footprint hull: {str(exc).splitlines()[0]}")
+        diameter = Metric(None, lin, n, f"no footprint hull: {str(exc).strip().splitlines()[0]}")
     return PlantMetrics(height, area, hull, voxel, diameter, colour_statistics(colors_rgb), int(points.shape[0]), n,
                         length_unit)

@@ -55,7 +55,7 @@ class SegmentConfig:
     cluster_eps_fraction: float = 0.05
     min_cluster_points: int = 10
     outlier_neighbours: int = 8
-    outlier_mads: float = 4.0
+    outlier_mads: float = 3.0
     min_plant_points: int = 20
     plane: PlaneConfig = field(default_factory=PlaneConfig)
 

@@ -13,11 +13,15 @@ from synthetic import tray_and_cylinder, write_recon
 from rig.analysis.analyze import analyze_reconstruction
 from rig.analysis.cloud import load_reconstruction
 from rig.analysis.errors import AnalysisError
+from rig.analysis.metrics import MetricsConfig
 from rig.analysis.plane import PlaneConfig, fit_plane
 from rig.analysis.segment import SegmentConfig, segment_plant
 
 BASE = (1.2, 0.7, 0.0)
 RADIUS_M, HEIGHT_M = 0.08, 0.10
+# The synthetic cylinder's samples reach its outline exactly (a third on the mantle, a third on the
+# top disc), unlike a reconstruction's feature centres, so its size is that of the bare points.
+BARE = MetricsConfig(surface_radius_spacings=0.0)
 
 
 @pytest.fixture
@@ -40,7 +44,7 @@ def test_plane_fit_finds_the_tilted_tray():
 
 
 def test_cylinder_metrics_match_its_dimensions(cylinder_recon):
-    result = analyze_reconstruction(cylinder_recon)
+    result = analyze_reconstruction(cylinder_recon, metrics=BARE)
     m = result.plant.metrics
     assert result.plant.reason is None and result.scale == "metric"
     assert m.height.unit == "m" and m.hull_volume.unit == "m^3" and m.projected_area.unit == "m^2"
@@ -56,6 +60,19 @@ def test_cylinder_metrics_match_its_dimensions(cylinder_recon):
     assert (cylinder_recon / "analysis" / "plant_views.png").stat().st_size > 1000
 
 
+def test_grown_extents_reach_out_by_the_point_spacing(cylinder_recon):
+    bare = analyze_reconstruction(cylinder_recon, metrics=BARE).plant.metrics
+    grown = analyze_reconstruction(cylinder_recon).plant.metrics
+    rho = grown.height.value - bare.height.value
+    assert 0.001 < rho < 0.005 and f"points grown by {rho:.4g} m" in grown.hull_volume.note
+    assert grown.canopy_diameter.value == pytest.approx(bare.canopy_diameter.value + 2 * rho, abs=1e-9)
+    r, h = RADIUS_M + rho, HEIGHT_M
+    # a cylinder grown by a ball and cut at the tray: the wider cylinder plus its rounded cap
+    cap = math.pi * RADIUS_M ** 2 * rho + math.pi ** 2 * RADIUS_M * rho ** 2 / 2 + 2 * math.pi * rho ** 3 / 3
+    assert grown.hull_volume.value == pytest.approx(math.pi * r ** 2 * h + cap, rel=0.01)
+    assert grown.voxel_volume.value == bare.voxel_volume.value  # the voxels are not grown
+
+
 def test_hsv_segmentation_agrees_with_exg(cylinder_recon):
     recon = load_reconstruction(cylinder_recon)
     exg = segment_plant(recon)
@@ -68,7 +85,7 @@ def test_neighbouring_plant_is_cropped_away(tmp_path):
     a, ca = tray_and_cylinder(rng, BASE, RADIUS_M, HEIGHT_M)
     b, cb = tray_and_cylinder(rng, (0.75, 0.7, 0.0), 0.12, 0.2, n_tray=10)
     recon = write_recon(tmp_path / "s", np.vstack([a, b]), np.vstack([ca, cb]))
-    m = analyze_reconstruction(recon).plant.metrics
+    m = analyze_reconstruction(recon, metrics=BARE).plant.metrics
     assert m.height.value == pytest.approx(HEIGHT_M, rel=0.02)
 
 
