@@ -10,6 +10,7 @@ from typing import Callable
 
 import numpy as np
 
+from rig.core.errors import RigError
 from rig.devices.cable.statics import roll_pitch_yaw
 from rig.devices.imu.witmotion import ACCELERATION, angle_packet, encode_packet
 from rig.devices.sim_pty import PtyPort
@@ -34,10 +35,13 @@ class SimWitMotion:
     @property
     def port_name(self) -> str:
         if self._pty is None:
-            raise RuntimeError("SimWitMotion not started")
+            raise RigError("SimWitMotion: port_name is only available after start()")
         return self._pty.name
 
     def start(self) -> None:
+        """Open the pty and stream packets from a thread; a second start would leak the first's."""
+        if self._thread is not None:
+            raise RigError("SimWitMotion already started")
         self._pty = PtyPort()
         os.set_blocking(self._pty.master, False)  # an unread port drops packets, like a UART overrun
         self._thread = threading.Thread(target=self._run, name="sim-witmotion", daemon=True)

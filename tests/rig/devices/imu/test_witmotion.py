@@ -4,7 +4,7 @@ the simulated sensor on a pty (resynchronising past corrupt packets)."""
 import numpy as np
 import pytest
 
-from rig.core.errors import ChecksumError
+from rig.core.errors import ChecksumError, RigError
 from rig.core.geometry import rot_rpy_deg
 from rig.devices.imu.sim_witmotion import SimWitMotion
 from rig.devices.imu.witmotion import ANGLE, WitMotionInclinometer, angle_packet, decode_packet
@@ -38,5 +38,18 @@ def test_driver_reads_the_simulated_sensor_and_skips_corrupt_packets():
             assert driver.bad_packets >= 1
         finally:
             driver.close()
+    finally:
+        sensor.close()
+
+
+def test_simulated_sensor_states_its_lifecycle_errors():
+    sensor = SimWitMotion(lambda: np.eye(3), np.random.default_rng(0), period_s=0.01)
+    with pytest.raises(RigError, match="only available after start"):
+        _ = sensor.port_name
+    sensor.start()
+    try:
+        assert sensor.port_name.startswith("/dev/pts/")
+        with pytest.raises(RigError, match="already started"):
+            sensor.start()
     finally:
         sensor.close()
