@@ -131,9 +131,9 @@ def check_path(geom: CableRobotGeometry, segments: tuple[Segment, ...], sample_m
     samples, where = [], []
     for index, seg in enumerate(segments):
         n = max(1, math.ceil(seg.length_m / sample_m))
-        f = np.linspace(0.0, 1.0, n + 1)[:, None]
+        f = np.linspace(0.0, 1.0, n + 1)[1 if index else 0:, None]  # a segment starts where the last ended
         samples.append(seg.start_xyz_m + f * (seg.end_xyz_m - seg.start_xyz_m))
-        where.extend([index] * (n + 1))
+        where.extend([index] * len(f))
     if not samples:
         return
     points = np.concatenate(samples)
