@@ -13,7 +13,6 @@ from __future__ import annotations
 import datetime as dt
 import json
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ from rig.analysis.segment import SegmentConfig, Segmentation, segment_plant
 from rig.analysis.settings import grass_profile
 from rig.analysis import views
 from rig.core.atomic import atomic_write_text
+from rig.core.configio import to_plain
 
 logger = logging.getLogger(__name__)
 
@@ -97,27 +97,11 @@ def analyze_plant(recon: Reconstruction, segment: SegmentConfig = SegmentConfig(
     return PlantResult(recon.plant_id, seg, m, None)
 
 
-def _bed_name(recon: Reconstruction) -> str | None:
-    manifest = recon.recon_dir.parent / "manifest.json"
-    if recon.source:
-        manifest = Path(recon.source) / "manifest.json"
-    try:
-        return (json.loads(manifest.read_text(encoding="utf-8")).get("rig") or {}).get("name")
-    except (OSError, ValueError, AttributeError):
-        return None
-
-
 def _first_image(recon: Reconstruction) -> Path | None:
-    try:
-        cams = json.loads((recon.recon_dir / "cameras.json").read_text(encoding="utf-8")).get("cameras", [])
-    except (OSError, ValueError):
+    """The middle registered image of the stack, for the report's thumbnail (None when not found)."""
+    if not recon.source or not recon.image_names:
         return None
-    if not recon.source:
-        return None
-    names = [c["name"] for c in cams if c.get("registered")] or [c["name"] for c in cams]
-    if not names:
-        return None
-    name = names[len(names) // 2]
+    name = recon.image_names[len(recon.image_names) // 2]
     for candidate in (Path(recon.source) / "images" / name, Path(recon.source) / name):
         if candidate.is_file():
             return candidate
@@ -168,22 +152,12 @@ def analyze_reconstruction(recon_dir: str | Path, kinds: Sequence[Kind] | None =
     files = _write_outputs(recon, plant, grass, out) if write else {}
     seconds = time.perf_counter() - t0
     result = AnalysisResult(recon.recon_dir, out if write else None, recon.scale, recon.plant_id, recon.stack_id,
-                            recon.created_utc, _bed_name(recon), plant, grass, recon.problems, seconds, files)
+                            recon.created_utc, recon.bed_name, plant, grass, recon.problems, seconds, files)
     if write:
-        atomic_write_text(out / "analysis.json", json.dumps(_finite(result.to_json()), indent=1, allow_nan=False))
+        atomic_write_text(out / "analysis.json", json.dumps(to_plain(result.to_json(), finite=True), indent=1, allow_nan=False))
         files["analysis"] = str(out / "analysis.json")
     for r in (plant, grass):
         if r is not None and r.reason:
             logger.warning("%s: %s", recon.recon_dir, r.reason)
     return result
 
-
-def _finite(value):
-    """JSON-safe copy with NaN and infinities as None."""
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value

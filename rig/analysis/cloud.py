@@ -61,7 +61,9 @@ class Reconstruction:
     camera_centres: (C, 3) float64 centres of the registered cameras (same frame as the cloud).
     scale: "metric" (pose priors: world metres) or "arbitrary" (unitless).
     plant_id / plant_xyz_m / stack_id / created_utc: from the stack manifest (None for a photo
-    folder or a stack that cannot be read). bed: every plant of the rig the stack was taken on.
+    folder or a stack that cannot be read). bed: every plant of the rig the stack was taken on;
+    bed_name: that rig's name. image_names: the registered cameras' image names (every camera's
+    when none is registered), from cameras.json.
     num_views / num_registered: from report.json (None when it is missing).
     """
 
@@ -78,6 +80,8 @@ class Reconstruction:
     num_views: int | None = None
     num_registered: int | None = None
     problems: tuple[str, ...] = field(default=())
+    bed_name: str | None = None
+    image_names: tuple[str, ...] = ()
 
     @property
     def unit(self) -> str:
@@ -138,6 +142,11 @@ def _camera_centres(cameras: dict | None, path: Path) -> np.ndarray:
     return np.array(centres, dtype=np.float64).reshape(-1, 3)
 
 
+def _image_names(cameras: dict | None) -> tuple[str, ...]:
+    cams = [c for c in (cameras or {}).get("cameras", []) if isinstance(c, dict) and "name" in c]
+    return tuple(str(c["name"]) for c in cams if c.get("registered")) or tuple(str(c["name"]) for c in cams)
+
+
 def _bed(manifest: dict) -> tuple[PlantSite, ...]:
     plants = (manifest.get("rig") or {}).get("plants") or []
     out = []
@@ -163,7 +172,8 @@ def load_reconstruction(recon_dir: str | Path) -> Reconstruction:
         problems.append(f"no points.ply in {recon_dir} (the reconstruction failed or did not finish)")
         cloud = Cloud(np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
     cameras_path = recon_dir / "cameras.json"
-    centres = _camera_centres(_read_json(cameras_path), cameras_path)
+    cameras = _read_json(cameras_path)
+    centres = _camera_centres(cameras, cameras_path)
     report = _read_json(recon_dir / "report.json") or {}
     inp = report.get("input") or {}
     source = inp.get("source")
@@ -185,4 +195,5 @@ def load_reconstruction(recon_dir: str | Path) -> Reconstruction:
         recon_dir, cloud, centres, "metric" if priors else "arbitrary", source,
         manifest.get("plant_id"), tuple(float(v) for v in xyz) if xyz is not None else None,  # type: ignore[arg-type]
         manifest.get("stack_id"), manifest.get("created_utc"), _bed(manifest),
-        inp.get("num_views"), registration.get("num_registered"), tuple(problems))
+        inp.get("num_views"), registration.get("num_registered"), tuple(problems),
+        (manifest.get("rig") or {}).get("name") if isinstance(manifest.get("rig"), dict) else None, _image_names(cameras))

@@ -11,6 +11,7 @@ dataclasses, `tuple[T, ...]`, `tuple[A, B, C]`, `list[T]` (converted to tuple), 
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import types
 import typing
@@ -205,16 +206,19 @@ def _join(prefix: str, key: Any) -> str:
     return f"{prefix}.{key}" if prefix else str(key)
 
 
-def to_plain(obj: Any) -> Any:
-    """Dataclass tree -> plain YAML/JSON-able Python values (tuples to lists, arrays to lists)."""
+def to_plain(obj: Any, finite: bool = False) -> Any:
+    """Dataclass tree -> plain YAML/JSON-able Python values (tuples to lists, arrays to lists);
+    finite: NaN and infinities become None (strict JSON has neither)."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: to_plain(getattr(obj, f.name), finite) for f in dataclasses.fields(obj)}
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
+        return to_plain(obj.tolist(), finite) if finite else obj.tolist()
     if isinstance(obj, (list, tuple)):
-        return [to_plain(v) for v in obj]
+        return [to_plain(v, finite) for v in obj]
     if isinstance(obj, dict):
-        return {str(k): to_plain(v) for k, v in obj.items()}
+        return {str(k): to_plain(v, finite) for k, v in obj.items()}
     if isinstance(obj, np.generic):
-        return obj.item()
+        obj = obj.item()
+    if finite and isinstance(obj, float) and not math.isfinite(obj):
+        return None
     return obj
