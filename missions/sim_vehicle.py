@@ -1,7 +1,9 @@
 """The simulated vehicle: a MAVLink 2 autopilot on UDP loopback that the real ground code (and MAVSDK)
 talk to. One background thread receives datagrams, runs the mission server and the flight model
-(`sim_autopilot`) at `time_scale` times real time, sends heartbeats and telemetry, answers commands,
-and renders a photo of the grass field for every camera exposure onto its "SD card" directory.
+(`sim_autopilot`) at `time_scale` times real time, sends telemetry, answers commands, and renders a
+photo of the grass field for every camera exposure onto its "SD card" directory; a second thread
+sends the heartbeats, so that, as on an autopilot's scheduler, a slow photo does not silence them
+(the flight model waits for the photo, so every photo is on the card when the vehicle lands).
 
 Fault injection happens on the datagrams, seeded: loss in each direction, duplication, reordering
 (a datagram held back until the next one), and a link that drops (`sim_link_up = False`, or after
@@ -105,6 +107,8 @@ class SimVehicle:
         self._held: bytes | None = None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        self._beat_thread: threading.Thread | None = None
+        self._pending_photos: list[ShotTruth] = []
         self._stop = threading.Event()
         self._epoch_unix_s = time.time()
         self.photos_written: list[Path] = []
@@ -116,13 +120,16 @@ class SimVehicle:
             self._camera.open()
         self._thread = threading.Thread(target=self._run, name="sim-vehicle", daemon=True)
         self._thread.start()
+        self._beat_thread = threading.Thread(target=self._beat, name="sim-vehicle-heartbeat", daemon=True)
+        self._beat_thread.start()
         logger.info("sim vehicle on %s port %d (time x%.0f)", self.mode_url, self.port, self.time_scale)
         return self
 
     def stop(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
+        for thread in (self._thread, self._beat_thread):
+            if thread is not None:
+                thread.join(timeout=5.0)
         self._sock.close()
 
     def __enter__(self) -> "SimVehicle":
@@ -180,8 +187,16 @@ class SimVehicle:
             logger.info("sim vehicle: link dropped at uploaded item %d", seq)
 
     # -- main loop -------------------------------------------------------------------------------
+    def _beat(self) -> None:
+        """Heartbeats every `heartbeat_interval_s`, whatever the main loop is doing."""
+        while True:
+            with self._lock:
+                self._heartbeat()
+            if self._stop.wait(self.heartbeat_interval_s):
+                return
+
     def _run(self) -> None:
-        next_hb = next_telemetry = time.monotonic()
+        next_telemetry = time.monotonic()
         last = time.monotonic()
         sim_debt = 0.0
         while not self._stop.is_set():
@@ -204,12 +219,11 @@ class SimVehicle:
                     self.autopilot.step(SIM_STEP_S)
                     sim_debt -= SIM_STEP_S
                     self._flush_events()
-                if now >= next_hb:
-                    next_hb = now + self.heartbeat_interval_s
-                    self._heartbeat()
                 if now >= next_telemetry:
                     next_telemetry = now + 0.25
                     self._telemetry()
+            while self._pending_photos:  # outside the lock: the heartbeats go on meanwhile
+                self._photo(self._pending_photos.pop(0))
 
     def _handle(self, msg) -> None:
         kind = msg.get_type()
@@ -327,7 +341,7 @@ class SimVehicle:
             elif event[0] == "trigger":
                 self._feedback(event[1])
             elif event[0] == "exposure":
-                self._photo(event[1])
+                self._pending_photos.append(event[1])
             elif event[0] == "landed":
                 self._heartbeat()
 
