@@ -248,7 +248,13 @@ def base_pose_from_lengths(
     lengths = _check_lengths(lengths_m)
     x0 = _initial_guess(geom, lengths, initial_xyz_m)
     if geom.com_m is None:
-        return base_position_from_lengths(geom, lengths, x0, residual_tol_m=residual_tol_m), np.eye(3)
+        return _level_position(geom, lengths, x0, residual_tol_m), np.eye(3)
+    return _tilted_pose(geom, lengths, x0, residual_tol_m)
+
+
+def _tilted_pose(geom: CableRobotGeometry, lengths: np.ndarray, x0: np.ndarray,
+                 residual_tol_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The tilting base's settled pose for checked `lengths` (see `base_pose_from_lengths`)."""
     eq = statics.settle(geom.body, lengths[None], geom.com_m[None], x0[None])
     v, _ = statics.cable_vectors(geom.body, eq.p_m, eq.R)
     slack = lengths - np.linalg.norm(v[0], axis=-1)
@@ -278,7 +284,13 @@ def base_position_from_lengths(
     lengths = _check_lengths(lengths_m)
     x0 = _initial_guess(geom, lengths, initial_xyz_m)
     if geom.com_m is not None:
-        return base_pose_from_lengths(geom, lengths, x0, residual_tol_m=residual_tol_m)[0]
+        return _tilted_pose(geom, lengths, x0, residual_tol_m)[0]
+    return _level_position(geom, lengths, x0, residual_tol_m)
+
+
+def _level_position(geom: CableRobotGeometry, lengths: np.ndarray, x0: np.ndarray, residual_tol_m: float) -> np.ndarray:
+    """The level base's position for checked `lengths`: least squares over the four length
+    equations from `x0` (see `base_position_from_lengths`)."""
 
     def residual(p: np.ndarray) -> np.ndarray:
         return np.linalg.norm(geom.anchors_m - (p + geom.attachments_m), axis=-1) - lengths
