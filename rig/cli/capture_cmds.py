@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from rig.cli.exit_codes import exit_error, exit_interrupted, exit_partial, warn
+from rig.cli.exit_codes import exit_error, exit_partial, on_interrupt, warn
 from rig.cli.progress import StageProgress, quiet, shot_progress
 from rig.cli.root import load_config, main
 
@@ -126,12 +126,9 @@ def _captured(run, stack_dir: Path, label: str, show_progress: bool):
 
     progress = StageProgress("capture", enabled=show_progress and not quiet(), unit="shot")
     try:
-        with progress:
+        with on_interrupt(lambda: _incomplete_reason(stack_dir),
+                          f"stack {stack_dir} is marked incomplete; resume with: rig capture --resume {stack_dir}"), progress:
             return run(shot_progress(progress, label))
-    except KeyboardInterrupt:
-        progress.close()
-        exit_interrupted(_incomplete_reason(stack_dir),
-                         [f"stack {stack_dir} is marked incomplete; resume with: rig capture --resume {stack_dir}"])
     except CaptureFault as exc:
         if exc.shot_index is None and "plan refused" in str(exc):
             exit_error(str(exc), ["no shot was taken: fix the plan or the plant (see `rig plan show`)"])

@@ -8,6 +8,9 @@ skipped, pairs failed, shots unreachable): what was skipped and why is printed o
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable, Iterator
+
 import click
 
 OK = 0
@@ -42,6 +45,16 @@ def exit_interrupted(what: str, details: list[str] | tuple[str, ...] = ()) -> No
     for line in details:
         click.echo(f"  {line}", err=True)
     raise Interrupted()
+
+
+@contextlib.contextmanager
+def on_interrupt(what: str | Callable[[], str], *details: str) -> Iterator[None]:
+    """Ctrl-C inside the block ends the command through `exit_interrupted(what, details)`; `what`
+    may be a function, asked only then (e.g. for the state the interrupt left on disk)."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        exit_interrupted(what() if callable(what) else what, list(details))
 
 
 def exit_error(message: str, details: list[str] | tuple[str, ...] = ()) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import click
 
-from rig.cli.exit_codes import ERROR, PARTIAL, exit_error, exit_interrupted, exit_partial
+from rig.cli.exit_codes import ERROR, PARTIAL, exit_error, exit_interrupted, exit_partial, on_interrupt
 from rig.cli.progress import StageProgress, quiet
 from rig.cli.reconstruct_cmds import stack_group
 from rig.cli.root import load_config, main
@@ -221,13 +221,11 @@ def scan_cmd(bed, plan_name, resume, no_progress, config_file, as_json) -> None:
     from rig.jobs.scan import run_scan
 
     cfg = load_config(config_file)
-    try:
-        with StageProgress("scan", enabled=not no_progress and not quiet(), unit="shot") as bar, \
-                JobQueue.for_data_dir(cfg.data_root()) as q:
-            record = run_scan(cfg, plan_name, q, bed=bed, resume=resume, progress=bar if bar.enabled else None)
-    except KeyboardInterrupt:
-        exit_interrupted("the scan and its current stack are marked interrupted",
-                         [f"resume with: rig scan --resume{' --config ' + config_file if config_file else ''}"])
+    with on_interrupt("the scan and its current stack are marked interrupted",
+                      f"resume with: rig scan --resume{' --config ' + config_file if config_file else ''}"), \
+            StageProgress("scan", enabled=not no_progress and not quiet(), unit="shot") as bar, \
+            JobQueue.for_data_dir(cfg.data_root()) as q:
+        record = run_scan(cfg, plan_name, q, bed=bed, resume=resume, progress=bar if bar.enabled else None)
     failed = [p for p in record.plants if p.state != "done"]
     summary = [f"{p.plant_id}: {p.state}: {p.reason}" for p in failed]
     if as_json:
@@ -303,12 +301,10 @@ def stack_verify(stack, repair, config_file, as_json) -> None:
     problems = verify_stack(path)
     repaired = []
     if problems and repair:
-        try:
+        with on_interrupt(f"the repair of {path} stopped; the stack is marked incomplete",
+                          f"go on with: rig stack verify --repair {stack}" + (f" --config {config_file}" if config_file
+                                                                               else "")):
             repair_stack(path, problems, config_file)
-        except KeyboardInterrupt:
-            exit_interrupted(f"the repair of {path} stopped; the stack is marked incomplete",
-                             [f"go on with: rig stack verify --repair {stack}" + (f" --config {config_file}" if config_file
-                                                                                  else "")])
         with _queue(config_file) as q:
             enqueue_stack(q, path, requeue=True)
         repaired, problems = problems, verify_stack(path)

@@ -3,7 +3,6 @@ talk MAVLink to a vehicle."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import time
 from datetime import datetime, timezone
@@ -11,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from rig.cli.exit_codes import Interrupted, exit_interrupted, exit_partial
+from rig.cli.exit_codes import Interrupted, exit_partial, on_interrupt
 from rig.cli.mission_cmds import mission_group
 from rig.cli.root import main
 
@@ -36,15 +35,6 @@ def _open(url: str, signing_key: str | None, wait_heartbeat: float):
     link = MavLink(url, signing_key=read_signing_key(signing_key) if signing_key else None)
     link.open(wait_heartbeat)
     return link
-
-
-@contextlib.contextmanager
-def _interruptible(what: str, consequence: str):
-    """Ctrl-C inside: say what was cut short and what the vehicle may now be doing (exit status 130)."""
-    try:
-        yield
-    except KeyboardInterrupt:
-        exit_interrupted(what, [consequence])
 
 
 def _config(item_timeout: float, retries: int):
@@ -85,7 +75,7 @@ def upload_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heart
     bar = _Bar("upload")
     t0 = time.monotonic()
     try:
-        with _interruptible("the upload was cut short", UPLOAD_FAILED_NOTE):
+        with on_interrupt("the upload was cut short", UPLOAD_FAILED_NOTE):
             resends = upload(link, items, _config(item_timeout, retries), bar)
     finally:
         bar.close()
@@ -106,7 +96,7 @@ def download_cmd(out, url, signing_key, item_timeout, retries, wait_heartbeat):
     link = _open(url, signing_key, wait_heartbeat)
     bar = _Bar("download")
     try:
-        with _interruptible("the download was cut short", f"nothing was written to {out}; the vehicle's mission is unchanged"):
+        with on_interrupt("the download was cut short", f"nothing was written to {out}; the vehicle's mission is unchanged"):
             items = download(link, _config(item_timeout, retries), bar)
     finally:
         bar.close()
@@ -128,7 +118,7 @@ def verify_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heart
     link = _open(url, signing_key, wait_heartbeat)
     bar = _Bar("verify")
     try:
-        with _interruptible("the verify was cut short", "nothing was compared; the vehicle's mission is unchanged"):
+        with on_interrupt("the verify was cut short", "nothing was compared; the vehicle's mission is unchanged"):
             report = verify(link, items, _config(item_timeout, retries), bar)
     finally:
         bar.close()
@@ -146,7 +136,7 @@ def clear_cmd(url, signing_key, item_timeout, retries, wait_heartbeat):
 
     link = _open(url, signing_key, wait_heartbeat)
     try:
-        with _interruptible("the clear was cut short", "the vehicle may still hold its mission: run `rig mission clear` "
+        with on_interrupt("the clear was cut short", "the vehicle may still hold its mission: run `rig mission clear` "
                             "again, or `rig mission download` to see"):
             clear(link, _config(item_timeout, retries))
     finally:
@@ -178,13 +168,13 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, it
     link = _open(url, signing_key, wait_heartbeat)
     try:
         config = _config(item_timeout, retries)
-        with _interruptible("before take-off", "the vehicle was not armed; its mission may be the new one, partly "
+        with on_interrupt("before take-off", "the vehicle was not armed; its mission may be the new one, partly "
                             "uploaded: `rig mission verify` before flying it"):
             upload(link, items, config)
             report = verify(link, items, config)
         if not report.ok:
             raise MissionError(f"not flying: the vehicle's mission differs from {mission_file}: {report.summary()}")
-        with _interruptible("during the flight, the ground link is closed",
+        with on_interrupt("during the flight, the ground link is closed",
                             "the vehicle goes on with its mission under its own failsafe (take over with the RC or a "
                             f"ground station); its photos stay on its card, nothing was written to {out}"):
             log = fly(link, FlightConfig(end=end, timeout_s=flight_timeout),
