@@ -18,7 +18,6 @@ as it finishes; workers open the file read-only and read one image's descriptors
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import logging
 import sqlite3
@@ -27,6 +26,8 @@ from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 
 import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load as load_arrays, save as save_arrays
 
 from reconstruct.errors import ReconstructError
 from reconstruct.types import Features, ViewInput
@@ -35,7 +36,7 @@ from rig.core.camera import Intrinsics
 logger = logging.getLogger(__name__)
 
 STORE_FILE = "features.db"
-STORE_VERSION = 1
+STORE_VERSION = 2
 _CHUNK = 1 << 20
 _TABLES = ("images", "descriptors", "pairs")
 
@@ -100,16 +101,18 @@ def descriptors_uint8(descriptors: np.ndarray) -> np.ndarray:
 
 
 def pack(arrays: dict[str, np.ndarray]) -> bytes:
-    """The arrays as one uncompressed .npz byte string (no pickles)."""
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    return buf.getvalue()
+    """The numeric arrays as one safetensors byte string (a JSON header of names, dtypes and
+    shapes, then the raw bytes: no pickles, and read back without the per-member parsing of an
+    .npz, which dominated a pair task's reads)."""
+    return save_arrays({k: np.ascontiguousarray(v) for k, v in arrays.items()})
 
 
 def unpack(blob: bytes) -> dict[str, np.ndarray]:
-    """`pack`'s inverse (raises ValueError / OSError on damaged bytes)."""
-    with np.load(io.BytesIO(blob), allow_pickle=False) as npz:
-        return {k: npz[k] for k in npz.files}
+    """`pack`'s inverse (raises ValueError on damaged bytes)."""
+    try:
+        return load_arrays(blob)
+    except SafetensorError as exc:
+        raise ValueError(f"not a store entry: {exc}") from None
 
 
 def _digest(blob: bytes) -> bytes:

@@ -175,7 +175,8 @@ def fit_from_record(record: dict[str, np.ndarray]) -> Fit:
 
 def result_record(result: TwoViewResult) -> dict[str, np.ndarray]:
     r = result.report
-    out = {"inliers": result.inliers.astype(np.int32), "reason": np.array("" if r.reason is None else r.reason),
+    reason = np.frombuffer(("" if r.reason is None else r.reason).encode(), np.uint8)  # the store holds numbers only
+    out = {"inliers": result.inliers.astype(np.int32), "reason": reason,
            "counts": np.array([r.num_hypothesis, r.num_validation, r.num_inliers_hypothesis,
                                r.num_inliers_validation, r.iterations, r.reason is None], np.int64)}
     if result.i2_R_i1 is not None:
@@ -186,7 +187,7 @@ def result_record(result: TwoViewResult) -> dict[str, np.ndarray]:
 def result_from_record(i1: int, i2: int, record: dict[str, np.ndarray]) -> TwoViewResult:
     """TwoViewResult from a stored record (ValueError / KeyError when it does not fit)."""
     c = [int(v) for v in record["counts"]]
-    report = TwoViewReport(c[0], c[1], c[2], c[3], c[4], None if c[5] else str(record["reason"]))
+    report = TwoViewReport(c[0], c[1], c[2], c[3], c[4], None if c[5] else record["reason"].astype(np.uint8).tobytes().decode(errors="replace"))
     R, t = record.get("R"), record.get("t")
     return TwoViewResult(i1, i2, None if R is None else R.astype(np.float64).reshape(3, 3),
                          None if t is None else t.astype(np.float64).reshape(3),
