@@ -47,11 +47,11 @@ from reconstruct.feature_store import STORE_FILE, FeatureStore
 from reconstruct.export import SparseModel, export_model, plot_camera_sets, prepare_plotting
 from reconstruct.georeference import georeference
 from reconstruct.klt_front_end import extract_corners, fit_klt_pair, verify_klt_pairs
-from reconstruct.focal import SelfCalibration, mixed_image_sizes, self_calibrate
+from reconstruct.focal import SelfCalibration
 from reconstruct.inputs import Dataset, load_dataset
 from reconstruct.orientation import ModelFrame, orient_model
 from reconstruct.pairs import PairingConfig, PairSelection
-from reconstruct.sift_front_end import StoreConfig, pair_selection, run_sift_front_end
+from reconstruct.sift_front_end import StoreConfig, pair_selection, run_sift_front_end, shared_focal
 from reconstruct.store_tasks import peak_rss_mb
 from reconstruct.prior_backend import PriorBackEndConfig, reconstruct_with_priors
 from reconstruct.progress import ProgressCallback
@@ -173,8 +173,8 @@ def _klt_front_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, po
     calibration = None
     if dataset.intrinsics_estimated and config.self_calibration.enabled and fits:
         with timer.lap("self_calibration"):
-            intr, calibration = _self_calibrate(intr, [f.matches for f in fits], poses, config,
-                                                lambda: [(f.F, int(f.inliers.sum())) for f in fits])
+            intr, calibration = shared_focal(intr, selection.pairs, [(f.F, int(f.inliers.sum())) for f in fits], poses,
+                                             config.self_calibration)
     with timer.lap("verification"):
         results = verify_klt_pairs(fits, feats, intr, klt)
     return _with_tracks(images, False, loaded, feats, intr, priors, selection, calibration,
@@ -200,17 +200,6 @@ def _with_tracks(images, texture_filter, loaded, feats, intr, priors, selection,
     return FrontEnd(tuple(images), texture_filter, loaded, tuple(feats), tuple(intr), priors, selection,
                     calibration, None if matches is None else tuple(matches), tuple(results), tuple(tracks),
                     track_report, summary)
-
-
-def _self_calibrate(intr: list[Intrinsics], matches: list[PairMatches], priors: tuple[np.ndarray, ...] | None,
-                    config: PipelineConfig, fundamentals) -> tuple[list[Intrinsics], SelfCalibration]:
-    """Stage 4: the pairs' fundamental matrices (`fundamentals()`: (F or None, inliers) per
-    pair), then one shared focal."""
-    refusal = mixed_image_sizes(intr)
-    if refusal is not None:
-        return intr, refusal
-    fits = fundamentals()
-    return self_calibrate(intr, [(pm.i1, pm.i2) for pm in matches], fits, priors, config.self_calibration)
 
 
 def _back_end(dataset: Dataset, config: PipelineConfig, front: FrontEnd,

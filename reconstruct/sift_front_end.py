@@ -83,6 +83,17 @@ class SiftFrontEnd:
     summary: dict
 
 
+def shared_focal(intrinsics: Sequence[Intrinsics], pairs: Sequence[tuple[int, int]], fits: Sequence[Fit],
+                 priors: Sequence[np.ndarray] | None, config) -> tuple[list[Intrinsics], SelfCalibration]:
+    """Stage 4 of either front end: one shared focal from the pairs' (F or None, inliers) `fits`
+    (`reconstruct.focal.self_calibrate`, with the priors whose rotations are known), or the
+    refusal of a set of mixed image sizes; `config` is a `SelfCalibrationConfig`."""
+    refusal = mixed_image_sizes(intrinsics)
+    if refusal is not None:
+        return list(intrinsics), refusal
+    return self_calibrate(intrinsics, pairs, fits, priors, config)
+
+
 def pair_selection(num_images: int, priors: Sequence[np.ndarray] | None, dataset: Dataset, config) -> PairSelection:
     """The pairs of `num_images` images with these priors under the pipeline's pairing settings."""
     pairing = config.pairing
@@ -136,9 +147,8 @@ class _Run:
             return self.store.damaged("pairs", key, key, "arrays of the wrong shape")
 
     def from_store(self, job: PairJob) -> PairOutcome | None:
-        """The job's products from the store, when all of them are there."""
-        if not self.config.store.reuse:
-            return None
+        """The job's products from the store, when all of them are there (a fresh run's store
+        was started over by the pipeline, so it holds only this run's)."""
         fit = result = None
         if job.fit is not None and (fit := self._record(job.fit[0], fit_from_record)) is None:
             return None
@@ -203,15 +213,15 @@ class _Run:
             self.store.put("images", self.keys[ex.index], view.name, ex.records[0])
 
     def stored_images(self) -> list[int]:
-        """Fill in the images the store holds; the indices still to extract."""
-        if self.config.store.reuse:
-            held = set(self.store.image_keys())
-            for i, key in enumerate(self.keys):
-                stored = self.store.image(key) if key in held else None
-                if stored is not None:
-                    self.images[i] = ImageFeatures(stored.features, stored.intrinsics, stored.num_detected,
-                                                   stored.num_clusters, None)
-                    self.counts["images_from_store"] += 1
+        """Fill in the images the store holds (none when the pipeline started it over for a
+        fresh run); the indices still to extract."""
+        held = set(self.store.image_keys())
+        for i, key in enumerate(self.keys):
+            stored = self.store.image(key) if key in held else None
+            if stored is not None:
+                self.images[i] = ImageFeatures(stored.features, stored.intrinsics, stored.num_detected,
+                                               stored.num_clusters, None)
+                self.counts["images_from_store"] += 1
         return [i for i, e in enumerate(self.images) if e is None]
 
     # -------------------------------------------------------------- the loop
@@ -336,10 +346,8 @@ def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store:
     calibration = None
     if run.selfcal and final:
         with timer.lap("self_calibration", len(final)):
-            refusal = mixed_image_sizes(intr)
-            fits: list[Fit] = [outcomes[k].fit for k in range(len(final))]
-            intr, calibration = (intr, refusal) if refusal is not None else self_calibrate(
-                intr, selection.pairs, fits, priors if run.poses is not None else None, config.self_calibration)
+            intr, calibration = shared_focal(intr, selection.pairs, [outcomes[k].fit for k in range(len(final))],
+                                             priors if run.poses is not None else None, config.self_calibration)
         per_view: list[Intrinsics | None] = [None] * len(views)
         for i, k in zip(loaded, intr):
             per_view[i] = k
