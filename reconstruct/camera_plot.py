@@ -84,7 +84,8 @@ def plot_before_after(before: list[np.ndarray], after: list[np.ndarray], points:
     if ax2.get_legend_handles_labels()[0]:  # an empty model draws nothing to name
         ax2.legend(loc="best", fontsize=9, markerscale=2)
     fig.suptitle("cameras before and after the bundle adjustment" + (f" ({frame} frame)" if frame else ""))
-    fig.tight_layout()
+    # fixed margins: tight_layout measures by drawing the whole figure once more before the save
+    fig.subplots_adjust(left=0.03, right=0.98, bottom=0.08, top=0.9, wspace=0.12)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
