@@ -235,7 +235,7 @@ class _Run:
             for i in (a, b):
                 waiting.setdefault(i, []).append(k)
         outcomes: dict[int, PairOutcome] = {}
-        ready: deque[tuple[int, PairJob]] = deque()
+        ready: deque[int] = deque()
         queued: set[int] = set()
 
         def release(i: int) -> None:
@@ -246,15 +246,29 @@ class _Run:
                 if self.images[a].features is None or self.images[b].features is None:
                     continue  # a pair of an undecodable image: dropped when the pairs are chosen again
                 queued.add(k)
-                job = make_job(k, a, b)
+                ready.append(k)
+
+        def next_job() -> tuple[int, PairJob] | None:
+            """The next ready pair's job, built (its store keys hashed) only now, so that the
+            workers start on the first one while the others wait; the ready pairs whose
+            products are stored are taken from the store on the way."""
+            while ready:
+                k = ready.popleft()
+                gone = [i for i in pairs[k] if self.images[i] is None]
+                if gone:  # an image of it is being extracted again (`extract_again`): the pair waits for it
+                    queued.discard(k)
+                    for i in gone:
+                        waiting.setdefault(i, []).append(k)
+                    continue
+                job = make_job(k, *pairs[k])
                 stored = self.from_store(job)
-                if stored is not None:
-                    outcomes[k] = stored
-                    self.counts["pairs_from_store"] += 1
-                    if on_pair is not None:
-                        on_pair(len(outcomes))
-                else:
-                    ready.append((k, job))
+                if stored is None:
+                    return k, job
+                outcomes[k] = stored
+                self.counts["pairs_from_store"] += 1
+                if on_pair is not None:
+                    on_pair(len(outcomes))
+            return None
 
         for i in {i for ab in pairs for i in ab}:
             if self.images[i] is not None:
@@ -268,8 +282,8 @@ class _Run:
             extracting = sum(1 for kind, _ in in_flight.values() if kind == "image")
             while len(in_flight) < workers + 1 and (ready or (images and extracting < at_once)):
                 if ready:
-                    k, job = ready.popleft()
-                    in_flight[self.pool.run(run_pair, self.store, job)] = ("pair", (k, job))
+                    if (item := next_job()) is not None:
+                        in_flight[self.pool.run(run_pair, self.store, item[1])] = ("pair", item)
                 else:
                     i = images.popleft()
                     in_flight[self.pool.run(extract_image, i, self.dataset.views[i], self.config.images.max_image_px,
