@@ -17,16 +17,15 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import time
 from collections.abc import Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, is_dataclass
 from pathlib import Path
 
 import numpy as np
 
 from rig.core.atomic import atomic_write_text
+from rig.core.configio import to_plain
 from reconstruct.backend import BackEndResult
 from reconstruct.bundle import BundleReport
 from reconstruct.progress import ProgressCallback, item_counter, iteration_reporter
@@ -70,23 +69,6 @@ class LapTimer:
 
 def _ratio(num: int, den: int) -> float | None:
     return None if den == 0 else num / den
-
-
-def _plain(value):
-    """JSON-safe copy: numpy scalars/arrays to Python, dataclasses to dicts, NaN/inf to None."""
-    if is_dataclass(value) and not isinstance(value, type):
-        return _plain(asdict(value))
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, np.generic):
-        return _plain(value.item())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def images_section(names: Sequence[str], num_detected: Sequence[int | None], num_kept: Sequence[int | None],
@@ -214,7 +196,7 @@ def landmarks_section(landmarks: Landmarks, errors_px: np.ndarray) -> dict:
 def write_report(path: str | Path, sections: dict) -> Path:
     """Write {"version": 1, **sections} as JSON (atomically)."""
     path = Path(path)
-    data = {"version": REPORT_VERSION, **_plain(sections)}
+    data = {"version": REPORT_VERSION, **to_plain(sections, finite=True)}
     atomic_write_text(path, json.dumps(data, indent=1, allow_nan=False))
     logger.info("report written to %s", path)
     return path
