@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from rig.cli.progress import StageProgress
-from rig.cli.exit_codes import exit_interrupted, warn
+from rig.cli.exit_codes import on_interrupt, warn
 from rig.cli.reconstruct_summary import incomplete_stack, print_reconstruction
 from rig.cli.root import main
 
@@ -77,13 +77,11 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
     mode = "priors" if pairs == "prior" else pairs
     from reconstruct.feature_store import STORE_FILE
 
-    try:
-        with StageProgress("reconstruct") as progress, replaced_dir(out, force, (STORE_FILE,)) as tmp:
-            result = run_reconstruct(input_path, tmp, intrinsics_file, no_priors, max_px, workers, hand_eye, front_end,
-                                     mode, gps_priors, progress=progress if progress.enabled else None,
-                                     reuse_features=reuse_features, memory_budget_mb=memory_budget_mb)
-    except KeyboardInterrupt:
-        exit_interrupted(f"the reconstruction of {input_path} stopped", [_untouched(out), "run the same command again"])
+    with on_interrupt(f"the reconstruction of {input_path} stopped", _untouched(out), "run the same command again"), \
+            StageProgress("reconstruct") as progress, replaced_dir(out, force, (STORE_FILE,)) as tmp:
+        result = run_reconstruct(input_path, tmp, intrinsics_file, no_priors, max_px, workers, hand_eye, front_end,
+                                 mode, gps_priors, progress=progress if progress.enabled else None,
+                                 reuse_features=reuse_features, memory_budget_mb=memory_budget_mb)
     print_reconstruction(result, tmp, out, incomplete)
 
 
@@ -144,11 +142,9 @@ def frames_cmd(video, overlap, rate_hz, out_dir, image_format, force) -> None:
         raise click.BadParameter(f"must be between 0 and 1, got {overlap}", param_hint="--overlap")
     if rate_hz is not None and not rate_hz > 0:
         raise click.BadParameter(f"must be > 0, got {rate_hz}", param_hint="--rate")
-    try:
-        with StageProgress("frames", unit="frame") as progress, replaced_dir(out_dir, force) as tmp:
-            written = select_frames(video, tmp, overlap=overlap, rate_hz=rate_hz,
-                                    config=VideoFramesConfig(image_format=image_format),
-                                    progress=progress if progress.enabled else None)
-    except KeyboardInterrupt:
-        exit_interrupted(f"the frames of {video} stopped", [_untouched(Path(out_dir)), "run the same command again"])
+    with on_interrupt(f"the frames of {video} stopped", _untouched(Path(out_dir)), "run the same command again"), \
+            StageProgress("frames", unit="frame") as progress, replaced_dir(out_dir, force) as tmp:
+        written = select_frames(video, tmp, overlap=overlap, rate_hz=rate_hz,
+                                config=VideoFramesConfig(image_format=image_format),
+                                progress=progress if progress.enabled else None)
     click.echo(f"{len(written)} frames written to {out_dir}")
