@@ -185,29 +185,38 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
     the algebraic one.
 
     Five parameters: a rotation vector applied to the decomposition's R0 and a step of the unit
-    translation in its tangent plane; forward-difference Jacobian from one stacked evaluation of
-    the 6 perturbed models; stops when the cost decreases by less than 1e-6 relatively."""
+    translation in its tangent plane; forward-difference Jacobian from the 5 perturbed models,
+    evaluated only at a step that is kept and followed by another (a rejected trial costs one
+    model); stops when the cost decreases by less than 1e-6 relatively."""
     # E ~ +-[t]x R0 for either rotation of the decomposition; the sign does not affect Sampson.
     R0, _, t0 = cv2.decomposeEssentialMat(E)
     t0 = t0.ravel() / np.linalg.norm(t0)
     B = _tangent_basis(t0)
     K1i, K2iT = np.linalg.inv(K1), np.linalg.inv(K2).T
     x1t, x2t = homogeneous_t(p1), homogeneous_t(p2)
-    step = 1e-7
+    step, perturbation = 1e-7, 1e-7 * np.eye(5)
 
-    def models(X: np.ndarray) -> np.ndarray:              # (S, 5) -> (S, 3, 3) essential matrices
-        R = np.array([cv2.Rodrigues(w)[0] for w in X[:, :3]]) @ R0
-        t = t0 + X[:, 3:] @ B.T
+    def models(X: np.ndarray, rows: list[int]) -> np.ndarray:
+        """(len(rows), 3, 3) essential matrices of rows `rows` of the parameters X (S, 5); a row
+        whose rotation vector repeats an earlier one's reuses its Rodrigues."""
+        rotations: dict[bytes, np.ndarray] = {}
+        for k in rows:
+            key = X[k, :3].tobytes()
+            if key not in rotations:
+                rotations[key] = cv2.Rodrigues(X[k, :3])[0]
+        R = np.array([rotations[X[k, :3].tobytes()] for k in rows]) @ R0
+        t = (t0 + X[:, 3:] @ B.T)[rows]
         return skew(t / np.linalg.norm(t, axis=1, keepdims=True)) @ R
 
-    def residuals(X: np.ndarray) -> np.ndarray:           # (S, 5) -> (S, N)
-        return sampson_signed_h(K2iT @ models(X) @ K1i, x1t, x2t)
+    def residuals(x: np.ndarray, rows: list[int]) -> np.ndarray:   # rows of [x, x + step e_k] -> (S, N)
+        return sampson_signed_h(K2iT @ models(np.vstack([x, x + perturbation]), rows) @ K1i, x1t, x2t)
 
     x, lam = np.zeros(5), 1e-3
-    stack = residuals(np.vstack([x, x + step * np.eye(5)]))
-    r, cost = stack[0], float(stack[0] @ stack[0])
-    for _ in range(max_iters):
-        J = ((stack[1:] - r) / step).T                    # (N, 5)
+    r = residuals(x, [0])[0]
+    cost = float(r @ r)
+    perturbed = residuals(x, [1, 2, 3, 4, 5])
+    for it in range(max_iters):
+        J = ((perturbed - r) / step).T                    # (N, 5)
         H, g = J.T @ J, J.T @ r
         improved = False
         for _ in range(8):
@@ -216,8 +225,8 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
             except np.linalg.LinAlgError:
                 break
             x_new = x + dx
-            stack_new = residuals(np.vstack([x_new, x_new + step * np.eye(5)]))
-            cost_new = float(stack_new[0] @ stack_new[0])
+            r_new = residuals(x_new, [0])[0]
+            cost_new = float(r_new @ r_new)
             if cost_new < cost:
                 improved = True
                 break
@@ -225,7 +234,8 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
         if not improved:
             break
         decrease = (cost - cost_new) / max(cost, 1e-300)
-        x, stack, r, cost, lam = x_new, stack_new, stack_new[0], cost_new, max(lam / 10.0, 1e-9)
-        if decrease < 1e-6:
+        x, r, cost, lam = x_new, r_new, cost_new, max(lam / 10.0, 1e-9)
+        if decrease < 1e-6 or it == max_iters - 1:
             break
-    return models(x[None])[0]
+        perturbed = residuals(x, [1, 2, 3, 4, 5])
+    return models(x[None], [0])[0]

@@ -189,12 +189,15 @@ class _Scorer:
 
     def score_full(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(C,) scores and (C, M), (C, K) inlier masks on the full sets."""
-        eh, ev = self.errors(Es)
+        return self.combine_full(*self.errors(Es))
+
+    def combine_full(self, eh: np.ndarray, ev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`score_full` from the candidates' squared errors (`errors`)."""
         return self._combine(eh, ev, self.config.validation_weight)
 
-    def truncated_cost(self, Es: np.ndarray) -> np.ndarray:
-        """(C,) MSAC cost sum(min(e^2, T^2)) over both full sets (validation weighted), in px^2."""
-        eh, ev = self.errors(Es)
+    def truncated_cost(self, eh: np.ndarray, ev: np.ndarray) -> np.ndarray:
+        """(C,) MSAC cost sum(min(e^2, T^2)) over both full sets (validation weighted), in px^2,
+        from the candidates' squared errors (`errors`)."""
         w = self.config.validation_weight
         return np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
 
@@ -293,32 +296,62 @@ def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer, lmeds_iters
     return Es[[int(np.argmin(median))]]
 
 
-def _refit(E: np.ndarray, scorer: _Scorer, lmeds_iters: int, lmeds_rounds: int = 2, rounds: int = 10) -> np.ndarray:
+@dataclass(frozen=True, slots=True)
+class _Scored:
+    """A refit candidate: E (3, 3), its squared pixel errors on the hypothesis (M,) and validation
+    (K,) sets and its truncated cost."""
+
+    E: np.ndarray
+    eh: np.ndarray
+    ev: np.ndarray
+    cost: float
+
+
+def _scored(Es: list[np.ndarray], scorer: _Scorer) -> list[_Scored]:
+    """Errors and truncated costs of candidates `Es` (solved together)."""
+    if not Es:
+        return []
+    eh, ev = scorer.errors(np.stack(Es))
+    cost = scorer.truncated_cost(eh, ev)
+    return [_Scored(E, eh[k], ev[k], float(cost[k])) for k, E in enumerate(Es)]
+
+
+def _refit(E: np.ndarray, scorer: _Scorer, lmeds_iters: int, lmeds_rounds: int = 2, rounds: int = 10) -> _Scored:
     """Candidates from the current inliers - the 5-point LMedS over them
     (`_robust_refit`, `lmeds_iters` samples), linear least squares (`essential_least_squares`) and the
     Sampson refinement of the current E - kept while the truncated cost improves (the inlier set
     is re-selected each round; the LMedS candidate only in the first `lmeds_rounds` rounds,
-    later rounds polish)."""
+    later rounds polish). Returns the final E with its errors.
+
+    Each candidate's errors are computed once: the kept one's give the next round's inliers, and
+    the LMedS and linear candidates of an inlier set that did not change are the last round's."""
     s = scorer.sets
+    current = _scored([E], scorer)[0]
+    fitted_on, robust, linear = None, None, None   # the inlier masks the LMedS and linear fits are of
     for rnd in range(rounds):
-        _, ih, iv = scorer.score_full(E[None])
-        ih, iv = ih[0], iv[0]
+        ih, iv = current.eh < scorer.t2, current.ev < scorer.t2
         if ih.sum() + iv.sum() < MIN_SAMPLE:
             break
+        if fitted_on is None or not (np.array_equal(fitted_on[0], ih) and np.array_equal(fitted_on[1], iv)):
+            fitted_on, robust, linear = (ih, iv), None, None
         x1n, x2n = np.vstack([s.h1n[ih], s.v1n[iv]]), np.vstack([s.h2n[ih], s.v2n[iv]])
         p1, p2 = np.vstack([s.h1[ih], s.v1[iv]]), np.vstack([s.h2[ih], s.v2[iv]])
-        candidates = list(_robust_refit(x1n, x2n, scorer, lmeds_iters)) if rnd < lmeds_rounds else []
-        linear = essential_least_squares(x1n, x2n)
-        if linear is not None:
-            candidates.append(linear)
-        candidates.append(refine_essential_sampson(E, p1, p2, scorer.K1, scorer.K2))
-        cand = np.stack(candidates + [E])
+        use_robust = rnd < lmeds_rounds
+        new_robust = list(_robust_refit(x1n, x2n, scorer, lmeds_iters)) if use_robust and robust is None else []
+        new_linear = [] if linear is not None else [e for e in [essential_least_squares(x1n, x2n)] if e is not None]
+        scored = _scored(new_robust + new_linear + [refine_essential_sampson(current.E, p1, p2, scorer.K1, scorer.K2)],
+                         scorer)
+        if use_robust and robust is None:
+            robust = scored[:len(new_robust)]
+        if linear is None:
+            linear = scored[len(new_robust):-1]
+        cand = (robust if use_robust else []) + linear + [scored[-1], current]
         # judged by the truncated (MSAC) cost whatever the scoring: counting is blind to accuracy
-        k = int(np.argmin(scorer.truncated_cost(cand)))
+        k = int(np.argmin([c.cost for c in cand]))
         if k == len(cand) - 1:
             break
-        E = cand[k]
-    return E
+        current = cand[k]
+    return current
 
 
 @dataclass(frozen=True, slots=True)
@@ -361,7 +394,10 @@ def two_set_consensus(sets: MatchSets, K1: np.ndarray, K2: np.ndarray, config: T
     if config.refit:
         # a winner that agrees with the prior is near the right geometry: its inliers are mostly
         # right, and the least-median refit needs far fewer samples to hit an all-inlier one
-        best_E = _refit(best_E, scorer, config.prior_refit_lmeds_iters if guided else config.refit_lmeds_iters,
-                        1 if guided else 2)
-    score, in_h, in_v = scorer.score_full(best_E[None])
+        final = _refit(best_E, scorer, config.prior_refit_lmeds_iters if guided else config.refit_lmeds_iters,
+                       1 if guided else 2)
+        best_E, errors = final.E, (final.eh[None], final.ev[None])
+    else:
+        errors = scorer.errors(best_E[None])
+    score, in_h, in_v = scorer.combine_full(*errors)
     return Consensus(best_E, in_h[0], in_v[0], float(score[0]), iterations)
