@@ -64,14 +64,26 @@ def fundamental_from_projections(P1: np.ndarray, P2: np.ndarray) -> np.ndarray:
 
 
 def sampson_sq_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
-    """Squared Sampson distances for (3, N) homogeneous columns; F (3, 3) -> (N,), (C, 3, 3) -> (C, N)."""
-    Fx1 = F @ x1t                                   # (..., 3, N)
-    Ftx2 = np.swapaxes(F, -1, -2) @ x2t
-    num = (x2t * Fx1).sum(axis=-2) ** 2
-    den = Fx1[..., 0, :] ** 2 + Fx1[..., 1, :] ** 2 + Ftx2[..., 0, :] ** 2 + Ftx2[..., 1, :] ** 2
+    """Squared Sampson distances for (3, N) homogeneous columns (last row 1); F (3, 3) -> (N,),
+    (C, 3, 3) -> (C, N). The products of all candidates are one matrix product each, and only
+    the two rows of F^T x2 that the gradient needs are formed."""
+    lead, n = F.shape[:-2], x1t.shape[-1]
+    Fx1 = (F.reshape(-1, 3) @ x1t).reshape(*lead, 3, n)
+    Ftx2 = (np.swapaxes(F[..., :, :2], -1, -2).reshape(-1, 3) @ x2t).reshape(*lead, 2, n)
+    residual = x2t[0] * Fx1[..., 0, :]
+    residual += x2t[1] * Fx1[..., 1, :]
+    residual += Fx1[..., 2, :]                       # x2t[2] is 1
+    num = residual * residual
+    grad = Fx1[..., :2, :]
+    grad *= grad
+    Ftx2 *= Ftx2
+    den = grad[..., 0, :] + grad[..., 1, :]
+    den += Ftx2[..., 0, :]
+    den += Ftx2[..., 1, :]
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = num / den
-    return np.where(den > 0, out, np.inf)
+        num /= den
+    num[~(den > 0)] = np.inf
+    return num
 
 
 def sampson_signed_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
@@ -185,9 +197,9 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
     the algebraic one.
 
     Five parameters: a rotation vector applied to the decomposition's R0 and a step of the unit
-    translation in its tangent plane; forward-difference Jacobian from the 5 perturbed models,
-    evaluated only at a step that is kept and followed by another (a rejected trial costs one
-    model); stops when the cost decreases by less than 1e-6 relatively."""
+    translation in its tangent plane; forward-difference Jacobian from one stacked evaluation of
+    the 6 perturbed models (the translation steps share the unperturbed rotation's Rodrigues);
+    stops when the cost decreases by less than 1e-6 relatively."""
     # E ~ +-[t]x R0 for either rotation of the decomposition; the sign does not affect Sampson.
     R0, _, t0 = cv2.decomposeEssentialMat(E)
     t0 = t0.ravel() / np.linalg.norm(t0)
@@ -196,27 +208,21 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
     x1t, x2t = homogeneous_t(p1), homogeneous_t(p2)
     step, perturbation = 1e-7, 1e-7 * np.eye(5)
 
-    def models(X: np.ndarray, rows: list[int]) -> np.ndarray:
-        """(len(rows), 3, 3) essential matrices of rows `rows` of the parameters X (S, 5); a row
-        whose rotation vector repeats an earlier one's reuses its Rodrigues."""
-        rotations: dict[bytes, np.ndarray] = {}
-        for k in rows:
-            key = X[k, :3].tobytes()
-            if key not in rotations:
-                rotations[key] = cv2.Rodrigues(X[k, :3])[0]
-        R = np.array([rotations[X[k, :3].tobytes()] for k in rows]) @ R0
-        t = (t0 + X[:, 3:] @ B.T)[rows]
-        return skew(t / np.linalg.norm(t, axis=1, keepdims=True)) @ R
+    def models(X: np.ndarray, rotations: list[np.ndarray]) -> np.ndarray:   # (S, 5) -> (S, 3, 3)
+        t = t0 + X[:, 3:] @ B.T
+        return skew(t / np.linalg.norm(t, axis=1, keepdims=True)) @ (np.array(rotations) @ R0)
 
-    def residuals(x: np.ndarray, rows: list[int]) -> np.ndarray:   # rows of [x, x + step e_k] -> (S, N)
-        return sampson_signed_h(K2iT @ models(np.vstack([x, x + perturbation]), rows) @ K1i, x1t, x2t)
+    def residuals(x: np.ndarray) -> np.ndarray:           # (6, N) at x, then x + step e_k
+        X = np.vstack([x, x + perturbation])
+        rotations = [cv2.Rodrigues(w)[0] for w in X[:4, :3]]
+        Es = models(X, rotations + [rotations[0], rotations[0]])   # rows 4, 5 keep x's rotation
+        return sampson_signed_h(K2iT @ Es @ K1i, x1t, x2t)
 
     x, lam = np.zeros(5), 1e-3
-    r = residuals(x, [0])[0]
-    cost = float(r @ r)
-    perturbed = residuals(x, [1, 2, 3, 4, 5])
-    for it in range(max_iters):
-        J = ((perturbed - r) / step).T                    # (N, 5)
+    stack = residuals(x)
+    r, cost = stack[0], float(stack[0] @ stack[0])
+    for _ in range(max_iters):
+        J = ((stack[1:] - r) / step).T                    # (N, 5)
         H, g = J.T @ J, J.T @ r
         improved = False
         for _ in range(8):
@@ -225,8 +231,8 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
             except np.linalg.LinAlgError:
                 break
             x_new = x + dx
-            r_new = residuals(x_new, [0])[0]
-            cost_new = float(r_new @ r_new)
+            stack_new = residuals(x_new)
+            cost_new = float(stack_new[0] @ stack_new[0])
             if cost_new < cost:
                 improved = True
                 break
@@ -234,8 +240,7 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
         if not improved:
             break
         decrease = (cost - cost_new) / max(cost, 1e-300)
-        x, r, cost, lam = x_new, r_new, cost_new, max(lam / 10.0, 1e-9)
-        if decrease < 1e-6 or it == max_iters - 1:
+        x, stack, r, cost, lam = x_new, stack_new, stack_new[0], cost_new, max(lam / 10.0, 1e-9)
+        if decrease < 1e-6:
             break
-        perturbed = residuals(x, [1, 2, 3, 4, 5])
-    return models(x[None], [0])[0]
+    return models(x[None], [cv2.Rodrigues(x[:3])[0]])[0]

@@ -164,16 +164,19 @@ class _Scorer:
         self.v1t, self.v2t = homogeneous_t(sets.v1), homogeneous_t(sets.v2)
         nv, cap = len(sets.v1), config.max_validation_scored
         sub = np.sort(rng.choice(nv, cap, replace=False)) if 0 < cap < nv else np.arange(nv)
-        self.s1t, self.s2t = self.v1t[:, sub], self.v2t[:, sub]
+        # both sets side by side (hypothesis first): one Sampson evaluation per candidate stack
+        self.full1t, self.full2t = np.hstack([self.h1t, self.v1t]), np.hstack([self.h2t, self.v2t])
+        self.sub1t, self.sub2t = np.hstack([self.h1t, self.v1t[:, sub]]), np.hstack([self.h2t, self.v2t[:, sub]])
         self.sub_weight = config.validation_weight * (nv / len(sub) if len(sub) else 0.0)
 
-    def _errors(self, Es, v1t, v2t):
-        F = self.K2iT @ Es @ self.K1i
-        return sampson_sq_h(F, self.h1t, self.h2t), sampson_sq_h(F, v1t, v2t)
+    def _errors(self, Es, x1t, x2t):
+        err = sampson_sq_h(self.K2iT @ Es @ self.K1i, x1t, x2t)
+        m = self.h1t.shape[1]
+        return err[..., :m], err[..., m:]
 
     def errors(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Squared pixel Sampson errors on the hypothesis and the full validation set."""
-        return self._errors(Es, self.v1t, self.v2t)
+        return self._errors(Es, self.full1t, self.full2t)
 
     def _combine(self, eh, ev, w):
         ih, iv = eh < self.t2, ev < self.t2
@@ -184,7 +187,7 @@ class _Scorer:
 
     def score(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Sampling-time (C,) scores and (C, M) hypothesis, (C, K') validation-subset inlier masks."""
-        eh, ev = self._errors(Es, self.s1t, self.s2t)
+        eh, ev = self._errors(Es, self.sub1t, self.sub2t)
         return self._combine(eh, ev, self.sub_weight)
 
     def score_full(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
