@@ -63,23 +63,30 @@ def fundamental_from_projections(P1: np.ndarray, P2: np.ndarray) -> np.ndarray:
     return F / np.linalg.norm(F)
 
 
-def sampson_sq_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
-    """Squared Sampson distances for (3, N) homogeneous columns (last row 1); F (3, 3) -> (N,),
-    (C, 3, 3) -> (C, N). The products of all candidates are one matrix product each, and only
-    the two rows of F^T x2 that the gradient needs are formed."""
+def _sampson_parts(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x2^T F x1 and the squared norm of its gradient, (..., N) each, for (3, N) homogeneous
+    columns (last row 1) under (..., 3, 3) F: the products of all candidates are one matrix
+    product each, and only the two rows of F^T x2 that the gradient needs are formed."""
     lead, n = F.shape[:-2], x1t.shape[-1]
     Fx1 = (F.reshape(-1, 3) @ x1t).reshape(*lead, 3, n)
     Ftx2 = (np.swapaxes(F[..., :, :2], -1, -2).reshape(-1, 3) @ x2t).reshape(*lead, 2, n)
     residual = x2t[0] * Fx1[..., 0, :]
     residual += x2t[1] * Fx1[..., 1, :]
     residual += Fx1[..., 2, :]                       # x2t[2] is 1
-    num = residual * residual
     grad = Fx1[..., :2, :]
     grad *= grad
     Ftx2 *= Ftx2
     den = grad[..., 0, :] + grad[..., 1, :]
     den += Ftx2[..., 0, :]
     den += Ftx2[..., 1, :]
+    return residual, den
+
+
+def sampson_sq_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
+    """Squared Sampson distances for (3, N) homogeneous columns (last row 1); F (3, 3) -> (N,),
+    (C, 3, 3) -> (C, N); inf where the gradient vanishes."""
+    residual, den = _sampson_parts(F, x1t, x2t)
+    num = residual * residual
     with np.errstate(divide="ignore", invalid="ignore"):
         num /= den
     num[~(den > 0)] = np.inf
@@ -88,13 +95,13 @@ def sampson_sq_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
 
 def sampson_signed_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
     """Signed Sampson residuals (x2^T F x1 / gradient norm; squares are `sampson_sq_h`) for
-    (3, N) homogeneous columns under (..., 3, 3) F -> (..., N); 0 where the gradient vanishes."""
-    Fx1 = F @ x1t
-    Ftx2 = np.swapaxes(F, -1, -2) @ x2t
-    den = Fx1[..., 0, :] ** 2 + Fx1[..., 1, :] ** 2 + Ftx2[..., 0, :] ** 2 + Ftx2[..., 1, :] ** 2
+    (3, N) homogeneous columns (last row 1) under (..., 3, 3) F -> (..., N); 0 where the
+    gradient vanishes."""
+    residual, den = _sampson_parts(F, x1t, x2t)
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = (x2t * Fx1).sum(axis=-2) / np.sqrt(den)
-    return np.where(den > 0, out, 0.0)
+        residual /= np.sqrt(den)
+    residual[~(den > 0)] = 0.0
+    return residual
 
 
 def sampson_sq(F: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
@@ -182,12 +189,17 @@ def median_parallax_deg(R: np.ndarray, x1n: np.ndarray, x2n: np.ndarray) -> floa
     return float(np.degrees(np.median(np.arccos(np.clip((r1 * r2).sum(axis=1), -1.0, 1.0)))))
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two (3,) vectors, term by term as np.cross forms it (without its dispatch)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _tangent_basis(t: np.ndarray) -> np.ndarray:
     """(3, 2) orthonormal basis of the plane orthogonal to the unit vector t."""
     a = np.eye(3)[int(np.argmin(np.abs(t)))]
-    b1 = np.cross(t, a)
+    b1 = _cross(t, a)
     b1 /= np.linalg.norm(b1)
-    return np.column_stack([b1, np.cross(t, b1)])
+    return np.column_stack([b1, _cross(t, b1)])
 
 
 def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: np.ndarray, K2: np.ndarray,

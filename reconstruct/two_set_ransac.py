@@ -337,9 +337,10 @@ def _refit(E: np.ndarray, scorer: _Scorer, lmeds_iters: int, lmeds_rounds: int =
             break
         if fitted_on is None or not (np.array_equal(fitted_on[0], ih) and np.array_equal(fitted_on[1], iv)):
             fitted_on, robust, linear = (ih, iv), None, None
-        x1n, x2n = np.vstack([s.h1n[ih], s.v1n[iv]]), np.vstack([s.h2n[ih], s.v2n[iv]])
         p1, p2 = np.vstack([s.h1[ih], s.v1[iv]]), np.vstack([s.h2[ih], s.v2[iv]])
         use_robust = rnd < lmeds_rounds
+        if (use_robust and robust is None) or linear is None:
+            x1n, x2n = np.vstack([s.h1n[ih], s.v1n[iv]]), np.vstack([s.h2n[ih], s.v2n[iv]])
         new_robust = list(_robust_refit(x1n, x2n, scorer, lmeds_iters)) if use_robust and robust is None else []
         new_linear = [] if linear is not None else [e for e in [essential_least_squares(x1n, x2n)] if e is not None]
         scored = _scored(new_robust + new_linear + [refine_essential_sampson(current.E, p1, p2, scorer.K1, scorer.K2)],
