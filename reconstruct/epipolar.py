@@ -218,14 +218,15 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
     B = _tangent_basis(t0)
     K1i, K2iT = np.linalg.inv(K1), np.linalg.inv(K2).T
     x1t, x2t = homogeneous_t(p1), homogeneous_t(p2)
-    step, perturbation = 1e-7, 1e-7 * np.eye(5)
+    step = 1e-7
+    steps = np.vstack([np.zeros(5), step * np.eye(5)])    # rows of [x, x + step e_1 .. e_5] - x
 
     def models(X: np.ndarray, rotations: list[np.ndarray]) -> np.ndarray:   # (S, 5) -> (S, 3, 3)
         t = t0 + X[:, 3:] @ B.T
-        return skew(t / np.linalg.norm(t, axis=1, keepdims=True)) @ (np.array(rotations) @ R0)
+        return skew(t / np.sqrt(np.add.reduce(t * t, axis=1, keepdims=True))) @ (np.array(rotations) @ R0)
 
     def residuals(x: np.ndarray) -> np.ndarray:           # (6, N) at x, then x + step e_k
-        X = np.vstack([x, x + perturbation])
+        X = x + steps
         rotations = [cv2.Rodrigues(w)[0] for w in X[:4, :3]]
         Es = models(X, rotations + [rotations[0], rotations[0]])   # rows 4, 5 keep x's rotation
         return sampson_signed_h(K2iT @ Es @ K1i, x1t, x2t)
