@@ -63,26 +63,45 @@ def fundamental_from_projections(P1: np.ndarray, P2: np.ndarray) -> np.ndarray:
     return F / np.linalg.norm(F)
 
 
+def _sampson_parts(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x2^T F x1 and the squared norm of its gradient, (..., N) each, for (3, N) homogeneous
+    columns (last row 1) under (..., 3, 3) F: the products of all candidates are one matrix
+    product each, and only the two rows of F^T x2 that the gradient needs are formed."""
+    lead, n = F.shape[:-2], x1t.shape[-1]
+    Fx1 = (F.reshape(-1, 3) @ x1t).reshape(*lead, 3, n)
+    Ftx2 = (np.swapaxes(F[..., :, :2], -1, -2).reshape(-1, 3) @ x2t).reshape(*lead, 2, n)
+    residual = x2t[0] * Fx1[..., 0, :]
+    residual += x2t[1] * Fx1[..., 1, :]
+    residual += Fx1[..., 2, :]                       # x2t[2] is 1
+    grad = Fx1[..., :2, :]
+    grad *= grad
+    Ftx2 *= Ftx2
+    den = grad[..., 0, :] + grad[..., 1, :]
+    den += Ftx2[..., 0, :]
+    den += Ftx2[..., 1, :]
+    return residual, den
+
+
 def sampson_sq_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
-    """Squared Sampson distances for (3, N) homogeneous columns; F (3, 3) -> (N,), (C, 3, 3) -> (C, N)."""
-    Fx1 = F @ x1t                                   # (..., 3, N)
-    Ftx2 = np.swapaxes(F, -1, -2) @ x2t
-    num = (x2t * Fx1).sum(axis=-2) ** 2
-    den = Fx1[..., 0, :] ** 2 + Fx1[..., 1, :] ** 2 + Ftx2[..., 0, :] ** 2 + Ftx2[..., 1, :] ** 2
+    """Squared Sampson distances for (3, N) homogeneous columns (last row 1); F (3, 3) -> (N,),
+    (C, 3, 3) -> (C, N); inf where the gradient vanishes."""
+    residual, den = _sampson_parts(F, x1t, x2t)
+    num = residual * residual
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = num / den
-    return np.where(den > 0, out, np.inf)
+        num /= den
+    num[~(den > 0)] = np.inf
+    return num
 
 
 def sampson_signed_h(F: np.ndarray, x1t: np.ndarray, x2t: np.ndarray) -> np.ndarray:
     """Signed Sampson residuals (x2^T F x1 / gradient norm; squares are `sampson_sq_h`) for
-    (3, N) homogeneous columns under (..., 3, 3) F -> (..., N); 0 where the gradient vanishes."""
-    Fx1 = F @ x1t
-    Ftx2 = np.swapaxes(F, -1, -2) @ x2t
-    den = Fx1[..., 0, :] ** 2 + Fx1[..., 1, :] ** 2 + Ftx2[..., 0, :] ** 2 + Ftx2[..., 1, :] ** 2
+    (3, N) homogeneous columns (last row 1) under (..., 3, 3) F -> (..., N); 0 where the
+    gradient vanishes."""
+    residual, den = _sampson_parts(F, x1t, x2t)
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = (x2t * Fx1).sum(axis=-2) / np.sqrt(den)
-    return np.where(den > 0, out, 0.0)
+        residual /= np.sqrt(den)
+    residual[~(den > 0)] = 0.0
+    return residual
 
 
 def sampson_sq(F: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
@@ -170,12 +189,17 @@ def median_parallax_deg(R: np.ndarray, x1n: np.ndarray, x2n: np.ndarray) -> floa
     return float(np.degrees(np.median(np.arccos(np.clip((r1 * r2).sum(axis=1), -1.0, 1.0)))))
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two (3,) vectors, term by term as np.cross forms it (without its dispatch)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _tangent_basis(t: np.ndarray) -> np.ndarray:
     """(3, 2) orthonormal basis of the plane orthogonal to the unit vector t."""
     a = np.eye(3)[int(np.argmin(np.abs(t)))]
-    b1 = np.cross(t, a)
+    b1 = _cross(t, a)
     b1 /= np.linalg.norm(b1)
-    return np.column_stack([b1, np.cross(t, b1)])
+    return np.column_stack([b1, _cross(t, b1)])
 
 
 def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: np.ndarray, K2: np.ndarray,
@@ -186,7 +210,8 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
 
     Five parameters: a rotation vector applied to the decomposition's R0 and a step of the unit
     translation in its tangent plane; forward-difference Jacobian from one stacked evaluation of
-    the 6 perturbed models; stops when the cost decreases by less than 1e-6 relatively."""
+    the 6 perturbed models (the translation steps share the unperturbed rotation's Rodrigues);
+    stops when the cost decreases by less than 1e-6 relatively."""
     # E ~ +-[t]x R0 for either rotation of the decomposition; the sign does not affect Sampson.
     R0, _, t0 = cv2.decomposeEssentialMat(E)
     t0 = t0.ravel() / np.linalg.norm(t0)
@@ -194,17 +219,20 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
     K1i, K2iT = np.linalg.inv(K1), np.linalg.inv(K2).T
     x1t, x2t = homogeneous_t(p1), homogeneous_t(p2)
     step = 1e-7
+    steps = np.vstack([np.zeros(5), step * np.eye(5)])    # rows of [x, x + step e_1 .. e_5] - x
 
-    def models(X: np.ndarray) -> np.ndarray:              # (S, 5) -> (S, 3, 3) essential matrices
-        R = np.array([cv2.Rodrigues(w)[0] for w in X[:, :3]]) @ R0
+    def models(X: np.ndarray, rotations: list[np.ndarray]) -> np.ndarray:   # (S, 5) -> (S, 3, 3)
         t = t0 + X[:, 3:] @ B.T
-        return skew(t / np.linalg.norm(t, axis=1, keepdims=True)) @ R
+        return skew(t / np.sqrt(np.add.reduce(t * t, axis=1, keepdims=True))) @ (np.array(rotations) @ R0)
 
-    def residuals(X: np.ndarray) -> np.ndarray:           # (S, 5) -> (S, N)
-        return sampson_signed_h(K2iT @ models(X) @ K1i, x1t, x2t)
+    def residuals(x: np.ndarray) -> np.ndarray:           # (6, N) at x, then x + step e_k
+        X = x + steps
+        rotations = [cv2.Rodrigues(w)[0] for w in X[:4, :3]]
+        Es = models(X, rotations + [rotations[0], rotations[0]])   # rows 4, 5 keep x's rotation
+        return sampson_signed_h(K2iT @ Es @ K1i, x1t, x2t)
 
     x, lam = np.zeros(5), 1e-3
-    stack = residuals(np.vstack([x, x + step * np.eye(5)]))
+    stack = residuals(x)
     r, cost = stack[0], float(stack[0] @ stack[0])
     for _ in range(max_iters):
         J = ((stack[1:] - r) / step).T                    # (N, 5)
@@ -216,7 +244,7 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
             except np.linalg.LinAlgError:
                 break
             x_new = x + dx
-            stack_new = residuals(np.vstack([x_new, x_new + step * np.eye(5)]))
+            stack_new = residuals(x_new)
             cost_new = float(stack_new[0] @ stack_new[0])
             if cost_new < cost:
                 improved = True
@@ -228,4 +256,4 @@ def refine_essential_sampson(E: np.ndarray, p1: np.ndarray, p2: np.ndarray, K1: 
         x, stack, r, cost, lam = x_new, stack_new, stack_new[0], cost_new, max(lam / 10.0, 1e-9)
         if decrease < 1e-6:
             break
-    return models(x[None])[0]
+    return models(x[None], [cv2.Rodrigues(x[:3])[0]])[0]

@@ -164,16 +164,19 @@ class _Scorer:
         self.v1t, self.v2t = homogeneous_t(sets.v1), homogeneous_t(sets.v2)
         nv, cap = len(sets.v1), config.max_validation_scored
         sub = np.sort(rng.choice(nv, cap, replace=False)) if 0 < cap < nv else np.arange(nv)
-        self.s1t, self.s2t = self.v1t[:, sub], self.v2t[:, sub]
+        # both sets side by side (hypothesis first): one Sampson evaluation per candidate stack
+        self.full1t, self.full2t = np.hstack([self.h1t, self.v1t]), np.hstack([self.h2t, self.v2t])
+        self.sub1t, self.sub2t = np.hstack([self.h1t, self.v1t[:, sub]]), np.hstack([self.h2t, self.v2t[:, sub]])
         self.sub_weight = config.validation_weight * (nv / len(sub) if len(sub) else 0.0)
 
-    def _errors(self, Es, v1t, v2t):
-        F = self.K2iT @ Es @ self.K1i
-        return sampson_sq_h(F, self.h1t, self.h2t), sampson_sq_h(F, v1t, v2t)
+    def _errors(self, Es, x1t, x2t):
+        err = sampson_sq_h(self.K2iT @ Es @ self.K1i, x1t, x2t)
+        m = self.h1t.shape[1]
+        return err[..., :m], err[..., m:]
 
     def errors(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Squared pixel Sampson errors on the hypothesis and the full validation set."""
-        return self._errors(Es, self.v1t, self.v2t)
+        return self._errors(Es, self.full1t, self.full2t)
 
     def _combine(self, eh, ev, w):
         ih, iv = eh < self.t2, ev < self.t2
@@ -184,17 +187,20 @@ class _Scorer:
 
     def score(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Sampling-time (C,) scores and (C, M) hypothesis, (C, K') validation-subset inlier masks."""
-        eh, ev = self._errors(Es, self.s1t, self.s2t)
+        eh, ev = self._errors(Es, self.sub1t, self.sub2t)
         return self._combine(eh, ev, self.sub_weight)
 
     def score_full(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(C,) scores and (C, M), (C, K) inlier masks on the full sets."""
-        eh, ev = self.errors(Es)
+        return self.combine_full(*self.errors(Es))
+
+    def combine_full(self, eh: np.ndarray, ev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`score_full` from the candidates' squared errors (`errors`)."""
         return self._combine(eh, ev, self.config.validation_weight)
 
-    def truncated_cost(self, Es: np.ndarray) -> np.ndarray:
-        """(C,) MSAC cost sum(min(e^2, T^2)) over both full sets (validation weighted), in px^2."""
-        eh, ev = self.errors(Es)
+    def truncated_cost(self, eh: np.ndarray, ev: np.ndarray) -> np.ndarray:
+        """(C,) MSAC cost sum(min(e^2, T^2)) over both full sets (validation weighted), in px^2,
+        from the candidates' squared errors (`errors`)."""
         w = self.config.validation_weight
         return np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
 
@@ -293,32 +299,63 @@ def _robust_refit(x1n: np.ndarray, x2n: np.ndarray, scorer: _Scorer, lmeds_iters
     return Es[[int(np.argmin(median))]]
 
 
-def _refit(E: np.ndarray, scorer: _Scorer, lmeds_iters: int, lmeds_rounds: int = 2, rounds: int = 10) -> np.ndarray:
+@dataclass(frozen=True, slots=True)
+class _Scored:
+    """A refit candidate: E (3, 3), its squared pixel errors on the hypothesis (M,) and validation
+    (K,) sets and its truncated cost."""
+
+    E: np.ndarray
+    eh: np.ndarray
+    ev: np.ndarray
+    cost: float
+
+
+def _scored(Es: list[np.ndarray], scorer: _Scorer) -> list[_Scored]:
+    """Errors and truncated costs of candidates `Es` (solved together)."""
+    if not Es:
+        return []
+    eh, ev = scorer.errors(np.stack(Es))
+    cost = scorer.truncated_cost(eh, ev)
+    return [_Scored(E, eh[k], ev[k], float(cost[k])) for k, E in enumerate(Es)]
+
+
+def _refit(E: np.ndarray, scorer: _Scorer, lmeds_iters: int, lmeds_rounds: int = 2, rounds: int = 10) -> _Scored:
     """Candidates from the current inliers - the 5-point LMedS over them
     (`_robust_refit`, `lmeds_iters` samples), linear least squares (`essential_least_squares`) and the
     Sampson refinement of the current E - kept while the truncated cost improves (the inlier set
     is re-selected each round; the LMedS candidate only in the first `lmeds_rounds` rounds,
-    later rounds polish)."""
+    later rounds polish). Returns the final E with its errors.
+
+    Each candidate's errors are computed once: the kept one's give the next round's inliers, and
+    the LMedS and linear candidates of an inlier set that did not change are the last round's."""
     s = scorer.sets
+    current = _scored([E], scorer)[0]
+    fitted_on, robust, linear = None, None, None   # the inlier masks the LMedS and linear fits are of
     for rnd in range(rounds):
-        _, ih, iv = scorer.score_full(E[None])
-        ih, iv = ih[0], iv[0]
+        ih, iv = current.eh < scorer.t2, current.ev < scorer.t2
         if ih.sum() + iv.sum() < MIN_SAMPLE:
             break
-        x1n, x2n = np.vstack([s.h1n[ih], s.v1n[iv]]), np.vstack([s.h2n[ih], s.v2n[iv]])
+        if fitted_on is None or not (np.array_equal(fitted_on[0], ih) and np.array_equal(fitted_on[1], iv)):
+            fitted_on, robust, linear = (ih, iv), None, None
         p1, p2 = np.vstack([s.h1[ih], s.v1[iv]]), np.vstack([s.h2[ih], s.v2[iv]])
-        candidates = list(_robust_refit(x1n, x2n, scorer, lmeds_iters)) if rnd < lmeds_rounds else []
-        linear = essential_least_squares(x1n, x2n)
-        if linear is not None:
-            candidates.append(linear)
-        candidates.append(refine_essential_sampson(E, p1, p2, scorer.K1, scorer.K2))
-        cand = np.stack(candidates + [E])
+        use_robust = rnd < lmeds_rounds
+        if (use_robust and robust is None) or linear is None:
+            x1n, x2n = np.vstack([s.h1n[ih], s.v1n[iv]]), np.vstack([s.h2n[ih], s.v2n[iv]])
+        new_robust = list(_robust_refit(x1n, x2n, scorer, lmeds_iters)) if use_robust and robust is None else []
+        new_linear = [] if linear is not None else [e for e in [essential_least_squares(x1n, x2n)] if e is not None]
+        scored = _scored(new_robust + new_linear + [refine_essential_sampson(current.E, p1, p2, scorer.K1, scorer.K2)],
+                         scorer)
+        if use_robust and robust is None:
+            robust = scored[:len(new_robust)]
+        if linear is None:
+            linear = scored[len(new_robust):-1]
+        cand = (robust if use_robust else []) + linear + [scored[-1], current]
         # judged by the truncated (MSAC) cost whatever the scoring: counting is blind to accuracy
-        k = int(np.argmin(scorer.truncated_cost(cand)))
+        k = int(np.argmin([c.cost for c in cand]))
         if k == len(cand) - 1:
             break
-        E = cand[k]
-    return E
+        current = cand[k]
+    return current
 
 
 @dataclass(frozen=True, slots=True)
@@ -361,7 +398,10 @@ def two_set_consensus(sets: MatchSets, K1: np.ndarray, K2: np.ndarray, config: T
     if config.refit:
         # a winner that agrees with the prior is near the right geometry: its inliers are mostly
         # right, and the least-median refit needs far fewer samples to hit an all-inlier one
-        best_E = _refit(best_E, scorer, config.prior_refit_lmeds_iters if guided else config.refit_lmeds_iters,
-                        1 if guided else 2)
-    score, in_h, in_v = scorer.score_full(best_E[None])
+        final = _refit(best_E, scorer, config.prior_refit_lmeds_iters if guided else config.refit_lmeds_iters,
+                       1 if guided else 2)
+        best_E, errors = final.E, (final.eh[None], final.ev[None])
+    else:
+        errors = scorer.errors(best_E[None])
+    score, in_h, in_v = scorer.combine_full(*errors)
     return Consensus(best_E, in_h[0], in_v[0], float(score[0]), iterations)
