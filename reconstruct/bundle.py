@@ -31,8 +31,10 @@ from rig.core.geometry import invert_transform, rotation_angle_deg
 logger = logging.getLogger(__name__)
 
 __all__ = ["BundleConfig", "BundleProblem", "BundleReport", "BundleResult", "IterationCallback", "bundle_adjust",
-           "landmarks_after_bundle", "problem_from_landmarks", "robust_sigma_px"]
+           "landmarks_after_bundle", "observation_filter", "problem_from_landmarks", "reprojection_errors",
+           "rmse_px", "robust_sigma_px"]
 
+ERROR_CHUNK = 1 << 17  # observations per chunk of `reprojection_errors`
 RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))  # median of |n| for n ~ N(0, I_2)
 
 #: `(iteration, graph error after it, seconds since the optimisation started)`, after every
@@ -40,23 +42,28 @@ RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))  # median of |n| for n ~ N(0
 IterationCallback = Callable[[int, float, float], None]
 
 
-def _reprojection_errors(poses: np.ndarray, points: np.ndarray, obs_cam, obs_point, obs_meas,
-                         K_per_cam: np.ndarray, radial: np.ndarray | None) -> np.ndarray:
-    """(M,) pixel errors; inf for points behind the camera. K_per_cam: (N, 3, 3); radial (2,)."""
-    cam_T_world = np.array([invert_transform(T) for T in poses])
-    R = cam_T_world[obs_cam, :3, :3]
-    t = cam_T_world[obs_cam, :3, 3]
-    pc = np.einsum("mij,mj->mi", R, points[obs_point]) + t
-    z = pc[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy = pc[:, :2] / z[:, None]
-        if radial is not None:
-            r2 = (xy**2).sum(axis=1, keepdims=True)
-            xy = xy * (1.0 + radial[0] * r2 + radial[1] * r2**2)
-        Kc = K_per_cam[obs_cam]
-        px = np.einsum("mij,mj->mi", Kc[:, :2, :2], xy) + Kc[:, :2, 2]
-        err = np.linalg.norm(px - obs_meas, axis=1)
-    return np.where((z > 0) & np.isfinite(err), err, np.inf)
+def reprojection_errors(poses: np.ndarray, points: np.ndarray, obs_cam, obs_point, obs_meas,
+                        K_per_cam: np.ndarray, radial: np.ndarray | None) -> np.ndarray:
+    """(M,) pixel errors; inf for points behind the camera. K_per_cam: (N, 3, 3); radial (2,).
+    Computed in chunks of `ERROR_CHUNK` observations, so that its gathered per-observation
+    rotations stay small beside the problem."""
+    cam_T_world = np.array([invert_transform(T) for T in poses]).reshape(-1, 4, 4)
+    out = np.empty(len(obs_cam))
+    for s in range(0, len(obs_cam), ERROR_CHUNK):
+        c = obs_cam[s:s + ERROR_CHUNK]
+        pc = np.einsum("mij,mj->mi", cam_T_world[c, :3, :3], points[obs_point[s:s + ERROR_CHUNK]]) + \
+            cam_T_world[c, :3, 3]
+        z = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = pc[:, :2] / z[:, None]
+            if radial is not None:
+                r2 = (xy**2).sum(axis=1, keepdims=True)
+                xy = xy * (1.0 + radial[0] * r2 + radial[1] * r2**2)
+            Kc = K_per_cam[c]
+            px = np.einsum("mij,mj->mi", Kc[:, :2, :2], xy) + Kc[:, :2, 2]
+            err = np.linalg.norm(px - obs_meas[s:s + ERROR_CHUNK], axis=1)
+        out[s:s + ERROR_CHUNK] = np.where((z > 0) & np.isfinite(err), err, np.inf)
+    return out
 
 
 def robust_sigma_px(errors_px: np.ndarray) -> float:
@@ -68,7 +75,23 @@ def robust_sigma_px(errors_px: np.ndarray) -> float:
     return float(np.median(fin)) / RAYLEIGH_MEDIAN if fin.size else float("inf")
 
 
-def _rmse(err: np.ndarray) -> float:
+def observation_filter(errors_px: np.ndarray, obs_point: np.ndarray, num_points: int,
+                       config: BundleConfig) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The post-optimisation filter (module docstring) of (M,) reprojection errors of the
+    observations of `obs_point` (M,): (M,) inlier mask, (P,) kept points, the gate (px) and
+    the errors' robust sigma (px)."""
+    gate = config.max_reprojection_error_px
+    sigma = robust_sigma_px(errors_px)
+    if config.inlier_gate_sigmas > 0:
+        gate = min(gate, config.inlier_gate_sigmas * sigma)
+    inlier = errors_px <= gate
+    point_kept = np.bincount(obs_point[inlier], minlength=num_points) >= config.min_measurements
+    inlier &= point_kept[obs_point]
+    return inlier, point_kept, float(gate), sigma
+
+
+def rmse_px(err: np.ndarray) -> float:
+    """Root mean square of the finite (M,) errors (NaN when none is)."""
     fin = err[np.isfinite(err)]
     return float(np.sqrt(np.mean(fin**2))) if fin.size else float("nan")
 
@@ -95,7 +118,7 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig(),
         K_per_cam = np.repeat(np.array([[f0, 0, shared.K[0, 2]], [0, f0, shared.K[1, 2]], [0, 0, 1.0]])[None], n, 0)
         radial0 = shared.dist[:2].copy()
     args = (problem.obs_cam, problem.obs_point, meas)
-    err0 = _reprojection_errors(problem.world_T_cams, problem.points_world, *args, K_per_cam, radial0)
+    err0 = reprojection_errors(problem.world_T_cams, problem.points_world, *args, K_per_cam, radial0)
     t_build = time.perf_counter()
 
     params = gtsam.LevenbergMarquardtParams()
@@ -138,19 +161,12 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig(),
         he_t = float(np.linalg.norm(tag_T_cam[:3, 3]) * 1000.0)
         he_r = rotation_angle_deg(np.eye(3), tag_T_cam[:3, :3])
 
-    err = _reprojection_errors(poses, points, *args, K_per_cam, radial)
-    gate = config.max_reprojection_error_px
-    sigma = robust_sigma_px(err)
-    if config.inlier_gate_sigmas > 0:
-        gate = min(gate, config.inlier_gate_sigmas * sigma)
-    inlier = err <= gate
-    counts = np.bincount(problem.obs_point[inlier], minlength=num_points)
-    point_kept = counts >= config.min_measurements
-    inlier &= point_kept[problem.obs_point]
+    err = reprojection_errors(poses, points, *args, K_per_cam, radial)
+    inlier, point_kept, gate, sigma = observation_filter(err, problem.obs_point, num_points, config)
     t_end = time.perf_counter()
     report = BundleReport(
         num_cameras=n, num_points=num_points, num_observations=int(err.size), num_priors=len(tags), gauge=built.gauge,
-        initial_rmse_px=_rmse(err0), final_rmse_px=_rmse(err[inlier]), final_rmse_all_px=_rmse(err),
+        initial_rmse_px=rmse_px(err0), final_rmse_px=rmse_px(err[inlier]), final_rmse_all_px=rmse_px(err),
         initial_graph_error=initial_graph_error, final_graph_error=float(graph.error(result)),
         iterations=int(optimizer.iterations()), observations_removed=int((~inlier).sum()),
         points_removed=int((~point_kept).sum()), inlier_gate_px=float(gate), robust_sigma_px=sigma,

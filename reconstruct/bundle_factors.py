@@ -141,6 +141,18 @@ def elimination_ordering(graph: gtsam.NonlinearFactorGraph, num_cameras: int, nu
     return ordering
 
 
+def pinhole_measurements(obs_px: np.ndarray, obs_cam: np.ndarray, intrinsics: Sequence[Intrinsics]) -> np.ndarray:
+    """(M, 2) raw pixels -> pixels of each camera's ideal pinhole K (its distortion removed)."""
+    out = np.array(obs_px, dtype=np.float64, copy=True)
+    order = np.argsort(obs_cam, kind="stable")
+    bounds = np.searchsorted(obs_cam[order], np.arange(len(intrinsics) + 1))
+    for i, intr in enumerate(intrinsics):
+        sel = order[bounds[i]:bounds[i + 1]]
+        if sel.size:
+            out[sel] = undistorted_pixels(obs_px[sel], intr.K, intr.dist)
+    return out
+
+
 def _common_calibration(intrinsics: Sequence[Intrinsics]) -> Intrinsics:
     """The one camera all cameras share (calibration in the graph estimates one (f, k1))."""
     ref = intrinsics[0]
@@ -184,12 +196,9 @@ def build_graph(problem: BundleProblem, config: BundleConfig, tags: Sequence[int
         for uv, c, key_l in zip(meas, obs_cam, obs_point_keys):
             graph.add(gtsam.GeneralSFMFactor2Cal3Bundler(uv, pixel_noise, camera_keys[c], key_l, key_k))
     else:
-        meas = problem.obs_px.copy()
+        meas = pinhole_measurements(problem.obs_px, problem.obs_cam, problem.intrinsics)
         cals = []
-        for i, intr in enumerate(problem.intrinsics):
-            sel = problem.obs_cam == i
-            if sel.any():
-                meas[sel] = undistorted_pixels(problem.obs_px[sel], intr.K, intr.dist)
+        for intr in problem.intrinsics:
             Kc = intr.K
             cals.append(gtsam.Cal3_S2(Kc[0, 0], Kc[1, 1], Kc[0, 1], Kc[0, 2], Kc[1, 2]))
         for uv, c, key_l in zip(meas, obs_cam, obs_point_keys):

@@ -145,7 +145,9 @@ class BundleReport:
     them; final_rmse_px: the inliers kept by the post filter; final_rmse_all_px: all).
     robust_sigma_px: `robust_sigma_px` of the final errors; inlier_gate_px: the post filter's gate.
     iterations: Levenberg-Marquardt iterations; lap_times_s: wall seconds of "build" (graph and
-    initial errors), "optimize" (the iterations) and "filter"."""
+    initial errors), "optimize" (the iterations) and "filter" (and "cover", "refine" of
+    `reconstruct.covered_bundle`). points_refined_fixed_cameras: landmarks outside the graph,
+    refined afterwards with its cameras held fixed (0 = every landmark was in the graph)."""
 
     num_cameras: int
     num_points: int
@@ -167,6 +169,7 @@ class BundleReport:
     hand_eye_translation_mm: float | None
     hand_eye_rotation_deg: float | None
     lap_times_s: dict[str, float] = field(default_factory=dict)
+    points_refined_fixed_cameras: int = 0
 
     @property
     def seconds_per_iteration(self) -> float | None:

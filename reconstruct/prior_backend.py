@@ -10,6 +10,11 @@ variable again couples every camera for no change of the poses), its filter gate
 `final_gate_sigmas` robust sigmas of the errors, whose heavy tail (leaf edges, occlusions) would
 otherwise bend the cameras. "polish": the same on what that filter kept, to convergence. With
 `final_gate_sigmas` = 0 the last two are one full round with the fixed gate only.
+
+A full round with more observations than `observation_cap` (a per-image share, never below a
+floor that small stacks stay under) optimises the cameras on a well-spread subset of them and
+refines every other landmark with the cameras held fixed (`reconstruct.covered_bundle`), so
+that its memory grows with the images, not with the tracks.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import numpy as np
 
 from reconstruct.backend import BackEndResult
 from reconstruct.bundle import BundleConfig, bundle_adjust, landmarks_after_bundle, problem_from_landmarks
+from reconstruct.covered_bundle import covered_bundle_adjust
 from reconstruct.errors import InputError
 from reconstruct.triangulate import TriangulationConfig, triangulate_tracks
 from reconstruct.types import Features, Landmarks, Track
@@ -50,6 +56,13 @@ class PriorBackEndConfig:
         errors (`BundleConfig.inlier_gate_sigmas`) and a polish follows; 0 = no gated round.
     gated_bundle_max_iterations: iteration cap of the gated round: it only has to bring the
         errors close enough to judge the observations by; the polish converges.
+    full_bundle_observations_per_image: a full round keeps at most this many observations per
+        image in its factor graph (`observation_cap`; 0 = always every observation): GTSAM's
+        memory is about proportional to the observations in the graph (bench/RESULTS.md).
+    full_bundle_min_observations: the cap never goes below this many observations, so that a
+        small stack keeps its whole-track rounds.
+    full_bundle_min_per_image: under the cap, every image keeps at least this many
+        observations in the graph (`reconstruct.landmark_cover`).
     min_landmark_observations: an image observing fewer landmarks is reported unregistered.
     """
 
@@ -60,6 +73,9 @@ class PriorBackEndConfig:
     initial_bundle_max_track_length: int = 8
     final_gate_sigmas: float = 3.0
     gated_bundle_max_iterations: int = 6
+    full_bundle_observations_per_image: int = 200
+    full_bundle_min_observations: int = 100_000
+    full_bundle_min_per_image: int = 30
     min_landmark_observations: int = 6
 
     def __post_init__(self) -> None:
@@ -71,6 +87,12 @@ class PriorBackEndConfig:
             raise InputError(f"PriorBackEndConfig.final_gate_sigmas must be >= 0, got {self.final_gate_sigmas}")
         if self.initial_bundle_max_points < 0 or self.min_landmark_observations < 0:
             raise InputError("PriorBackEndConfig: initial_bundle_max_points and min_landmark_observations must be >= 0")
+        if self.full_bundle_observations_per_image < 0 or self.full_bundle_min_observations < 0 or not (
+                0 <= self.full_bundle_min_per_image <= max(2, self.full_bundle_observations_per_image)):
+            raise InputError("PriorBackEndConfig: full_bundle_observations_per_image "
+                             f"({self.full_bundle_observations_per_image}) and full_bundle_min_observations "
+                             f"({self.full_bundle_min_observations}) must be >= 0, full_bundle_min_per_image "
+                             f"({self.full_bundle_min_per_image}) in [0, full_bundle_observations_per_image]")
         if self.initial_bundle_max_track_length != 0 and self.initial_bundle_max_track_length < 2:
             raise InputError("PriorBackEndConfig.initial_bundle_max_track_length must be 0 (whole tracks) or >= 2, "
                              f"got {self.initial_bundle_max_track_length}")
@@ -106,6 +128,14 @@ def round_schedule(config: PriorBackEndConfig, bundle: BundleConfig) -> tuple[Bu
     return (coarse,
             BundleRound("gated", "all", False, config.final_gate_sigmas, min(cap, config.gated_bundle_max_iterations)),
             BundleRound("polish", "all", False, 0.0, cap))
+
+
+def observation_cap(config: PriorBackEndConfig, num_images: int) -> int:
+    """The most observations a full round's factor graph holds for `num_images` images
+    (0 = no cap): the per-image share, at least `full_bundle_min_observations`."""
+    if config.full_bundle_observations_per_image <= 0:
+        return 0
+    return max(config.full_bundle_min_observations, config.full_bundle_observations_per_image * num_images)
 
 
 def _spread(observations: np.ndarray, max_length: int) -> np.ndarray:
@@ -165,10 +195,16 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
             sub = landmark_subset(lm, len(features), config.initial_bundle_max_points,
                                   config.initial_bundle_max_track_length) if spec.landmarks == "subset" else lm
             problem = problem_from_landmarks(sub, features, intr_now, poses, tagged, prior_sigmas=prior_sigmas)
-            res = bundle_adjust(problem, replace(bundle, hand_eye=bundle.hand_eye and spec.estimate_mount,
-                                                 inlier_gate_sigmas=spec.inlier_gate_sigmas,
-                                                 max_iterations=spec.max_iterations),
-                                on_iteration=timer.iterations("bundle", spec.name))
+            round_config = replace(bundle, hand_eye=bundle.hand_eye and spec.estimate_mount,
+                                   inlier_gate_sigmas=spec.inlier_gate_sigmas, max_iterations=spec.max_iterations)
+            cap = observation_cap(config, len(poses)) if spec.landmarks == "all" else 0
+            if cap and problem.obs_cam.size > cap:
+                per_image = cap // max(1, len(poses))
+                res = covered_bundle_adjust(problem, round_config, per_image,
+                                            min(config.full_bundle_min_per_image, per_image),
+                                            timer.iterations("bundle", spec.name))
+            else:
+                res = bundle_adjust(problem, round_config, on_iteration=timer.iterations("bundle", spec.name))
             lm = landmarks_after_bundle(sub, problem, res)
         poses = [res.world_T_cams[k] for k in range(len(poses))]
         intr_now = list(res.intrinsics)
@@ -176,8 +212,9 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
             mount = res.tag_T_cam
         rounds.append(res.report)
         names.append(spec.name)
-        logger.info("bundle round %s: %d landmarks, %d iterations, %.3f s per iteration", spec.name,
-                    res.report.num_points, res.report.iterations, res.report.seconds_per_iteration or 0.0)
+        logger.info("bundle round %s: %d landmarks (%d more refined with fixed cameras), %d iterations, %.3f s per "
+                    "iteration", spec.name, res.report.num_points, res.report.points_refined_fixed_cameras,
+                    res.report.iterations, res.report.seconds_per_iteration or 0.0)
         if spec.retriangulate_after:
             with timer.lap("triangulation"):
                 lm, rep = triangulate_tracks(tracks, features, intr_now, poses, triangulation)

@@ -169,7 +169,7 @@ def bundle_summary(r: BundleReport) -> dict:
             "focal_px": r.focal_px, "k1": r.k1, "hand_eye_translation_mm": r.hand_eye_translation_mm,
             "hand_eye_rotation_deg": r.hand_eye_rotation_deg,
             "optimize_s": r.lap_times_s.get("optimize"), "seconds_per_iteration": r.seconds_per_iteration,
-            "lap_times_s": dict(r.lap_times_s)}
+            "points_refined_fixed_cameras": r.points_refined_fixed_cameras, "lap_times_s": dict(r.lap_times_s)}
 
 
 def triangulation_summary(r: TriangulationReport) -> dict:
