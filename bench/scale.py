@@ -14,12 +14,12 @@ resumed when an emulator starves on a loaded machine). A captured stack is cache
 `python -m rig.cli reconstruct STACK` in a child process: its wall time, its peak RSS (os.wait4:
 the largest process of the child's tree) and the peak of the tree's summed RSS (sampled with
 psutil every 0.2 s). Per size the script prints those, every lap of report.json, every bundle
-round (landmarks, observations, iterations, seconds per iteration), the landmarks and the median
-camera-centre error against the stack's tags (the sim rig's encoder noise is off, so they are
-the true rendering poses to a micrometre); at the end the least-squares exponent b of
-value = a * N^b for the wall time, the peak RSS and each lap over the 640x480 sizes. With
---repeat each size runs that many times; the median wall time is printed with the range, the
-other figures are the first run's.
+round (landmarks, observations, iterations, seconds per iteration, landmarks refined with the
+cameras fixed), the landmarks and the median camera-centre error against the stack's tags (the
+sim rig's encoder noise is off, so they are the true rendering poses to a micrometre); at the end
+the least-squares exponent b of value = a * N^b for the wall time, the peak RSS and each lap
+over the 640x480 sizes. With --repeat each size runs that many times; the median wall time is
+printed with the range, the other figures are the first run's.
 """
 
 from __future__ import annotations
@@ -193,9 +193,11 @@ def describe(label: str, runs: list[dict], stack: Path) -> str:
              f"    laps (s): {laps}"]
     for r in rep["reconstruction"].get("bundle_rounds", []):
         per_it = r.get("seconds_per_iteration")
+        fixed = r.get("points_refined_fixed_cameras") or 0
         lines.append(f"    bundle {r.get('round', '?'):7s} {r['points']:6d} points {r['observations']:7d} obs  "
                      f"{r['iterations']:3d} iterations  " + (f"{r['optimize_s']:.2f} s, {per_it:.3f} s/iteration"
-                                                            if per_it is not None else "(no per-iteration time)"))
+                                                            if per_it is not None else "(no per-iteration time)")
+                     + (f"  + {fixed} points refined with fixed cameras" if fixed else ""))
     return "\n".join(lines)
 
 

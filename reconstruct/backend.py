@@ -18,7 +18,7 @@ from reconstruct.export import SparseModel
 from reconstruct.incremental import IncrementalConfig, incremental_reconstruct
 from reconstruct.tracks import restrict_inliers
 from reconstruct.triangulate import TriangulationReport
-from reconstruct.types import Features, Landmarks, PairMatches, Track, TwoViewResult
+from reconstruct.types import Features, Landmarks, PairMatches, Track, TwoViewResult, stack_observations
 from rig.core.camera import Intrinsics
 from rig.core.geometry import invert_transform
 
@@ -117,8 +117,9 @@ def landmark_errors_px(landmarks: Landmarks, features: Sequence[Features], intri
     count = np.zeros(P)
     if P == 0:
         return total
-    obs = np.concatenate([np.column_stack([np.full(len(t.observations), p), t.observations])
-                          for p, t in enumerate(landmarks.tracks)]).astype(np.int64)
+    pairs, owner = stack_observations(landmarks.tracks)
+    obs = np.column_stack([owner, pairs])
+    del pairs, owner
     for i in np.unique(obs[:, 1]):
         T = world_T_cams[i]
         if T is None:

@@ -4,7 +4,7 @@ its 3 coordinates, batched over all points in numpy.
 
 With the cameras fixed the points do not interact, so the normal equations are one 3x3 system
 per point; no factor graph is built and the memory is a few arrays per observation, processed
-in chunks (`reconstruct.bundle.ERROR_CHUNK`). Measurements are pixels of the ideal pinhole
+in chunks of `REFINE_CHUNK` observations. Measurements are pixels of the ideal pinhole
 camera K (distortion removed, as the bundle's known-intrinsics factors take them).
 """
 
@@ -14,10 +14,11 @@ import logging
 
 import numpy as np
 
-from reconstruct.bundle import ERROR_CHUNK
 from reconstruct.errors import InputError
 
 logger = logging.getLogger(__name__)
+
+REFINE_CHUNK = 1 << 16  # observations per chunk: its per-observation Jacobians stay a few MB
 
 
 def _huber(err: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
@@ -37,8 +38,8 @@ def _pass(points: np.ndarray, obs_cam: np.ndarray, obs_point: np.ndarray, meas_p
     cost = np.zeros(P)
     H = np.zeros((P, 9)) if normal else None
     g = np.zeros((P, 3)) if normal else None
-    for s in range(0, len(obs_cam), ERROR_CHUNK):
-        c, p = obs_cam[s:s + ERROR_CHUNK], obs_point[s:s + ERROR_CHUNK]
+    for s in range(0, len(obs_cam), REFINE_CHUNK):
+        c, p = obs_cam[s:s + REFINE_CHUNK], obs_point[s:s + REFINE_CHUNK]
         Rc = R[c]
         pc = np.einsum("mij,mj->mi", Rc, points[p]) + t[c]
         z = pc[:, 2]
@@ -46,7 +47,7 @@ def _pass(points: np.ndarray, obs_cam: np.ndarray, obs_point: np.ndarray, meas_p
         zs = np.where(front, z, 1.0)
         xy = pc[:, :2] / zs[:, None]
         K2 = K[c, :2, :2]
-        r = np.einsum("mij,mj->mi", K2, xy) + K[c, :2, 2] - meas_px[s:s + ERROR_CHUNK]
+        r = np.einsum("mij,mj->mi", K2, xy) + K[c, :2, 2] - meas_px[s:s + REFINE_CHUNK]
         err = np.where(front, np.linalg.norm(r, axis=1), np.inf)
         cst, w = _huber(err, huber_px)
         cost += np.bincount(p, cst, minlength=P)
@@ -65,12 +66,13 @@ def _pass(points: np.ndarray, obs_cam: np.ndarray, obs_point: np.ndarray, meas_p
 
 def refine_points(points_world: np.ndarray, obs_cam: np.ndarray, obs_point: np.ndarray, meas_px: np.ndarray,
                   world_T_cams: np.ndarray, K_per_cam: np.ndarray, huber_px: float,
-                  max_iterations: int = 10, relative_tol: float = 1e-6) -> tuple[np.ndarray, int]:
+                  max_iterations: int = 10, relative_tol: float = 1e-5) -> tuple[np.ndarray, int]:
     """(P, 3) points that minimise each point's Huber (threshold `huber_px`) reprojection cost
     over its observations with the (N, 4, 4) world_T_cams and (N, 3, 3) K held fixed, starting
     from `points_world`; obs_cam / obs_point (M,) int64, meas_px (M, 2) pinhole pixels. Each point
     has its own damping, raised when its step would increase its cost (the step is then not
-    taken). Returns the points and the iterations run."""
+    taken); it stops when an iteration lowers the summed cost by less than `relative_tol` of it.
+    Returns the points and the iterations run."""
     P = points_world.shape[0]
     if obs_cam.shape != obs_point.shape or meas_px.shape != (len(obs_cam), 2) or points_world.shape != (P, 3):
         raise InputError(f"refine_points: points {points_world.shape}, obs_cam {obs_cam.shape}, obs_point "
@@ -94,7 +96,7 @@ def refine_points(points_world: np.ndarray, obs_cam: np.ndarray, obs_point: np.n
         gain = np.where(better, cost - new_cost, 0.0)
         X[better] = trial[better]
         lam = np.where(better, np.maximum(lam / 10.0, 1e-9), np.minimum(lam * 10.0, 1e9))
-        if not (gain > relative_tol * np.maximum(cost, 1e-12)).any():
+        if gain.sum() <= relative_tol * cost.sum():
             break
         cost, H, g = _pass(X, obs_cam, obs_point, meas_px, R, t, K_per_cam, huber_px, True)
     logger.debug("fixed-camera refinement: %d points, %d observations, %d iterations", P, len(obs_cam), it)

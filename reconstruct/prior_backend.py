@@ -73,7 +73,7 @@ class PriorBackEndConfig:
     initial_bundle_max_track_length: int = 8
     final_gate_sigmas: float = 3.0
     gated_bundle_max_iterations: int = 6
-    full_bundle_observations_per_image: int = 200
+    full_bundle_observations_per_image: int = 100
     full_bundle_min_observations: int = 100_000
     full_bundle_min_per_image: int = 30
     min_landmark_observations: int = 6
@@ -186,6 +186,8 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
     with timer.lap("triangulation"):
         lm0, rep0 = triangulate_tracks(tracks, features, intrinsics, priors, tri0)
     poses, intr_now, lm = list(priors), list(intrinsics), lm0
+    initial_points = lm0.points_world
+    del lm0  # its tracks are not needed after the first round
     rounds, names, mount, rep = [], [], None, None
     for spec in round_schedule(config, bundle):
         if lm.points_world.shape[0] == 0:
@@ -222,6 +224,6 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
                          np.zeros(0, np.int64), minlength=len(features))
     unregistered = {i: f"pose prior only: {int(counts[i])} landmark observations < {config.min_landmark_observations}"
                     for i in range(len(features)) if counts[i] < config.min_landmark_observations}
-    return BackEndResult("priors", tuple(poses), tuple(priors), lm0.points_world, lm, tuple(intr_now), unregistered,
+    return BackEndResult("priors", tuple(poses), tuple(priors), initial_points, lm, tuple(intr_now), unregistered,
                          bundle_rounds=tuple(rounds), round_names=tuple(names), triangulation_initial=rep0,
                          triangulation=rep, tag_T_cam=mount)
