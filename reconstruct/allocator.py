@@ -35,3 +35,17 @@ def keep_large_blocks_in_heap(mmap_threshold_bytes: int = 256 << 20, trim_thresh
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
     return bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold_bytes)) and bool(mallopt(_M_TRIM_THRESHOLD, trim_threshold_bytes))
+
+
+def release_free_heap() -> bool:
+    """Hand the heap's free pages back to the system (glibc malloc_trim), so that what a stage
+    freed (with `keep_large_blocks_in_heap` the heap is never trimmed by itself) does not stay
+    in the process's resident memory beside the next stage's. False where that is not possible."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        trim = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return False
+    trim.argtypes, trim.restype = (ctypes.c_size_t,), ctypes.c_int
+    return bool(trim(0))

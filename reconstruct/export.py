@@ -17,7 +17,7 @@ import numpy as np
 from plyfile import PlyData, PlyElement
 
 from reconstruct.errors import InputError
-from rig.core.atomic import atomic_write_text, atomic_write_with
+from rig.core.atomic import atomic_write_text, atomic_write_with, atomic_writer
 from rig.core.geometry import invert_transform
 from rig.core.camera import COLMAP_PIXEL_OFFSET, Intrinsics
 from reconstruct.types import Landmarks, stack_observations
@@ -131,34 +131,36 @@ def write_colmap_text(model: SparseModel, sparse_dir: str | Path) -> Path:
     for i in reg:
         sel = obs[:, 0] == i
         point3d_of[i][obs[sel, 1]] = owner[sel] + 1
-    elems: list[list[str]] = [[] for _ in tracks]
-    for p, (img, feat) in zip(owner.tolist(), obs.tolist()):
-        elems[p].append(f"{img + 1} {feat}")
-    track_lines = []
-    for p, (X, c, err) in enumerate(zip(model.landmarks.points_world.tolist(), model.landmarks.colors_rgb.tolist(),
-                                        np.asarray(model.point_errors_px, dtype=np.float64).tolist())):
-        track_lines.append(f"{p + 1} {_fmt(X)} {c[0]} {c[1]} {c[2]} {err!r} {' '.join(elems[p])}")
-    img_lines = []
-    for i in reg:
-        cam_T_world = invert_transform(model.world_T_cams[i])
-        q = gtsam.Rot3(cam_T_world[:3, :3]).toQuaternion()
-        qw, qx, qy, qz = q.w(), q.x(), q.y(), q.z()
-        img_lines.append(f"{i + 1} {_fmt([qw, qx, qy, qz])} {_fmt(cam_T_world[:3, 3])} {image_cam[i]} "
-                         f"{model.image_names[i]}")
-        xy = model.features_px[i] + COLMAP_PIXEL_OFFSET
-        img_lines.append(" ".join(f"{x!r} {y!r} {pid}" for (x, y), pid in zip(xy.tolist(), point3d_of[i].tolist())))
+    # owner is sorted (track by track): each point's track is one slice; the lines are written
+    # as they are formatted, so the text of a large model is never held whole
+    bounds = np.searchsorted(owner, np.arange(len(tracks) + 1))
     n_obs = sum(int((v >= 0).sum()) for v in point3d_of.values())
     atomic_write_text(out / "cameras.txt", "# Camera list with one line of data per camera:\n"
                  "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
                  f"# Number of cameras: {len(cam_lines)}\n" + "".join(f"{line}\n" for line in cam_lines))
-    atomic_write_text(out / "images.txt", "# Image list with two lines of data per image:\n"
+    with atomic_writer(out / "images.txt") as f:
+        f.write(("# Image list with two lines of data per image:\n"
                  "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n"
                  "#   POINTS2D[] as (X, Y, POINT3D_ID)\n"
                  f"# Number of images: {len(reg)}, mean observations per image: "
-                 f"{n_obs / max(len(reg), 1):.3f}\n" + "".join(f"{line}\n" for line in img_lines))
-    atomic_write_text(out / "points3D.txt", "# 3D point list with one line of data per point:\n"
+                 f"{n_obs / max(len(reg), 1):.3f}\n").encode())
+        for i in reg:
+            cam_T_world = invert_transform(model.world_T_cams[i])
+            q = gtsam.Rot3(cam_T_world[:3, :3]).toQuaternion()
+            qw, qx, qy, qz = q.w(), q.x(), q.y(), q.z()
+            xy = model.features_px[i] + COLMAP_PIXEL_OFFSET
+            f.write((f"{i + 1} {_fmt([qw, qx, qy, qz])} {_fmt(cam_T_world[:3, 3])} {image_cam[i]} "
+                     f"{model.image_names[i]}\n"
+                     + " ".join(f"{x!r} {y!r} {pid}" for (x, y), pid in zip(xy.tolist(), point3d_of[i].tolist()))
+                     + "\n").encode())
+    with atomic_writer(out / "points3D.txt") as f:
+        f.write(("# 3D point list with one line of data per point:\n"
                  "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n"
-                 f"# Number of points: {len(track_lines)}\n" + "".join(f"{line}\n" for line in track_lines))
+                 f"# Number of points: {len(tracks)}\n").encode())
+        for p, (X, c, err) in enumerate(zip(model.landmarks.points_world.tolist(), model.landmarks.colors_rgb.tolist(),
+                                            np.asarray(model.point_errors_px, dtype=np.float64).tolist())):
+            track = " ".join(f"{img + 1} {feat}" for img, feat in obs[bounds[p]:bounds[p + 1]].tolist())
+            f.write(f"{p + 1} {_fmt(X)} {c[0]} {c[1]} {c[2]} {err!r} {track}\n".encode())
     return out
 
 

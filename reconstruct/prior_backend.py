@@ -26,6 +26,7 @@ from typing import Literal
 
 import numpy as np
 
+from reconstruct.allocator import release_free_heap
 from reconstruct.backend import BackEndResult
 from reconstruct.bundle import BundleConfig, bundle_adjust, landmarks_after_bundle, problem_from_landmarks
 from reconstruct.covered_bundle import covered_bundle_adjust
@@ -181,6 +182,7 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
     calibration, hand-eye and prior sigmas already resolved for the dataset; `prior_sigmas`,
     (n, 2) position m / rotation deg, are per-tag ones that replace them). `timer` is the
     pipeline's `LapTimer`."""
+    release_free_heap()  # the front end's freed blocks
     tri0 = replace(triangulation, max_reprojection_error_px=max(config.initial_triangulation_px,
                                                                 triangulation.max_reprojection_error_px))
     with timer.lap("triangulation"):
@@ -208,6 +210,8 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
             else:
                 res = bundle_adjust(problem, round_config, on_iteration=timer.iterations("bundle", spec.name))
             lm = landmarks_after_bundle(sub, problem, res)
+            del problem, sub
+            release_free_heap()  # the round's factor graph and temporaries
         poses = [res.world_T_cams[k] for k in range(len(poses))]
         intr_now = list(res.intrinsics)
         if res.tag_T_cam is not None:
