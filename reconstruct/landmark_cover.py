@@ -6,12 +6,12 @@ that a full bundle round can optimise the cameras at a cost bounded by the image
 then low reprojection error) in passes: the first keeps a landmark's observations that fall in
 a cell still without one in a camera that is not full, the next those in a cell below its share
 (per_camera / cells), the last (for the cameras still not full) any of its observations in such
-a camera; a landmark keeps two or more of
-its observations, or none. Two passes then repair what the greedy pass left:
-a camera with fewer than `min_per_camera` kept observations takes its preferred further landmarks
-until it has them (with a second observation each), and every pair of cameras that shares a landmark in the problem shares
-one in the subset (its two observations of the preferred landmark they share). The total is at
-most cameras * per_camera + 2 * (co-visible camera pairs) + 2 * cameras * min_per_camera.
+a camera; a landmark keeps two or more of its observations, or none. Two passes then repair what
+the greedy passes left: a camera with fewer than `min_per_camera` kept observations takes its
+preferred further landmarks until it has them (with a second observation each), and every pair
+of cameras that shares a landmark in the problem shares one in the subset (its two observations
+of the preferred landmark they share). The total is at most cameras * per_camera
++ 2 * (co-visible camera pairs) + 2 * cameras * min_per_camera.
 """
 
 from __future__ import annotations

@@ -89,11 +89,12 @@ class PriorBackEndConfig:
         if self.initial_bundle_max_points < 0 or self.min_landmark_observations < 0:
             raise InputError("PriorBackEndConfig: initial_bundle_max_points and min_landmark_observations must be >= 0")
         if self.full_bundle_observations_per_image < 0 or self.full_bundle_min_observations < 0 or not (
-                0 <= self.full_bundle_min_per_image <= max(2, self.full_bundle_observations_per_image)):
+                0 <= self.full_bundle_min_per_image <= max(2, self.full_bundle_observations_per_image)
+                or self.full_bundle_observations_per_image == 0):
             raise InputError("PriorBackEndConfig: full_bundle_observations_per_image "
                              f"({self.full_bundle_observations_per_image}) and full_bundle_min_observations "
                              f"({self.full_bundle_min_observations}) must be >= 0, full_bundle_min_per_image "
-                             f"({self.full_bundle_min_per_image}) in [0, full_bundle_observations_per_image]")
+                             f"({self.full_bundle_min_per_image}) in [0, full_bundle_observations_per_image] when that is > 0")
         if self.initial_bundle_max_track_length != 0 and self.initial_bundle_max_track_length < 2:
             raise InputError("PriorBackEndConfig.initial_bundle_max_track_length must be 0 (whole tracks) or >= 2, "
                              f"got {self.initial_bundle_max_track_length}")
