@@ -12,6 +12,7 @@ from sfm_scene import make_scene, perturb_pose, verified_pairs
 
 from reconstruct.bundle import BundleConfig, bundle_adjust, problem_from_landmarks
 from reconstruct.covered_bundle import covered_bundle_adjust
+from reconstruct.errors import InputError
 from reconstruct.prior_backend import PriorBackEndConfig, observation_cap, reconstruct_with_priors
 from reconstruct.report import LapTimer
 from reconstruct.tracks import build_tracks
@@ -82,3 +83,13 @@ def test_prior_back_end_with_the_cap_biting_stays_with_the_uncapped_run(setup):
     assert diff.max() < 1e-3
     n_whole, n_capped = len(whole.landmarks.tracks), len(capped.landmarks.tracks)
     assert abs(n_capped - n_whole) <= 0.02 * n_whole
+
+
+def test_observation_cap_is_a_per_image_share_above_a_floor():
+    config = PriorBackEndConfig()
+    assert [observation_cap(config, n) for n in (60, 1000, 2500)] == [100_000, 100_000, 250_000]
+    assert observation_cap(PriorBackEndConfig(full_bundle_observations_per_image=0), 5000) == 0
+    with pytest.raises(InputError, match="full_bundle_min_per_image"):
+        PriorBackEndConfig(full_bundle_observations_per_image=20, full_bundle_min_per_image=21)
+    with pytest.raises(InputError, match="full_bundle_observations_per_image"):
+        PriorBackEndConfig(full_bundle_observations_per_image=-1)
