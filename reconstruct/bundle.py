@@ -34,7 +34,7 @@ __all__ = ["BundleConfig", "BundleProblem", "BundleReport", "BundleResult", "Ite
            "landmarks_after_bundle", "observation_filter", "problem_from_landmarks", "reprojection_errors",
            "rmse_px", "robust_sigma_px"]
 
-ERROR_CHUNK = 1 << 17  # observations per chunk of `reprojection_errors`
+ERROR_CHUNK = 1 << 16  # observations per chunk of `reprojection_errors`
 RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))  # median of |n| for n ~ N(0, I_2)
 
 #: `(iteration, graph error after it, seconds since the optimisation started)`, after every

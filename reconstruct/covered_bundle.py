@@ -67,7 +67,8 @@ def covered_bundle_adjust(problem: BundleProblem, config: BundleConfig, per_came
     size = np.array([[it.width_px, it.height_px] for it in problem.intrinsics], dtype=np.float64).reshape(-1, 2)
     keep = cover_observations(problem.obs_cam, problem.obs_point, problem.obs_px, size, P,
                               _point_errors(err0, problem.obs_point, P), per_camera, min_per_camera)
-    del meas0
+    initial_rmse = rmse_px(err0)
+    del meas0, err0  # freed before the graph is built
     sub, sub_points = subproblem(problem, keep)
     del keep
     t_cover = time.perf_counter()
@@ -87,7 +88,7 @@ def covered_bundle_adjust(problem: BundleProblem, config: BundleConfig, per_came
     inlier, point_kept, gate, sigma = observation_filter(err, problem.obs_point, P, config)
     t_end = time.perf_counter()
     laps = {**res.report.lap_times_s, "cover": t_cover - t0, "refine": t_end - t_bundle}
-    report = replace(res.report, initial_rmse_px=rmse_px(err0), final_rmse_px=rmse_px(err[inlier]),
+    report = replace(res.report, initial_rmse_px=initial_rmse, final_rmse_px=rmse_px(err[inlier]),
                      final_rmse_all_px=rmse_px(err), observations_removed=int((~inlier).sum()),
                      points_removed=int((~point_kept).sum()), inlier_gate_px=gate, robust_sigma_px=sigma,
                      points_refined_fixed_cameras=P - int(sub_points.size), lap_times_s=laps)

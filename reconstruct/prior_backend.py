@@ -74,8 +74,8 @@ class PriorBackEndConfig:
     initial_bundle_max_track_length: int = 8
     final_gate_sigmas: float = 3.0
     gated_bundle_max_iterations: int = 6
-    full_bundle_observations_per_image: int = 100
-    full_bundle_min_observations: int = 100_000
+    full_bundle_observations_per_image: int = 80
+    full_bundle_min_observations: int = 80_000
     full_bundle_min_per_image: int = 30
     min_landmark_observations: int = 6
 

@@ -87,7 +87,7 @@ def test_prior_back_end_with_the_cap_biting_stays_with_the_uncapped_run(setup):
 
 def test_observation_cap_is_a_per_image_share_above_a_floor():
     config = PriorBackEndConfig()
-    assert [observation_cap(config, n) for n in (60, 1000, 2500)] == [100_000, 100_000, 250_000]
+    assert [observation_cap(config, n) for n in (60, 1000, 2500)] == [80_000, 80_000, 200_000]
     assert observation_cap(PriorBackEndConfig(full_bundle_observations_per_image=0), 5000) == 0
     with pytest.raises(InputError, match="full_bundle_min_per_image"):
         PriorBackEndConfig(full_bundle_observations_per_image=20, full_bundle_min_per_image=21)
