@@ -100,9 +100,11 @@ def build_tracks_with_report(
 
     tracks: list[Track] = []
     inconsistent = too_short = 0
-    images_sorted = node_image[order]
-    features_sorted = node_feature[order]
-    for s, e in zip(starts, ends):
+    # one (nodes, 2) array whose row slices are the tracks: a separate small array per track
+    # costs more than its data
+    rows = np.column_stack([node_image[order], node_feature[order]]).astype(np.int64)
+    images_sorted = rows[:, 0]
+    for s, e in zip(starts.tolist(), ends.tolist()):
         imgs = images_sorted[s:e]
         if np.any(imgs[1:] == imgs[:-1]):
             inconsistent += 1
@@ -110,7 +112,7 @@ def build_tracks_with_report(
         if e - s < min_length:
             too_short += 1
             continue
-        tracks.append(Track(np.column_stack([imgs, features_sorted[s:e]]).astype(np.int64)))
+        tracks.append(Track(rows[s:e]))
     report = TrackReport(len(pairs), int(a.size), len(tracks), inconsistent, too_short)
     logger.info("tracks: %d from %d matches over %d pairs (%d inconsistent dropped)",
                 len(tracks), a.size, len(pairs), inconsistent)
