@@ -226,6 +226,13 @@ def landmarks_after_bundle(landmarks: Landmarks, problem: BundleProblem, result:
     """Landmarks with optimised positions, only kept points, tracks holding only inlier
     observations (plus any observations in images that were not part of the problem are dropped).
     Needs a problem built by `problem_from_landmarks` (bookkeeping fields set)."""
+    return bundled_landmarks(landmarks.colors_rgb, problem, result)
+
+
+def bundled_landmarks(colors_rgb: np.ndarray, problem: BundleProblem, result: BundleResult) -> Landmarks:
+    """`landmarks_after_bundle` from the landmarks' (P, 3) uint8 colours alone: the problem's
+    bookkeeping carries the observations, so a caller can free the landmarks' tracks before the
+    adjustment."""
     if problem.camera_images is None or problem.obs_feature is None:
         raise InputError("landmarks_after_bundle needs a problem with camera_images and obs_feature (use problem_from_landmarks)")
     keep = np.flatnonzero(result.point_kept)
@@ -239,4 +246,4 @@ def landmarks_after_bundle(landmarks: Landmarks, problem: BundleProblem, result:
     starts, ends = bounds[: keep.size], bounds[keep.size:]
     pairs = np.column_stack([img, feat]).astype(np.int64)
     tracks = tuple(Track(pairs[s:e]) for s, e in zip(starts.tolist(), ends.tolist()))
-    return Landmarks(np.ascontiguousarray(result.points_world[keep]), landmarks.colors_rgb[keep].copy(), tracks)
+    return Landmarks(np.ascontiguousarray(result.points_world[keep]), colors_rgb[keep].copy(), tracks)

@@ -91,7 +91,9 @@ class FrontEnd:
     decoded images, over which every other sequence runs (intrinsics after self-calibration;
     priors (4, 4) world_T_cam or None for a dataset without them). features hold no descriptors
     on the SIFT route (they stay in the feature store), and matches are None there unless the
-    incremental back end needs them. summary: the report's "front_end" section (SIFT route)."""
+    incremental back end needs them. summary: the report's "front_end" section (SIFT route).
+    `reconstruct` empties tracks (and results, on the prior route) once their report sections
+    are made, so that the back end can free them."""
 
     images: tuple[ImageFeatures, ...]
     texture_filter: bool
@@ -123,14 +125,17 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
     writing = out_dir is not None and config.write_outputs
     with tempfile.TemporaryDirectory(prefix="rig-store-") as scratch, WorkerPool(config.workers, init_worker) as pool:
         front = _front_end(dataset, config, timer, pool, Path(out_dir if writing else scratch) / STORE_FILE)
+    sections = _front_sections(dataset, front)
+    tracks = list(front.tracks)  # handed to the back end, which frees them once they are re-triangulated
+    front = replace(front, tracks=(), results=() if _prior_route(dataset, front) else front.results)
     plotting = out_dir is not None and config.write_outputs and config.plot
     with WorkerPool(1 if config.workers > 1 else 0) as plot_pool:
         if plotting:  # matplotlib's import runs beside the back end
             plot_pool.submit(prepare_plotting)
-        back, stage_errors = _back_end(dataset, config, front, timer)
+        back, stage_errors = _back_end(dataset, config, front, tracks, timer)
         back, frame = orient_model(back, front.priors is not None)
         plot = _submit_plot(plot_pool, back, Path(out_dir) / "cameras.png") if plotting else None
-        return _outputs(dataset, config, front, back, stage_errors, timer, out_dir, plot, frame)
+        return _outputs(dataset, config, front, sections, back, stage_errors, timer, out_dir, plot, frame)
 
 
 def _front_end(dataset: Dataset, config: PipelineConfig, timer: LapTimer, pool: WorkerPool,
@@ -202,17 +207,31 @@ def _with_tracks(images, texture_filter, loaded, feats, intr, priors, selection,
                     track_report, summary)
 
 
-def _back_end(dataset: Dataset, config: PipelineConfig, front: FrontEnd,
+def _front_sections(dataset: Dataset, front: FrontEnd) -> dict:
+    """The report's "pairs" and "tracks" sections, made before the back end so that the pair
+    results and tracks need not be kept through it."""
+    names = [dataset.views[i].name for i in front.loaded]
+    return {"pairs": pairs_section(names, front.selection.description, front.results),
+            "tracks": tracks_section(front.track_report, front.tracks)}
+
+
+def _prior_route(dataset: Dataset, front: FrontEnd) -> bool:
+    """The back end with pose priors runs (on the tracks; the pair results are not needed)."""
+    return front.priors is not None and dataset.prior_rotation_known and len(front.loaded) >= 2
+
+
+def _back_end(dataset: Dataset, config: PipelineConfig, front: FrontEnd, tracks: list[Track],
               timer: LapTimer) -> tuple[BackEndResult, list[str]]:
-    """Stage 7 with the back end the dataset calls for; a back end's error becomes report data."""
+    """Stage 7 with the back end the dataset calls for on the front end's `tracks` (a list the
+    prior back end empties); a back end's error becomes report data."""
     n = len(front.loaded)
     calibrate = dataset.intrinsics_estimated if config.calibrate is None else config.calibrate
     try:
-        if front.priors is not None and dataset.prior_rotation_known and n >= 2:
+        if _prior_route(dataset, front):
             bundle = _prior_bundle(dataset, config.bundle, config.priors, calibrate)
-            return reconstruct_with_priors(front.tracks, front.features, front.intrinsics, front.priors, bundle,
+            return reconstruct_with_priors(tracks, front.features, front.intrinsics, front.priors, bundle,
                                            config.triangulation, config.priors, timer,
-                                           _view_prior_sigmas(dataset, front.loaded, bundle)), []
+                                           _view_prior_sigmas(dataset, front.loaded, bundle), free_tracks=True), []
         if n >= 2 and any(r.valid() for r in front.results):
             names = [dataset.views[i].name for i in front.loaded]
             back = reconstruct_incremental(front.results, front.matches, front.features, front.intrinsics, names,
@@ -252,13 +271,13 @@ def _submit_plot(plot_pool: WorkerPool, back: BackEndResult, path: Path) -> Futu
                             back.initial_points_world, registered, back.landmarks.points_world, path)
 
 
-def _outputs(dataset: Dataset, config: PipelineConfig, front: FrontEnd, back: BackEndResult, stage_errors: list[str],
-             timer: LapTimer, out_dir: str | Path | None, plot: Future | None,
+def _outputs(dataset: Dataset, config: PipelineConfig, front: FrontEnd, sections: dict, back: BackEndResult,
+             stage_errors: list[str], timer: LapTimer, out_dir: str | Path | None, plot: Future | None,
              frame: ModelFrame | None = None) -> ReconstructionResult:
     """Stage 8: the model over all views, the report and (with `out_dir`) the files."""
     names = [v.name for v in dataset.views]
     model = assemble_model(names, [e.intrinsics for e in front.images], front.loaded, front.features, back)
-    report = _report(dataset, config, front, back, model, stage_errors)
+    report = _report(dataset, config, front, sections, back, model, stage_errors)
     if frame is not None:
         report["frame"] = frame.as_report()
     writing = out_dir is not None and config.write_outputs
@@ -277,9 +296,10 @@ def _outputs(dataset: Dataset, config: PipelineConfig, front: FrontEnd, back: Ba
     return ReconstructionResult(model, report, files, dataset.intrinsics_estimated, back.mount_offset)
 
 
-def _report(dataset: Dataset, config: PipelineConfig, front: FrontEnd, back: BackEndResult, model: SparseModel,
-            stage_errors: list[str]) -> dict:
-    """report.json's sections (`reconstruct.report`), without the lap times."""
+def _report(dataset: Dataset, config: PipelineConfig, front: FrontEnd, sections: dict, back: BackEndResult,
+            model: SparseModel, stage_errors: list[str]) -> dict:
+    """report.json's sections (`reconstruct.report`; "pairs" and "tracks" from `_front_sections`),
+    without the lap times."""
     names = [v.name for v in dataset.views]
     loaded_names = [names[i] for i in front.loaded]
     report: dict = {"input": {
@@ -293,8 +313,8 @@ def _report(dataset: Dataset, config: PipelineConfig, front: FrontEnd, back: Bac
         [e.num_clusters for e in front.images], front.failures, dataset.skipped)
     if front.self_calibration is not None:
         report["self_calibration"] = front.self_calibration.as_report()
-    report["pairs"] = pairs_section(loaded_names, front.selection.description, front.results)
-    report["tracks"] = tracks_section(front.track_report, front.tracks)
+    report["pairs"] = sections["pairs"]
+    report["tracks"] = sections["tracks"]
     report["reconstruction"] = reconstruction_section(back, loaded_names)
     reasons = front.failures | {front.loaded[k]: r for k, r in back.unregistered.items()}
     report["registration"] = registration_section(names, [T is not None for T in model.world_T_cams], reasons)

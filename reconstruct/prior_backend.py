@@ -28,7 +28,7 @@ import numpy as np
 
 from reconstruct.allocator import release_free_heap
 from reconstruct.backend import BackEndResult
-from reconstruct.bundle import BundleConfig, bundle_adjust, landmarks_after_bundle, problem_from_landmarks
+from reconstruct.bundle import BundleConfig, bundle_adjust, bundled_landmarks, problem_from_landmarks
 from reconstruct.covered_bundle import covered_bundle_adjust
 from reconstruct.errors import InputError
 from reconstruct.triangulate import TriangulationConfig, triangulate_tracks
@@ -177,12 +177,15 @@ def landmark_subset(landmarks: Landmarks, num_images: int, max_points: int, max_
 
 def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features], intrinsics: Sequence[Intrinsics],
                             priors: Sequence[np.ndarray], bundle: BundleConfig, triangulation: TriangulationConfig,
-                            config: PriorBackEndConfig, timer, prior_sigmas: np.ndarray | None = None) -> BackEndResult:
+                            config: PriorBackEndConfig, timer, prior_sigmas: np.ndarray | None = None, *,
+                            free_tracks: bool = False) -> BackEndResult:
     """Poses and landmarks of the loaded images from their (4, 4) world_T_cam `priors`: the
     initial triangulation, then `round_schedule`'s adjustments (`bundle` carries the
     calibration, hand-eye and prior sigmas already resolved for the dataset; `prior_sigmas`,
     (n, 2) position m / rotation deg, are per-tag ones that replace them). `timer` is the
-    pipeline's `LapTimer`."""
+    pipeline's `LapTimer`. With `free_tracks`, `tracks` (a list) is emptied once every track is
+    re-triangulated, so that a caller handing over its only reference frees them before the full
+    rounds; each round's landmarks lose their tracks once its problem holds the observations."""
     release_free_heap()  # the front end's freed blocks
     tri0 = replace(triangulation, max_reprojection_error_px=max(config.initial_triangulation_px,
                                                                 triangulation.max_reprojection_error_px))
@@ -192,7 +195,9 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
     initial_points = lm0.points_world
     del lm0  # its tracks are not needed after the first round
     rounds, names, mount, rep = [], [], None, None
-    for spec in round_schedule(config, bundle):
+    schedule = round_schedule(config, bundle)
+    last_retriangulation = max((k for k, spec in enumerate(schedule) if spec.retriangulate_after), default=-1)
+    for k_round, spec in enumerate(schedule):
         if lm.points_world.shape[0] == 0:
             break
         with timer.lap("bundle"):
@@ -200,6 +205,8 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
             sub = landmark_subset(lm, len(features), config.initial_bundle_max_points,
                                   config.initial_bundle_max_track_length) if spec.landmarks == "subset" else lm
             problem = problem_from_landmarks(sub, features, intr_now, poses, tagged, prior_sigmas=prior_sigmas)
+            colors = sub.colors_rgb
+            del sub, lm  # the problem holds their observations; the tracks are rebuilt from it
             round_config = replace(bundle, hand_eye=bundle.hand_eye and spec.estimate_mount,
                                    inlier_gate_sigmas=spec.inlier_gate_sigmas, max_iterations=spec.max_iterations)
             cap = observation_cap(config, len(poses)) if spec.landmarks == "all" else 0
@@ -210,8 +217,8 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
                                             timer.iterations("bundle", spec.name))
             else:
                 res = bundle_adjust(problem, round_config, on_iteration=timer.iterations("bundle", spec.name))
-            lm = landmarks_after_bundle(sub, problem, res)
-            del problem, sub
+            lm = bundled_landmarks(colors, problem, res)
+            del problem, colors
             release_free_heap()  # the round's factor graph and temporaries
         poses = [res.world_T_cams[k] for k in range(len(poses))]
         intr_now = list(res.intrinsics)
@@ -225,6 +232,8 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
         if spec.retriangulate_after:
             with timer.lap("triangulation"):
                 lm, rep = triangulate_tracks(tracks, features, intr_now, poses, triangulation)
+            if free_tracks and k_round == last_retriangulation:
+                tracks.clear()
     counts = np.bincount(np.concatenate([t.observations[:, 0] for t in lm.tracks]) if lm.tracks else
                          np.zeros(0, np.int64), minlength=len(features))
     unregistered = {i: f"pose prior only: {int(counts[i])} landmark observations < {config.min_landmark_observations}"
