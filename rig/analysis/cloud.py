@@ -147,8 +147,8 @@ def _image_names(cameras: dict | None) -> tuple[str, ...]:
     return tuple(str(c["name"]) for c in cams if c.get("registered")) or tuple(str(c["name"]) for c in cams)
 
 
-def _bed(manifest: dict) -> tuple[PlantSite, ...]:
-    plants = (manifest.get("rig") or {}).get("plants") or []
+def _bed(rig: dict) -> tuple[PlantSite, ...]:
+    plants = rig.get("plants") or []
     out = []
     for p in plants:
         try:
@@ -189,11 +189,12 @@ def load_reconstruction(recon_dir: str | Path) -> Reconstruction:
     if not report:
         problems.append(f"no report.json in {recon_dir}: whether the frame is metric is unknown, lengths are unitless")
     manifest = manifest or {}
+    rig = manifest.get("rig") if isinstance(manifest.get("rig"), dict) else {}
     xyz = manifest.get("plant_xyz_m")
     registration = report.get("registration") or {}
     return Reconstruction(
         recon_dir, cloud, centres, "metric" if priors else "arbitrary", source,
         manifest.get("plant_id"), tuple(float(v) for v in xyz) if xyz is not None else None,  # type: ignore[arg-type]
-        manifest.get("stack_id"), manifest.get("created_utc"), _bed(manifest),
+        manifest.get("stack_id"), manifest.get("created_utc"), _bed(rig),
         inp.get("num_views"), registration.get("num_registered"), tuple(problems),
-        (manifest.get("rig") or {}).get("name") if isinstance(manifest.get("rig"), dict) else None, _image_names(cameras))
+        rig.get("name"), _image_names(cameras))
