@@ -2,6 +2,7 @@
 outputs as through the local executor, with the queue's retries and dead state unchanged."""
 
 import filecmp
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -38,10 +39,25 @@ def run_jobs(root: Path, executor) -> dict:
     return {"report": report, "rows": rows, "jobs": jobs}
 
 
+def problems_by_job(report) -> dict[str, list[str]]:
+    """A report's problem lines grouped by job id, each job's lines in their order."""
+    grouped: dict[str, list[str]] = {}
+    for line in report.problems:
+        grouped.setdefault(line.split()[1], []).append(line)
+    return grouped
+
+
 def test_dask_gives_the_local_executors_results(tmp_path, cluster):
     local = run_jobs(tmp_path / "local", LocalExecutor())
     dask = run_jobs(tmp_path / "dask", make_executor(cluster.scheduler_address.replace("tcp://", "dask://")))
-    assert local["report"] == dask["report"]
+    # Two slots finish their jobs in either order, so the problem lines are compared job by job,
+    # each job's lines in the order they happened.
+    assert replace(local["report"], problems=[]) == replace(dask["report"], problems=[])
+    assert problems_by_job(local["report"]) == problems_by_job(dask["report"])
+    assert problems_by_job(dask["report"]) == {
+        "7": ["job 7 dead: job corrupt: payload marked corrupt"],
+        "8": ["job 8 failed (attempt 1 of 2, retried later): OSError: [Errno 28] No space left on device (simulated)",
+              "job 8 dead: OSError: [Errno 28] No space left on device (simulated) (2 of 2 attempts used)"]}
     assert local["report"].done == 6 and local["report"].dead == 2
     assert local["rows"] == dask["rows"]
     assert dask["rows"]["corrupt"][0] == "dead" and dask["rows"]["corrupt"][3] == "job corrupt: payload marked corrupt"
