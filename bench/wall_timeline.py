@@ -4,7 +4,8 @@
 
 Runs the console script (`python -m rig.cli -v reconstruct STACK --out ... --fresh`) `--repeat`
 times per source tree, the trees taking turns (A, B, A, B, ...) so that the machine's changing
-load reaches both alike; each tree's code is the one imported (PYTHONPATH). Per run it prints
+load reaches both alike; each tree's code is the one imported (PYTHONPATH, and the tree as the
+working directory, which `python -m` puts first on the path). Per run it prints
 the wall time, the report's "features" lap (from the first extraction submitted until the last
 one is in: the pair work that runs beside the extractions is inside it), the extraction tasks'
 own seconds over the workers (the SIFT stage alone on the cores), both ratios, the time from
@@ -53,7 +54,7 @@ def run_once(tree: Path, stack: Path, out: Path, workers: int) -> dict:
     with open(log_path, "w") as log:
         proc = subprocess.run([sys.executable, "-m", "rig.cli", "-v", "reconstruct", str(stack), "--out", str(out),
                                "--fresh", "--force", "--workers", str(workers)],
-                              stdout=subprocess.DEVNULL, stderr=log, env=env, check=False)
+                              stdout=subprocess.DEVNULL, stderr=log, env=env, cwd=tree, check=False)
     wall = time.perf_counter() - t0
     load1 = _load()
     if proc.returncode not in (0, 3):
@@ -62,8 +63,10 @@ def run_once(tree: Path, stack: Path, out: Path, workers: int) -> dict:
     laps = report["laps_s"]
     events = [(_clock_s(m.group(1)) - start, m.group(2), m.group(3)) for line in log_path.read_text().splitlines()
               if (m := STAMP.match(line))]
-    calib = next(t for t, who, _ in events if who == "reconstruct.focal")
-    last_extraction = calib - laps.get("self_calibration", 0.0) - laps.get("matching", 0.0)
+    last_extraction = next((t for t, who, msg in events if msg.startswith("features: the last of")), None)
+    if last_extraction is None:  # a tree from before that log line: the late self-calibration follows it
+        calib = next(t for t, who, _ in events if who == "reconstruct.focal")
+        last_extraction = calib - laps.get("self_calibration", 0.0) - laps.get("matching", 0.0)
     sift_s = report["front_end"]["extraction_task_s"] / max(1, report["input"]["workers"])
     return {"wall": wall, "features": laps["features"], "sift": sift_s,
             "to_first": last_extraction - laps["features"], "after_last": wall - last_extraction,

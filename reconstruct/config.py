@@ -17,7 +17,7 @@ from reconstruct.klt_front_end import KltFrontEndConfig
 from reconstruct.matching import RatioTestConfig
 from reconstruct.pairs import PairingConfig
 from reconstruct.prior_backend import PriorBackEndConfig
-from reconstruct.sift_front_end import StoreConfig
+from reconstruct.feature_store import StoreConfig
 from reconstruct.texture_filter import TextureFilterConfig
 from reconstruct.triangulate import TriangulationConfig
 from reconstruct.two_view import TwoSetRansacConfig

@@ -41,6 +41,27 @@ _CHUNK = 1 << 20
 _TABLES = ("images", "descriptors", "pairs")
 
 
+@dataclass(frozen=True, slots=True)
+class StoreConfig:
+    """The feature store and the front end's memory.
+
+    reuse: read what an earlier run stored under the same settings (False: start the store over).
+    memory_budget_mb: extractions run at once only while their estimated working sets
+        (`reconstruct.sift_front_end.SIFT_BYTES_PER_PX` per decoded
+        pixel) fit in this beside the main process and the
+        idle workers (at least one always runs). The default leaves half a GB of a 2 GB board
+        to the system.
+    """
+
+    reuse: bool = True
+    memory_budget_mb: float = 1536.0
+
+    def __post_init__(self) -> None:
+        if not self.memory_budget_mb > 0:
+            raise ValueError(f"StoreConfig.memory_budget_mb must be > 0, got {self.memory_budget_mb}")
+
+
+
 class StoreError(OSError, ReconstructError):
     """The feature store cannot be opened or written (a disk error, not a corrupt entry)."""
 

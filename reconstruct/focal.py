@@ -134,12 +134,18 @@ class SelfCalibrationConfig:
     search_range: (min, max) focal as multiples of max(w, h).
     min_inliers: pairs whose fundamental matrix has fewer RANSAC inliers are left out.
     min_rotation_deg: with priors, so are pairs whose tagged orientations differ by less (their
-        rotation says nothing about the focal)."""
+        rotation says nothing about the focal).
+    early_fraction: the pipelined SIFT front end estimates the focal from the pairs among the
+        first `early_fraction` of the images (in extraction order) as soon as their F are in, and
+        verifies every pair from then on as its features arrive, so that verification overlaps
+        extraction; 1.0 waits for every pair's F. When the early estimate finds no focal, all
+        pairs are waited for."""
 
     enabled: bool = True
     search_range: tuple[float, float] = (0.3, 3.0)
     min_inliers: int = 30
     min_rotation_deg: float = 3.0
+    early_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         lo, hi = self.search_range
@@ -148,11 +154,15 @@ class SelfCalibrationConfig:
         if self.min_inliers < 0 or not self.min_rotation_deg >= 0:
             raise InputError(f"SelfCalibrationConfig: min_inliers ({self.min_inliers}) and min_rotation_deg "
                              f"({self.min_rotation_deg}) must be >= 0")
+        if not 0 < self.early_fraction <= 1:
+            raise InputError(f"SelfCalibrationConfig.early_fraction must be in (0, 1], got {self.early_fraction}")
 
 
 @dataclass(frozen=True, slots=True)
 class SelfCalibration:
-    """What the self-calibration did: `focal_px` None when it kept the guess (`reason` says why)."""
+    """What the self-calibration did: `focal_px` None when it kept the guess (`reason` says why);
+    `first_images`: the estimate used only the pairs among that many first images (the early
+    estimate of the pipelined front end), None: every pair."""
 
     used: bool
     method: str | None = None
@@ -161,6 +171,7 @@ class SelfCalibration:
     cost: float | None = None
     focal_guess_px: float | None = None
     reason: str | None = None
+    first_images: int | None = None
 
     def as_report(self) -> dict:
         """The report.json section: used and reason for a refusal, else every field (reason
@@ -168,7 +179,7 @@ class SelfCalibration:
         if self.method is None:
             return {"used": self.used, "reason": self.reason}
         section = {"used": self.used, "method": self.method, "pairs": self.pairs, "focal_px": self.focal_px,
-                   "cost": self.cost, "focal_guess_px": self.focal_guess_px}
+                   "cost": self.cost, "focal_guess_px": self.focal_guess_px, "first_images": self.first_images}
         return section if self.reason is None else section | {"reason": self.reason}
 
 
@@ -226,6 +237,23 @@ def self_calibrate(intrinsics: Sequence[Intrinsics], pairs: Sequence[tuple[int, 
         return list(intrinsics), SelfCalibration(False, method, len(keep), None, cost, guess,
                                                  f"no interior minimum of the {method} cost (kept the guess)")
     logger.info("self-calibration (%s): focal %.1f px from %d pairs (guess %.1f)", method, focal, len(keep), guess)
-    calibrated = [centred_intrinsics(focal, k.width_px, k.height_px) if np.allclose(k.K, first.K) else k
-                  for k in intrinsics]
-    return calibrated, SelfCalibration(True, method, len(keep), focal, cost, guess)
+    return with_focal(intrinsics, focal, first), SelfCalibration(True, method, len(keep), focal, cost, guess)
+
+
+def with_focal(intrinsics: Sequence[Intrinsics], focal_px: float, reference: Intrinsics) -> list[Intrinsics]:
+    """The images whose K is the `reference`'s guessed K get `focal_px` (principal point at the
+    centre, no distortion); the others are returned unchanged."""
+    return [centred_intrinsics(focal_px, k.width_px, k.height_px) if np.allclose(k.K, reference.K) else k
+            for k in intrinsics]
+
+
+def shared_focal(intrinsics: Sequence[Intrinsics], pairs: Sequence[tuple[int, int]], fits: Sequence[tuple[np.ndarray | None, int]],
+                 priors: Sequence[np.ndarray] | None,
+                 config: SelfCalibrationConfig) -> tuple[list[Intrinsics], SelfCalibration]:
+    """Stage 4 of either front end: one shared focal from the pairs' (F or None, inliers) `fits`
+    (`self_calibrate`, with the priors whose rotations are known), or the
+    refusal of a set of mixed image sizes."""
+    refusal = mixed_image_sizes(intrinsics)
+    if refusal is not None:
+        return list(intrinsics), refusal
+    return self_calibrate(intrinsics, pairs, fits, priors, config)

@@ -43,15 +43,15 @@ from reconstruct.backend import BackEndResult, MountOffset, assemble_model, fail
 from reconstruct.bundle import BundleConfig
 from reconstruct.config import DEFAULT_MAX_IMAGE_PX, ImagesConfig, PipelineConfig
 from reconstruct.errors import ReconstructError
-from reconstruct.feature_store import STORE_FILE, FeatureStore
+from reconstruct.feature_store import STORE_FILE, FeatureStore, StoreConfig
 from reconstruct.export import SparseModel, export_model, plot_camera_sets, prepare_plotting
 from reconstruct.georeference import georeference
 from reconstruct.klt_front_end import extract_corners, fit_klt_pair, verify_klt_pairs
-from reconstruct.focal import SelfCalibration
+from reconstruct.focal import SelfCalibration, shared_focal
 from reconstruct.inputs import Dataset, load_dataset
 from reconstruct.orientation import ModelFrame, orient_model
 from reconstruct.pairs import PairingConfig, PairSelection
-from reconstruct.sift_front_end import StoreConfig, pair_selection, run_sift_front_end, shared_focal
+from reconstruct.sift_front_end import pair_selection, run_sift_front_end
 from reconstruct.store_tasks import peak_rss_mb
 from reconstruct.prior_backend import PriorBackEndConfig, reconstruct_with_priors
 from reconstruct.progress import ProgressCallback

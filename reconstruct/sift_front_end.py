@@ -8,7 +8,10 @@ settings (`reconstruct.feature_store`); the main process keeps only keypoints, c
 verified inliers, and at most `StoreConfig.memory_budget_mb` of extraction runs at once.
 
 With an estimated focal length (self-calibration), the pipelined pass matches and fits each
-pair's F; verification runs once the shared focal is known. If an image cannot be decoded, the
+pair's F until the pairs among the first images give the shared focal
+(`reconstruct.early_focal`); from then on each pair is verified as soon as its features exist, and
+the pairs fitted before are verified last (all of them after the last extraction when the early
+estimate found no focal: the focal then comes from every pair). If an image cannot be decoded, the
 pairs are chosen again among the decoded images and any pair whose position (hence seed) changed
 is redone, so the results equal those of the unpipelined stages.
 """
@@ -24,7 +27,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from reconstruct.feature_store import FeatureStore, image_key, pair_key
-from reconstruct.focal import SelfCalibration, mixed_image_sizes, self_calibrate
+from reconstruct.early_focal import EarlyFocal
+from reconstruct.focal import SelfCalibration, shared_focal, with_focal
 from reconstruct.inputs import Dataset, downscale_factor
 from reconstruct.pairs import PairSelection, select_pairs
 from reconstruct.store_tasks import (Extracted, Fit, MissingEntry, PairJob, PairOutcome, extract_image, fit_from_record,
@@ -47,25 +51,6 @@ WORKER_BASE_MB = 100.0
 
 
 @dataclass(frozen=True, slots=True)
-class StoreConfig:
-    """The feature store and the front end's memory.
-
-    reuse: read what an earlier run stored under the same settings (False: start the store over).
-    memory_budget_mb: extractions run at once only while their estimated working sets
-        (`SIFT_BYTES_PER_PX` per decoded pixel) fit in this beside the main process and the
-        idle workers (at least one always runs). The default leaves half a GB of a 2 GB board
-        to the system.
-    """
-
-    reuse: bool = True
-    memory_budget_mb: float = 1536.0
-
-    def __post_init__(self) -> None:
-        if not self.memory_budget_mb > 0:
-            raise ValueError(f"StoreConfig.memory_budget_mb must be > 0, got {self.memory_budget_mb}")
-
-
-@dataclass(frozen=True, slots=True)
 class SiftFrontEnd:
     """Stages 1-5: `images` one per view (features without descriptors), `loaded` the decoded
     views' indices, intrinsics (after self-calibration) and priors over them, the pair
@@ -81,17 +66,6 @@ class SiftFrontEnd:
     results: tuple[TwoViewResult, ...]
     matches: tuple[PairMatches, ...] | None
     summary: dict
-
-
-def shared_focal(intrinsics: Sequence[Intrinsics], pairs: Sequence[tuple[int, int]], fits: Sequence[Fit],
-                 priors: Sequence[np.ndarray] | None, config) -> tuple[list[Intrinsics], SelfCalibration]:
-    """Stage 4 of either front end: one shared focal from the pairs' (F or None, inliers) `fits`
-    (`reconstruct.focal.self_calibrate`, with the priors whose rotations are known), or the
-    refusal of a set of mixed image sizes; `config` is a `SelfCalibrationConfig`."""
-    refusal = mixed_image_sizes(intrinsics)
-    if refusal is not None:
-        return list(intrinsics), refusal
-    return self_calibrate(intrinsics, pairs, fits, priors, config)
 
 
 def pair_selection(num_images: int, priors: Sequence[np.ndarray] | None, dataset: Dataset, config) -> PairSelection:
@@ -119,6 +93,7 @@ class _Run:
         self.task_s = {"extraction": 0.0, "pairs": 0.0}
         self.worker_peak_mb = 0.0
         self.reextracted: set[int] = set()
+        self.early: EarlyFocal | None = None
 
     # -------------------------------------------------------------- jobs
 
@@ -248,6 +223,14 @@ class _Run:
                 queued.add(k)
                 ready.append(k)
 
+        def landed(k: int) -> None:
+            """Pair k's outcome is in: with the early focal found (now or before), a pair that was
+            only fitted goes back to be verified."""
+            if self.pair_in(k, outcomes[k]):
+                ready.extend(j for j, out in outcomes.items() if out.job.verify is None)
+            elif self.early is not None and self.early.calibration is not None and outcomes[k].job.verify is None:
+                ready.append(k)
+
         def next_job() -> tuple[int, PairJob] | None:
             """The next ready pair's job, built (its store keys hashed) only now, so that the
             workers start on the first one while the others wait; the ready pairs whose
@@ -265,7 +248,8 @@ class _Run:
                 if stored is None:
                     return k, job
                 outcomes[k] = stored
-                self.counts["pairs_from_store"] += 1
+                self.counts["pairs_from_store"] += job.verify is not None
+                landed(k)
                 if on_pair is not None:
                     on_pair(len(outcomes))
             return None
@@ -306,9 +290,14 @@ class _Run:
                         queued.discard(k)  # runs again once its images are back
                         continue
                     outcomes[k] = self.failed_pair(job, exc)
+                landed(k)
                 if on_pair is not None:
                     on_pair(len(outcomes))
         return outcomes
+
+    def pair_in(self, k: int, out: PairOutcome) -> bool:
+        """Hand pair k's F fit to the early self-calibration; True when that found the focal."""
+        return self.early is not None and out.fit is not None and self.early.fitted(k, out.fit, self.images)
 
     def extract_again(self, k: int, pair: tuple[int, int], exc: MissingEntry, images: deque, waiting: dict) -> bool:
         """Pair k found a stored image damaged: extract its images again (once per run) and run
@@ -342,10 +331,20 @@ def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store:
     planned = pair_selection(len(views), priors_all, dataset, config).pairs
     todo = run.stored_images()
 
+    if run.selfcal:
+        run.early = EarlyFocal(views, planned, run.poses, config.self_calibration)
+
     def first_job(k: int, a: int, b: int) -> PairJob:
-        return run.job(k, a, b, None if run.selfcal else lambda i: run.images[i].intrinsics)
+        if not run.selfcal:
+            return run.job(k, a, b, lambda i: run.images[i].intrinsics)
+        if run.early.calibration is not None:
+            return run.job(k, a, b, lambda i: run.early.intrinsics(run.images[i]))
+        return run.job(k, a, b, None)
 
     outcomes = _pipelined(run, todo, planned, first_job, timer)
+    if run.early is not None:
+        run.early.close()
+        timer.laps_s["self_calibration"] = run.early.seconds
     loaded = tuple(i for i, e in enumerate(run.images) if e.features is not None)
     priors = tuple(views[i].prior_world_T_cam for i in loaded) if dataset.has_priors else None
     selection = pair_selection(len(loaded), priors, dataset, config)
@@ -359,16 +358,14 @@ def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store:
     intr = [run.images[i].intrinsics for i in loaded]
     calibration = None
     if run.selfcal and final:
-        with timer.lap("self_calibration", len(final)):
-            intr, calibration = shared_focal(intr, selection.pairs, [outcomes[k].fit for k in range(len(final))],
-                                             priors if run.poses is not None else None, config.self_calibration)
-        per_view: list[Intrinsics | None] = [None] * len(views)
-        for i, k in zip(loaded, intr):
-            per_view[i] = k
-        run.counts["pairs_from_store"] = 0  # counted once per pair: its verification
-        with timer.lap("verification", len(final)):
-            outcomes = run.pump([], final, lambda k, a, b: run.job(k, a, b, per_view.__getitem__), None,
-                                timer.items("verification", len(final)))
+        if run.early.calibration is not None:
+            calibration = run.early.calibration
+            intr = with_focal(intr, calibration.focal_px, run.early.reference)
+        else:
+            with timer.lap("self_calibration", len(final)):
+                intr, calibration = shared_focal(intr, selection.pairs, [outcomes[k].fit for k in range(len(final))],
+                                                 priors if run.poses is not None else None, config.self_calibration)
+        outcomes = _verified(run, final, outcomes, dict(zip(loaded, intr)), timer)
     index = {full: k for k, full in enumerate(loaded)}
     results = tuple(replace(outcomes[k].result, i1=index[a], i2=index[b]) for k, (a, b) in enumerate(final))
     matches = None
@@ -383,6 +380,25 @@ def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store:
                 run.counts["pairs_computed"], store.path)
     return SiftFrontEnd(tuple(run.images), loaded, tuple(intr), priors, selection, calibration, results, matches,
                         summary)
+
+
+def _verified(run: _Run, final: Sequence[tuple[int, int]], outcomes: dict[int, PairOutcome],
+              intrinsics: dict[int, Intrinsics], timer) -> dict[int, PairOutcome]:
+    """Every final pair verified with the self-calibrated `intrinsics` (view -> its own): the
+    pipelined pass's verifications with the same settings are kept, the rest run now."""
+    def job(k: int, a: int, b: int) -> PairJob:
+        return run.job(k, a, b, intrinsics.__getitem__)
+
+    kept = {}
+    for k, ab in enumerate(final):
+        out = outcomes.get(k)
+        if out is not None and out.result is not None and out.job.verify[0] == job(k, *ab).verify[0]:
+            kept[k] = out
+    left = [k for k in range(len(final)) if k not in kept]
+    with timer.lap("verification", len(left)):
+        done = run.pump([], [final[k] for k in left], lambda j, a, b: job(left[j], a, b), None,
+                        timer.items("verification", len(left)))
+    return kept | {left[j]: out for j, out in done.items()}
 
 
 def _pipelined(run: _Run, todo: Sequence[int], pairs: Sequence[tuple[int, int]], make_job, timer) -> dict:
@@ -400,6 +416,8 @@ def _pipelined(run: _Run, todo: Sequence[int], pairs: Sequence[tuple[int, int]],
         if progress is not None:
             progress("features", done, len(todo))
         state["images_done"] = done == len(todo)
+        if state["images_done"]:
+            logger.info("features: the last of %d images is extracted", done)
 
     def on_pair(done: int) -> None:
         if progress is not None and state["images_done"]:

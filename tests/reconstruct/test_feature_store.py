@@ -13,11 +13,10 @@ import numpy as np
 import pytest
 
 from reconstruct.config import ImagesConfig, PipelineConfig
-from reconstruct.feature_store import FeatureStore, descriptors_uint8, image_key, pack, settings_hash
+from reconstruct.feature_store import FeatureStore, StoreConfig, descriptors_uint8, image_key, pack, settings_hash
 from reconstruct.features import SiftConfig, detect_sift
 from reconstruct.inputs import load_dataset
 from reconstruct.pipeline import reconstruct
-from reconstruct.sift_front_end import StoreConfig
 from reconstruct.store_tasks import result_from_record, result_record
 from reconstruct.two_view import TwoSetRansacConfig
 from reconstruct.types import Features, TwoViewReport, TwoViewResult, ViewInput

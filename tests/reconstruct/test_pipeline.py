@@ -121,10 +121,14 @@ def test_stack_without_camera_self_calibrates(tmp_path, fountain):
     gts, small = write_fountain_stack(tmp_path / "stack", fountain, SUBSET, camera=False)
     ds = load_dataset(tmp_path / "stack")
     assert ds.intrinsics_estimated
-    result = reconstruct(ds, PipelineConfig(workers=2, images=ImagesConfig(max_image_px=None), plot=False))
+    result = reconstruct(ds, PipelineConfig(workers=1, images=ImagesConfig(max_image_px=None), plot=False))
     sc = result.report["self_calibration"]
     # four views with small rotations constrain the singular-value cost weakly: a start value
     assert sc["used"] and sc["focal_px"] == pytest.approx(small.K[0, 0], rel=0.25)
+    # from the pair of the first two images, so every other pair was verified as its features came
+    assert sc["first_images"] == 2 and sc["pairs"] == 1
+    pairs, computed = result.report["pairs"]["num_pairs"], result.report["front_end"]["pairs_computed"]
+    assert pairs < computed < 2 * pairs, (pairs, computed)  # one worker: the last pairs were submitted after it
     assert abs(sc["focal_px"] - small.K[0, 0]) < abs(sc["focal_guess_px"] - small.K[0, 0])
     f_final = result.report["reconstruction"]["bundle_rounds"][-1]["focal_px"]
     assert f_final == pytest.approx(small.K[0, 0], rel=0.02)
