@@ -24,6 +24,7 @@ from gtsam.symbol_shorthand import X as KEY_X
 from reconstruct.bundle_factors import build_graph, elimination_ordering
 from reconstruct.bundle_types import BundleConfig, BundleProblem, BundleReport, BundleResult
 from reconstruct.errors import InputError
+from reconstruct.projection import project_observations
 from reconstruct.types import Features, Landmarks, Track, stack_observations
 from rig.core.camera import Intrinsics
 from rig.core.geometry import invert_transform, rotation_angle_deg
@@ -51,18 +52,11 @@ def reprojection_errors(poses: np.ndarray, points: np.ndarray, obs_cam, obs_poin
     out = np.empty(len(obs_cam))
     for s in range(0, len(obs_cam), ERROR_CHUNK):
         c = obs_cam[s:s + ERROR_CHUNK]
-        pc = np.einsum("mij,mj->mi", cam_T_world[c, :3, :3], points[obs_point[s:s + ERROR_CHUNK]]) + \
-            cam_T_world[c, :3, 3]
-        z = pc[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            xy = pc[:, :2] / z[:, None]
-            if radial is not None:
-                r2 = (xy**2).sum(axis=1, keepdims=True)
-                xy = xy * (1.0 + radial[0] * r2 + radial[1] * r2**2)
-            Kc = K_per_cam[c]
-            px = np.einsum("mij,mj->mi", Kc[:, :2, :2], xy) + Kc[:, :2, 2]
+            px, _, _, front = project_observations(cam_T_world[c, :3, :3], cam_T_world[c, :3, 3], K_per_cam[c],
+                                                   points[obs_point[s:s + ERROR_CHUNK]], 0.0, radial)
             err = np.linalg.norm(px - obs_meas[s:s + ERROR_CHUNK], axis=1)
-        out[s:s + ERROR_CHUNK] = np.where((z > 0) & np.isfinite(err), err, np.inf)
+        out[s:s + ERROR_CHUNK] = np.where(front & np.isfinite(err), err, np.inf)
     return out
 
 

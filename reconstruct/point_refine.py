@@ -15,10 +15,12 @@ import logging
 import numpy as np
 
 from reconstruct.errors import InputError
+from reconstruct.projection import project_observations
 
 logger = logging.getLogger(__name__)
 
 REFINE_CHUNK = 1 << 16  # observations per chunk: its per-observation Jacobians stay a few MB
+MIN_DEPTH = 1e-12  # camera-frame depth a point must exceed to count as in front (its Jacobian divides by it)
 
 
 def _huber(err: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
@@ -40,14 +42,9 @@ def _pass(points: np.ndarray, obs_cam: np.ndarray, obs_point: np.ndarray, meas_p
     g = np.zeros((P, 3)) if normal else None
     for s in range(0, len(obs_cam), REFINE_CHUNK):
         c, p = obs_cam[s:s + REFINE_CHUNK], obs_point[s:s + REFINE_CHUNK]
-        Rc = R[c]
-        pc = np.einsum("mij,mj->mi", Rc, points[p]) + t[c]
-        z = pc[:, 2]
-        front = z > 1e-12
-        zs = np.where(front, z, 1.0)
-        xy = pc[:, :2] / zs[:, None]
-        K2 = K[c, :2, :2]
-        r = np.einsum("mij,mj->mi", K2, xy) + K[c, :2, 2] - meas_px[s:s + REFINE_CHUNK]
+        Rc, Kc = R[c], K[c]
+        px, xy, zs, front = project_observations(Rc, t[c], Kc, points[p], MIN_DEPTH)
+        r = px - meas_px[s:s + REFINE_CHUNK]
         err = np.where(front, np.linalg.norm(r, axis=1), np.inf)
         cst, w = _huber(err, huber_px)
         cost += np.bincount(p, cst, minlength=P)
@@ -57,7 +54,7 @@ def _pass(points: np.ndarray, obs_cam: np.ndarray, obs_point: np.ndarray, meas_p
         dxy = np.zeros((len(c), 2, 3))
         dxy[:, 0, 0] = dxy[:, 1, 1] = 1.0 / zs
         dxy[:, :, 2] = -xy / zs[:, None]
-        J = np.einsum("mij,mjk,mkl->mil", K2, dxy, Rc)
+        J = np.einsum("mij,mjk,mkl->mil", Kc[:, :2, :2], dxy, Rc)
         JW = J * w[:, None, None]
         H += np.stack([np.bincount(p, v, minlength=P) for v in np.einsum("mki,mkj->mij", JW, J).reshape(-1, 9).T], 1)
         g += np.stack([np.bincount(p, v, minlength=P) for v in np.einsum("mki,mk->mi", JW, r).T], 1)
