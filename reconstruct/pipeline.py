@@ -231,7 +231,7 @@ def _back_end(dataset: Dataset, config: PipelineConfig, front: FrontEnd, tracks:
             bundle = _prior_bundle(dataset, config.bundle, config.priors, calibrate)
             return reconstruct_with_priors(tracks, front.features, front.intrinsics, front.priors, bundle,
                                            config.triangulation, config.priors, timer,
-                                           _view_prior_sigmas(dataset, front.loaded, bundle), free_tracks=True), []
+                                           _view_prior_sigmas(dataset, front.loaded, bundle)), []
         if n >= 2 and any(r.valid() for r in front.results):
             names = [dataset.views[i].name for i in front.loaded]
             back = reconstruct_incremental(front.results, front.matches, front.features, front.intrinsics, names,

@@ -175,17 +175,18 @@ def landmark_subset(landmarks: Landmarks, num_images: int, max_points: int, max_
                            else Track(chosen[i]) for i in idx.tolist()))
 
 
-def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features], intrinsics: Sequence[Intrinsics],
+def reconstruct_with_priors(tracks: list[Track], features: Sequence[Features], intrinsics: Sequence[Intrinsics],
                             priors: Sequence[np.ndarray], bundle: BundleConfig, triangulation: TriangulationConfig,
-                            config: PriorBackEndConfig, timer, prior_sigmas: np.ndarray | None = None, *,
-                            free_tracks: bool = False) -> BackEndResult:
+                            config: PriorBackEndConfig, timer, prior_sigmas: np.ndarray | None = None
+                            ) -> BackEndResult:
     """Poses and landmarks of the loaded images from their (4, 4) world_T_cam `priors`: the
     initial triangulation, then `round_schedule`'s adjustments (`bundle` carries the
     calibration, hand-eye and prior sigmas already resolved for the dataset; `prior_sigmas`,
     (n, 2) position m / rotation deg, are per-tag ones that replace them). `timer` is the
-    pipeline's `LapTimer`. With `free_tracks`, `tracks` (a list) is emptied once every track is
-    re-triangulated, so that a caller handing over its only reference frees them before the full
-    rounds; each round's landmarks lose their tracks once its problem holds the observations."""
+    pipeline's `LapTimer`. `tracks` (a list) is emptied once every track is re-triangulated, so
+    that the caller's tracks are freed before the full rounds (a caller that still needs them
+    passes a copy); each round's landmarks lose their tracks once its problem holds the
+    observations."""
     release_free_heap()  # the front end's freed blocks
     tri0 = replace(triangulation, max_reprojection_error_px=max(config.initial_triangulation_px,
                                                                 triangulation.max_reprojection_error_px))
@@ -232,7 +233,7 @@ def reconstruct_with_priors(tracks: Sequence[Track], features: Sequence[Features
         if spec.retriangulate_after:
             with timer.lap("triangulation"):
                 lm, rep = triangulate_tracks(tracks, features, intr_now, poses, triangulation)
-            if free_tracks and k_round == last_retriangulation:
+            if k_round == last_retriangulation:
                 tracks.clear()
     counts = np.bincount(np.concatenate([t.observations[:, 0] for t in lm.tracks]) if lm.tracks else
                          np.zeros(0, np.int64), minlength=len(features))

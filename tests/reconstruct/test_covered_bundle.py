@@ -72,7 +72,9 @@ def test_prior_back_end_with_the_cap_biting_stays_with_the_uncapped_run(setup):
     for name, config in (("whole", PriorBackEndConfig()),
                          ("capped", PriorBackEndConfig(full_bundle_observations_per_image=120,
                                                        full_bundle_min_observations=0))):
-        runs[name] = reconstruct_with_priors(tracks, scene.features, intr, tags, CFG, tri, config, LapTimer())
+        given = list(tracks)  # a copy: the back end empties the list once it has re-triangulated the tracks
+        runs[name] = reconstruct_with_priors(given, scene.features, intr, tags, CFG, tri, config, LapTimer())
+        assert given == [] and len(tracks) > 0
     assert observation_cap(PriorBackEndConfig(), NUM_CAMERAS) > 20000  # the floor: the whole run is not capped
     whole, capped = runs["whole"], runs["capped"]
     assert capped.round_names == whole.round_names == ("coarse", "gated", "polish")
