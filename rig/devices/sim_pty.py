@@ -3,14 +3,19 @@
 The driver opens `PtyPort.name` (the slave path) with pyserial or dynamixel-sdk as it would a USB
 adapter; the simulated device reads and writes the master end. The slave is put in raw mode so
 no byte is translated or echoed. `disconnect()` pulls the cable: the driver's next read or write
-fails as with an unplugged adapter.
+fails as with an unplugged adapter. `PtyDevice` is the lifecycle the simulated serial devices
+share: a pty opened by `start()`, served by one thread.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import threading
 import tty
+from collections.abc import Callable
+
+from rig.core.errors import RigError
 
 logger = logging.getLogger(__name__)
 
@@ -50,3 +55,32 @@ class PtyPort:
         logger.debug("pty %s disconnected", self.name)
 
     close = disconnect
+
+
+class PtyDevice:
+    """Base of a simulated serial device served on a `PtyPort` by one thread: `port_name` exists
+    only once `start()` has opened the pty, and a second start is refused, as it would leak the
+    first's thread and pty. Subclasses call `_open_port()` then `_start_thread()` in `start()`."""
+
+    def __init__(self) -> None:
+        self._port: PtyPort | None = None
+        self._thread: threading.Thread | None = None
+
+    @property
+    def port_name(self) -> str:
+        """Path of the pty slave the real driver opens (after `start()`)."""
+        if self._port is None:
+            raise RigError(f"{type(self).__name__} not started: port_name is only available after start()")
+        return self._port.name
+
+    def _open_port(self) -> PtyPort:
+        """Open the device's pty; RigError when a thread already serves it."""
+        if self._thread is not None:
+            raise RigError(f"{type(self).__name__} already started")
+        self._port = PtyPort()
+        return self._port
+
+    def _start_thread(self, target: Callable[[], None], name: str) -> None:
+        """Serve the pty with `target` in a daemon thread called `name`."""
+        self._thread = threading.Thread(target=target, name=name, daemon=True)
+        self._thread.start()

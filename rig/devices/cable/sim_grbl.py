@@ -41,10 +41,9 @@ from types import TracebackType
 
 import numpy as np
 
-from rig.core.errors import RigError
 from rig.devices.cable.sim_grbl_gcode import Modal, parse_block
 from rig.devices.cable.sim_grbl_motion import N_AXES, AxisMotion, axis_settings
-from rig.devices.sim_pty import PtyPort
+from rig.devices.sim_pty import PtyDevice
 
 logger = logging.getLogger(__name__)
 
@@ -53,7 +52,7 @@ GREETING = "GrblHAL 1.1f ['$' or '$HELP' for help]"
 UNLOCK_MSG = "[MSG:'$H'|'$X' to unlock]"
 
 
-class SimGrblController:
+class SimGrblController(PtyDevice):
     """Simulated 4-axis grblHAL controller. Use `start()`/`close()` or as a context manager."""
 
     def __init__(
@@ -93,10 +92,9 @@ class SimGrblController:
         self._homing_time_s = float(homing_time_s)
         self._noise_mm = float(encoder_noise_mm)
         self._rng = rng
+        super().__init__()
         self._lock = threading.RLock()
-        self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._port: PtyPort | None = None
         # machine state
         self._motion = AxisMotion(self._settings)
         self._state = "Alarm" if homing_enabled else "Idle"
@@ -111,22 +109,15 @@ class SimGrblController:
         self._modal = Modal()
 
     # -- lifecycle -----------------------------------------------------------------------------
-    @property
-    def port_name(self) -> str:
-        """Path of the pty slave to open with pyserial (after `start()`)."""
-        if self._port is None:
-            raise RigError("simulated winch controller not started: no port yet")
-        return self._port.name
-
     def start(self) -> SimGrblController:
+        """Open the pty and serve it from a thread; a no-op once started."""
         if self._thread is not None:
             return self
-        self._port = PtyPort()
+        port = self._open_port()
         self._t0_wall = time.monotonic()
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="sim-grbl", daemon=True)
-        self._thread.start()
-        logger.debug("sim grbl on %s", self._port.name)
+        self._start_thread(self._run, "sim-grbl")
+        logger.debug("sim grbl on %s", port.name)
         return self
 
     def close(self) -> None:

@@ -22,7 +22,6 @@ from types import TracebackType
 
 import numpy as np
 
-from rig.core.errors import RigError
 from rig.devices.dynamixel.control_table import (
     BROADCAST_ID,
     CONTROL_TABLE_END,
@@ -41,14 +40,14 @@ from rig.devices.dynamixel.packet import (
     build_status_packet,
 )
 from rig.devices.dynamixel.sim_servo import SimServo, byte_owners
-from rig.devices.sim_pty import PtyPort
+from rig.devices.sim_pty import PtyDevice
 
 logger = logging.getLogger(__name__)
 
 _RETURN_DELAY_UNIT_S = 2e-6
 
 
-class SimDynamixelBus:
+class SimDynamixelBus(PtyDevice):
     """Protocol 2.0 multi-servo emulator on a pty.
 
     `servo_ids`: ids on the bus; `model_number` (1020 = XM430-W350); `initial_positions_rad`:
@@ -92,36 +91,26 @@ class SimDynamixelBus:
                       rad_to_counts((initial_positions_rad or {}).get(i, 0.0)),
                       return_delay_time_units, now)
             for i in servo_ids]
+        super().__init__()
         self._lock = threading.Lock()
         self._corrupt_replies = 0
         self._drops: dict[int, int] = {}
         self._late: dict[int, float] = {}  # servo id -> extra wall seconds before its next reply
         self._muted = False
-        self._port: PtyPort | None = None
         self._wake_r: int | None = None
         self._wake_w: int | None = None
-        self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._parser = PacketParser()
 
     # --- lifecycle ------------------------------------------------------------------------
-    @property
-    def port_name(self) -> str:
-        """Path of the pty slave the driver opens."""
-        if self._port is None:
-            raise RigError("SimDynamixelBus: port_name is only available after start()")
-        return self._port.name
-
     def start(self) -> SimDynamixelBus:
-        if self._thread is not None:
-            raise RigError("SimDynamixelBus already started")
-        self._port = PtyPort()
+        """Open the pty and serve it from a thread (RigError when started already)."""
+        port = self._open_port()
         self._wake_r, self._wake_w = os.pipe()
         self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name="SimDynamixelBus", daemon=True)
-        self._thread.start()
+        self._start_thread(self._serve, "SimDynamixelBus")
         logger.debug("SimDynamixelBus serving ids %s on %s",
-                     [s.servo_id for s in self._servos], self._port.name)
+                     [s.servo_id for s in self._servos], port.name)
         return self
 
     def close(self) -> None:

@@ -10,49 +10,38 @@ from typing import Callable
 
 import numpy as np
 
-from rig.core.errors import RigError
 from rig.devices.cable.statics import roll_pitch_yaw
 from rig.devices.imu.witmotion import ACCELERATION, angle_packet, encode_packet
-from rig.devices.sim_pty import PtyPort
+from rig.devices.sim_pty import PtyDevice
 
 logger = logging.getLogger(__name__)
 
 
-class SimWitMotion:
+class SimWitMotion(PtyDevice):
     """`true_R()` -> (3, 3) world_R_sensor; packets every `period_s` (wall time) once started."""
 
     def __init__(self, true_R: Callable[[], np.ndarray], rng: np.random.Generator, noise_deg: float = 0.02,
                  period_s: float = 0.1) -> None:
+        super().__init__()
         self._true_R = true_R
         self._rng = rng
         self._noise_deg = float(noise_deg)
         self._period_s = float(period_s)
-        self._pty: PtyPort | None = None
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self.sim_corrupt_next = 0  # test hook: corrupt the checksum of the next n packets
 
-    @property
-    def port_name(self) -> str:
-        if self._pty is None:
-            raise RigError("SimWitMotion: port_name is only available after start()")
-        return self._pty.name
-
     def start(self) -> None:
-        """Open the pty and stream packets from a thread; a second start would leak the first's."""
-        if self._thread is not None:
-            raise RigError("SimWitMotion already started")
-        self._pty = PtyPort()
-        os.set_blocking(self._pty.master, False)  # an unread port drops packets, like a UART overrun
-        self._thread = threading.Thread(target=self._run, name="sim-witmotion", daemon=True)
-        self._thread.start()
+        """Open the pty and stream packets from a thread (RigError when started already)."""
+        port = self._open_port()
+        os.set_blocking(port.master, False)  # an unread port drops packets, like a UART overrun
+        self._start_thread(self._run, "sim-witmotion")
 
     def close(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-        if self._pty is not None:
-            self._pty.close()
+        if self._port is not None:
+            self._port.close()
 
     def _packets(self) -> bytes:
         R = np.asarray(self._true_R(), dtype=np.float64)
@@ -72,6 +61,6 @@ class SimWitMotion:
             except Exception as exc:  # noqa: BLE001 - the pose source may fail while the rig stops
                 logger.debug("sim witmotion: %s", exc)
                 continue
-            if self._pty is not None:
-                self._pty.write(data)
+            if self._port is not None:
+                self._port.write(data)
 
