@@ -12,6 +12,13 @@ import signal
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (CI must not go red on a draw that the last
+# run did not make); `pytest --hypothesis-profile=explore` draws new ones to look for failures.
+settings.register_profile("repeatable", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("repeatable")
 
 # A suite started in the background of a non-interactive shell inherits SIGINT ignored, and an
 # ignored SIGINT is inherited across exec: the Ctrl-C tests (a SIGINT sent to a real `rig`

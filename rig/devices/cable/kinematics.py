@@ -254,8 +254,13 @@ def base_pose_from_lengths(
 
 def _tilted_pose(geom: CableRobotGeometry, lengths: np.ndarray, x0: np.ndarray,
                  residual_tol_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """The tilting base's settled pose for checked `lengths` (see `base_pose_from_lengths`)."""
-    eq = statics.settle(geom.body, lengths[None], geom.com_m[None], x0[None])
+    """The tilting base's settled pose for checked `lengths` (see `base_pose_from_lengths`). The
+    statics start where the lengths would put a level base, a few cm from the settled pose: from
+    a guess far across the frame they can stop with a taut cable wrongly left slack."""
+    start, _ = _level_solve(geom, lengths, x0)
+    if not np.all(np.isfinite(start)):
+        start = x0
+    eq = statics.settle(geom.body, lengths[None], geom.com_m[None], start[None])
     v, _ = statics.cable_vectors(geom.body, eq.p_m, eq.R)
     slack = lengths - np.linalg.norm(v[0], axis=-1)
     worst = float(np.max(slack))
@@ -288,9 +293,9 @@ def base_position_from_lengths(
     return _level_position(geom, lengths, x0, residual_tol_m)
 
 
-def _level_position(geom: CableRobotGeometry, lengths: np.ndarray, x0: np.ndarray, residual_tol_m: float) -> np.ndarray:
-    """The level base's position for checked `lengths`: least squares over the four length
-    equations from `x0` (see `base_position_from_lengths`)."""
+def _level_solve(geom: CableRobotGeometry, lengths: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least squares over the four length equations of a level base from `x0`: the position
+    (3,) and the largest residual (m)."""
 
     def residual(p: np.ndarray) -> np.ndarray:
         return np.linalg.norm(geom.anchors_m - (p + geom.attachments_m), axis=-1) - lengths
@@ -299,13 +304,18 @@ def _level_position(geom: CableRobotGeometry, lengths: np.ndarray, x0: np.ndarra
         return -cable_unit_vectors(geom, p)
 
     result = least_squares(residual, x0, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
-    worst = float(np.max(np.abs(result.fun)))
-    if not np.all(np.isfinite(result.x)) or worst > residual_tol_m:
+    return result.x, float(np.max(np.abs(result.fun)))
+
+
+def _level_position(geom: CableRobotGeometry, lengths: np.ndarray, x0: np.ndarray, residual_tol_m: float) -> np.ndarray:
+    """The level base's position for checked `lengths` (see `base_position_from_lengths`)."""
+    p, worst = _level_solve(geom, lengths, x0)
+    if not np.all(np.isfinite(p)) or worst > residual_tol_m:
         raise LimitError(
             f"cable lengths {np.round(lengths, 4).tolist()} m do not meet at one base position: "
             f"largest residual {worst * 1000:.3f} mm > {residual_tol_m * 1000:.3f} mm"
         )
-    return result.x
+    return p
 
 
 def _rigid_tensions(geom: CableRobotGeometry, points: np.ndarray) -> tuple[np.ndarray, list[str]]:

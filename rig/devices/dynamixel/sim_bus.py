@@ -142,9 +142,13 @@ class SimDynamixelBus(PtyDevice):
 
     # --- test hooks -----------------------------------------------------------------------
     def sim_corrupt_next_replies(self, n: int) -> None:
-        """Send the next `n` status packets (any servo) with a wrong CRC."""
+        """Send `n` more status packets (any servo, after those already asked for) with a wrong
+        CRC. Adding up keeps a test's count exact when the driver gave up on a sync read before
+        its last replies were sent: those still take their share."""
+        if n < 0:
+            raise ValueError(f"sim_corrupt_next_replies: n must be >= 0, got {n}")
         with self._lock:
-            self._corrupt_replies = int(n)
+            self._corrupt_replies += int(n)
 
     def sim_drop_replies(self, servo_id: int, n: int) -> None:
         """Servo `servo_id` does not answer its next `n` status packets."""

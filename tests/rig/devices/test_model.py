@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from rig.devices.config import default_rig_config
@@ -25,6 +25,9 @@ MODEL = RigModel.from_sections(_RIG.cable, _RIG.arm)
     radius=st.floats(0.15, 0.45),
     height=st.floats(0.05, 0.35),
 )
+# a base near the frame's edge: the statics, started under the anchors' centroid, had left cable 0
+# slack; they now start at the level base's position for the lengths
+@example(x=0.5, y=0.7265625, az=1.0625, radius=0.40625, height=0.34375)
 def test_viewpoint_round_trip_through_encoders(x, y, az, radius, height):
     target = np.array([x, y, 0.04])
     centre = target + np.array([radius * math.cos(az), radius * math.sin(az), height])
