@@ -15,7 +15,6 @@ import numpy as np
 
 from reconstruct.focal import SelfCalibration, SelfCalibrationConfig, shared_focal, with_focal
 from reconstruct.types import ViewInput
-from reconstruct.tasks import ImageFeatures
 from rig.core.camera import Intrinsics
 from rig.core.images import image_size_px
 
@@ -24,11 +23,13 @@ logger = logging.getLogger(__name__)
 
 class EarlyFocal:
     """Waits for the F fits of the pairs (a < b) among the first `ceil(early_fraction * N)`
-    views of `pairs`, then estimates the focal from them (with `priors`, (4, 4) world_T_cam per
-    view, or None). `calibration` is set once a focal was found; until then (and for good when the
-    early estimate found none, when the views' headers give more than one size, or when every
-    view is among the first) the pairs are only fitted and the focal waits for all of them.
-    `seconds`: the wall time spent here (the headers read and the estimate)."""
+    views (by index) of `pairs`, then estimates the focal from them (with `priors`, (4, 4)
+    world_T_cam per view, or None). A pair of an image that cannot be decoded leaves the set.
+    `calibration` is set once a focal was found; until then, and for good when the estimate found
+    none, when the early set holds fewer than `early_min_pairs` pairs, when the readable headers
+    give more than one size or when every view is among the first, the pairs are only fitted and
+    the focal waits for all of them. `seconds`: the wall time spent here (the headers read and the
+    estimate, inside the front end's features lap)."""
 
     def __init__(self, views: Sequence[ViewInput], pairs: Sequence[tuple[int, int]],
                  priors: Sequence[np.ndarray] | None, config: SelfCalibrationConfig):
@@ -37,31 +38,52 @@ class EarlyFocal:
         self.pairs, self.priors, self.config = pairs, priors, config
         self.waiting = {k for k, (a, b) in enumerate(pairs) if max(a, b) < self.first_views}
         self.fits: dict[int, tuple[np.ndarray | None, int]] = {}
+        self.intrinsics_seen: dict[int, Intrinsics] = {}
         self.calibration: SelfCalibration | None = None
         self.reference: Intrinsics | None = None
-        self.open = self.first_views < len(views) and bool(self.waiting) and self._one_size(views)
+        why = None
+        if self.first_views >= len(views):
+            why = "every image is among the first"
+        elif len(self.waiting) < config.early_min_pairs:
+            why = f"{len(self.waiting)} pairs among the first {self.first_views} images (< {config.early_min_pairs})"
+        elif len(sizes := {s for v in views if (s := image_size_px(v.path)) is not None}) > 1:
+            why = f"images of {len(sizes)} sizes"
+        self.open = why is None
+        if why is not None and config.early_fraction < 1:
+            logger.info("no early self-calibration (%s): the focal waits for every pair", why)
         self.seconds = time.perf_counter() - t0
 
-    @staticmethod
-    def _one_size(views: Sequence[ViewInput]) -> bool:
-        sizes = {image_size_px(v.path) for v in views}
-        return len(sizes) == 1 and None not in sizes
-
-    def fitted(self, k: int, fit: tuple[np.ndarray | None, int], images: Sequence[ImageFeatures | None]) -> bool:
-        """Pair k's (F or None, inliers) is in; True when it was the last one of the early set and
-        a focal was found from them (`images`: the views' features so far)."""
+    def fitted(self, k: int, fit: tuple[np.ndarray | None, int], intrinsics: tuple[Intrinsics, Intrinsics]) -> bool:
+        """Pair k's (F or None, inliers) is in, fitted with its images' `intrinsics`; True when it
+        was the last one of the early set and a focal was found from them."""
         if not self.open or k not in self.waiting:
             return False
         self.waiting.discard(k)
         self.fits[k] = fit
-        if self.waiting:
+        self.intrinsics_seen.update(zip(self.pairs[k], intrinsics))
+        return self._estimate_when_complete()
+
+    def image_failed(self, i: int) -> bool:
+        """View i cannot be decoded: its pairs leave the early set (as they leave the selection);
+        True when that completed the set and a focal was found."""
+        if not self.open:
+            return False
+        self.waiting -= {k for k in self.waiting if i in self.pairs[k]}
+        return self._estimate_when_complete()
+
+    def _estimate_when_complete(self) -> bool:
+        if self.waiting or not self.open:
             return False
         self.open = False
+        if len(self.fits) < self.config.early_min_pairs:  # images of the first failed: too few left
+            logger.info("no early self-calibration (%d pairs among the first %d images left): the focal waits for "
+                        "every pair", len(self.fits), self.first_views)
+            return False
         t0 = time.perf_counter()
         ks = sorted(self.fits)
         used = sorted({i for k in ks for i in self.pairs[k]})
         at = {i: p for p, i in enumerate(used)}
-        intrinsics = [images[i].intrinsics for i in used]
+        intrinsics = [self.intrinsics_seen[i] for i in used]
         priors = None if self.priors is None else [self.priors[i] for i in used]
         _, calibration = shared_focal(intrinsics, [(at[self.pairs[k][0]], at[self.pairs[k][1]]) for k in ks],
                                       [self.fits[k] for k in ks], priors, self.config)
@@ -76,9 +98,10 @@ class EarlyFocal:
         return True
 
     def close(self) -> None:
-        """The pipelined pass is over: pairs fitted later are not of the early set."""
+        """The pipelined pass is over: pairs fitted later (of the redo pass, with their own
+        indices) are not of the early set."""
         self.open = False
 
-    def intrinsics(self, image: ImageFeatures) -> Intrinsics:
+    def intrinsics(self, image_intrinsics: Intrinsics) -> Intrinsics:
         """An image's intrinsics with the early focal (which must have been found)."""
-        return with_focal([image.intrinsics], self.calibration.focal_px, self.reference)[0]
+        return with_focal([image_intrinsics], self.calibration.focal_px, self.reference)[0]

@@ -47,7 +47,7 @@ class StoreConfig:
 
     reuse: read what an earlier run stored under the same settings (False: start the store over).
     memory_budget_mb: extractions run at once only while their estimated working sets
-        (`reconstruct.sift_front_end.SIFT_BYTES_PER_PX` per decoded
+        (`reconstruct.extraction_budget.SIFT_BYTES_PER_PX` per decoded
         pixel) fit in this beside the main process and the
         idle workers (at least one always runs). The default leaves half a GB of a 2 GB board
         to the system.

@@ -136,16 +136,17 @@ class SelfCalibrationConfig:
     min_rotation_deg: with priors, so are pairs whose tagged orientations differ by less (their
         rotation says nothing about the focal).
     early_fraction: the pipelined SIFT front end estimates the focal from the pairs among the
-        first `early_fraction` of the images (in extraction order) as soon as their F are in, and
-        verifies every pair from then on as its features arrive, so that verification overlaps
-        extraction; 1.0 waits for every pair's F. When the early estimate finds no focal, all
-        pairs are waited for."""
+        first `early_fraction` of the images (by index, the order they are extracted in) as soon
+        as their F are in, and verifies every pair from then on as its features arrive, so that
+        verification overlaps extraction; 1.0 waits for every pair's F, and so do stacks whose
+        early set has fewer than `early_min_pairs` pairs or whose early estimate finds no focal."""
 
     enabled: bool = True
     search_range: tuple[float, float] = (0.3, 3.0)
     min_inliers: int = 30
     min_rotation_deg: float = 3.0
     early_fraction: float = 0.5
+    early_min_pairs: int = 10
 
     def __post_init__(self) -> None:
         lo, hi = self.search_range
@@ -154,6 +155,8 @@ class SelfCalibrationConfig:
         if self.min_inliers < 0 or not self.min_rotation_deg >= 0:
             raise InputError(f"SelfCalibrationConfig: min_inliers ({self.min_inliers}) and min_rotation_deg "
                              f"({self.min_rotation_deg}) must be >= 0")
+        if self.early_min_pairs < 1:
+            raise InputError(f"SelfCalibrationConfig.early_min_pairs must be >= 1, got {self.early_min_pairs}")
         if not 0 < self.early_fraction <= 1:
             raise InputError(f"SelfCalibrationConfig.early_fraction must be in (0, 1], got {self.early_fraction}")
 
@@ -247,7 +250,8 @@ def with_focal(intrinsics: Sequence[Intrinsics], focal_px: float, reference: Int
             for k in intrinsics]
 
 
-def shared_focal(intrinsics: Sequence[Intrinsics], pairs: Sequence[tuple[int, int]], fits: Sequence[tuple[np.ndarray | None, int]],
+def shared_focal(intrinsics: Sequence[Intrinsics], pairs: Sequence[tuple[int, int]],
+                 fits: Sequence[tuple[np.ndarray | None, int]],
                  priors: Sequence[np.ndarray] | None,
                  config: SelfCalibrationConfig) -> tuple[list[Intrinsics], SelfCalibration]:
     """Stage 4 of either front end: one shared focal from the pairs' (F or None, inliers) `fits`

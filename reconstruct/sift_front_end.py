@@ -7,13 +7,13 @@ product is written to the store as it arrives and read from it on a re-run with 
 settings (`reconstruct.feature_store`); the main process keeps only keypoints, colours and
 verified inliers, and at most `StoreConfig.memory_budget_mb` of extraction runs at once.
 
-With an estimated focal length (self-calibration), the pipelined pass matches and fits each
-pair's F until the pairs among the first images give the shared focal
-(`reconstruct.early_focal`); from then on each pair is verified as soon as its features exist, and
-the pairs fitted before are verified last (all of them after the last extraction when the early
-estimate found no focal: the focal then comes from every pair). If an image cannot be decoded, the
-pairs are chosen again among the decoded images and any pair whose position (hence seed) changed
-is redone, so the results equal those of the unpipelined stages.
+With an estimated focal length (self-calibration), the pipelined pass matches and fits each pair's
+F until the pairs among the first images give the shared focal (`reconstruct.early_focal`, whose
+pairs go first); from then on each pair is verified as soon as its features exist, and the pairs
+only fitted before go back to be verified (all of them after the last extraction when there is no
+early estimate: the focal then comes from every pair). If an image cannot be decoded, the pairs are
+chosen again among the decoded images and any pair whose position (hence seed) changed is redone,
+so the results do not depend on the order the tasks finish in.
 """
 
 from __future__ import annotations
@@ -28,26 +28,21 @@ import numpy as np
 
 from reconstruct.feature_store import FeatureStore, image_key, pair_key
 from reconstruct.early_focal import EarlyFocal
+from reconstruct.extraction_budget import extractions_at_once
 from reconstruct.focal import SelfCalibration, shared_focal, with_focal
-from reconstruct.inputs import Dataset, downscale_factor
+from reconstruct.inputs import Dataset
 from reconstruct.pairs import PairSelection, select_pairs
 from reconstruct.store_tasks import (Extracted, Fit, MissingEntry, PairJob, PairOutcome, extract_image, fit_from_record,
-                                     fit_record, peak_rss_mb, result_from_record, result_record, rss_mb, run_pair,
+                                     fit_record, peak_rss_mb, result_from_record, result_record, run_pair,
                                      stored_matches)
 from reconstruct.tasks import ImageFeatures
 from reconstruct.types import PairMatches, TwoViewReport, TwoViewResult
 from reconstruct.workers import WorkerPool
 from rig.core.camera import Intrinsics
 from rig.core.geometry import invert_transform
-from rig.core.images import image_size_px
 
 logger = logging.getLogger(__name__)
 
-#: Peak bytes of SIFT per decoded pixel (OpenCV's pyramid over the doubled first octave), measured
-#: with `reconstruct.features.detect_sift` at 640x480 to 2000x1500 (bench/RESULTS.md).
-SIFT_BYTES_PER_PX = 200
-#: Resident memory of an idle worker process (the forkserver's imports), MB.
-WORKER_BASE_MB = 100.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +89,7 @@ class _Run:
         self.worker_peak_mb = 0.0
         self.reextracted: set[int] = set()
         self.early: EarlyFocal | None = None
+        self.stored_verifications: set[str] = set()
 
     # -------------------------------------------------------------- jobs
 
@@ -131,6 +127,7 @@ class _Run:
             result = self._record(job.verify[0], lambda r: result_from_record(job.i1, job.i2, r))
             if result is None:
                 return None
+            self.stored_verifications.add(job.verify[0])
         counts = (result.report.num_hypothesis, result.report.num_validation) if result is not None else (-1, -1)
         return PairOutcome(job, None, *counts, fit, result, 0.0, 0.0)
 
@@ -160,23 +157,6 @@ class _Run:
 
     # -------------------------------------------------------------- images
 
-    def extracting_at_once(self, todo: Sequence[int]) -> int:
-        """How many extractions fit in the memory budget at once (1 .. workers)."""
-        workers = max(1, self.pool.workers)
-        max_px = self.config.images.max_image_px
-        largest = 0.0
-        for i in todo:
-            size = image_size_px(self.dataset.views[i].path) or (max_px or 4000, max_px or 3000)
-            s = downscale_factor(size[0], size[1], max_px) if min(size) >= 16 else 1.0
-            largest = max(largest, size[0] * size[1] * s * s)
-        per_image_mb = SIFT_BYTES_PER_PX * largest / 1e6
-        free_mb = self.config.store.memory_budget_mb - rss_mb() - workers * WORKER_BASE_MB
-        fit = int(free_mb // per_image_mb) if per_image_mb > 0 else workers
-        if fit < workers:
-            logger.info("memory budget %.0f MB: %d extraction(s) at once (about %.0f MB each)",
-                        self.config.store.memory_budget_mb, max(1, fit), per_image_mb)
-        return max(1, min(workers, fit))
-
     def image_done(self, ex: Extracted) -> None:
         self.images[ex.index] = ex.image
         self.counts["images_extracted"] += 1
@@ -204,7 +184,9 @@ class _Run:
     def pump(self, todo: Sequence[int], pairs: Sequence[tuple[int, int]], make_job: Callable[[int, int, int], PairJob],
              on_image: Callable[[int], None] | None, on_pair: Callable[[int], None] | None) -> dict[int, PairOutcome]:
         """Extract `todo` and run pair k of `pairs` (views a < b) once both are decoded; pair
-        tasks go first, extractions while the budget allows. Returns outcome per pair index."""
+        tasks go first (those the early self-calibration waits for ahead of the others), extractions
+        while the budget allows; once the early focal is found, the pairs only fitted so far are run
+        again to be verified. Returns outcome per pair index."""
         waiting: dict[int, list[int]] = {}
         for k, (a, b) in enumerate(pairs):
             for i in (a, b):
@@ -221,7 +203,10 @@ class _Run:
                 if self.images[a].features is None or self.images[b].features is None:
                     continue  # a pair of an undecodable image: dropped when the pairs are chosen again
                 queued.add(k)
-                ready.append(k)
+                if self.early is not None and k in self.early.waiting:
+                    ready.appendleft(k)
+                else:
+                    ready.append(k)
 
         def landed(k: int) -> None:
             """Pair k's outcome is in: with the early focal found (now or before), a pair that was
@@ -230,6 +215,10 @@ class _Run:
                 ready.extend(j for j, out in outcomes.items() if out.job.verify is None)
             elif self.early is not None and self.early.calibration is not None and outcomes[k].job.verify is None:
                 ready.append(k)
+
+        def undecodable(i: int) -> None:
+            if self.early is not None and self.images[i].features is None and self.early.image_failed(i):
+                ready.extend(j for j, out in outcomes.items() if out.job.verify is None)
 
         def next_job() -> tuple[int, PairJob] | None:
             """The next ready pair's job, built (its store keys hashed) only now, so that the
@@ -248,7 +237,6 @@ class _Run:
                 if stored is None:
                     return k, job
                 outcomes[k] = stored
-                self.counts["pairs_from_store"] += job.verify is not None
                 landed(k)
                 if on_pair is not None:
                     on_pair(len(outcomes))
@@ -258,7 +246,8 @@ class _Run:
             if self.images[i] is not None:
                 release(i)
         images = deque(todo)
-        at_once = self.extracting_at_once(todo) if todo else 1
+        at_once = extractions_at_once([self.dataset.views[i] for i in todo], self.config.images.max_image_px,
+                                      self.config.store.memory_budget_mb, self.pool.workers) if todo else 1
         in_flight: dict = {}
         done_images = 0
         workers = max(1, self.pool.workers)
@@ -280,6 +269,7 @@ class _Run:
                     done_images += 1
                     if on_image is not None:
                         on_image(done_images)
+                    undecodable(item)
                     release(item)
                     continue
                 k, job = item
@@ -297,7 +287,7 @@ class _Run:
 
     def pair_in(self, k: int, out: PairOutcome) -> bool:
         """Hand pair k's F fit to the early self-calibration; True when that found the focal."""
-        return self.early is not None and out.fit is not None and self.early.fitted(k, out.fit, self.images)
+        return self.early is not None and out.fit is not None and self.early.fitted(k, out.fit, out.job.intrinsics)
 
     def extract_again(self, k: int, pair: tuple[int, int], exc: MissingEntry, images: deque, waiting: dict) -> bool:
         """Pair k found a stored image damaged: extract its images again (once per run) and run
@@ -321,10 +311,10 @@ def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store:
                        keep_matches: bool) -> SiftFrontEnd:
     """Stages 1-5 pipelined (module docstring); `keep_matches`: also return every pair's matches
     (read back from the store, for the incremental back end's re-verification). The summary
-    counts images extracted / read from the store, pair tasks run (both passes with
-    self-calibration), pairs whose verification was read from the store, tasks that read stored
-    matches, damaged entries; the tasks' own seconds and the peak RSS of this process and of the
-    largest worker (MB)."""
+    counts images extracted / read from the store, pair tasks run (with self-calibration a pair
+    may run its F fit, then its verification), pairs whose verification was read from the store,
+    tasks that read stored matches, damaged entries; the tasks' own seconds and the peak RSS of
+    this process and of the largest worker (MB)."""
     run = _Run(dataset, config, pool, store, timer)
     views = dataset.views
     priors_all = [v.prior_world_T_cam for v in views] if dataset.has_priors else None
@@ -338,7 +328,7 @@ def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store:
         if not run.selfcal:
             return run.job(k, a, b, lambda i: run.images[i].intrinsics)
         if run.early.calibration is not None:
-            return run.job(k, a, b, lambda i: run.early.intrinsics(run.images[i]))
+            return run.job(k, a, b, lambda i: run.early.intrinsics(run.images[i].intrinsics))
         return run.job(k, a, b, None)
 
     outcomes = _pipelined(run, todo, planned, first_job, timer)
@@ -371,6 +361,8 @@ def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store:
     matches = None
     if keep_matches:
         matches = tuple(_matches(run, outcomes[k].job, index) for k in range(len(final)))
+    run.counts["pairs_from_store"] = sum(out.job.verify is not None and out.job.verify[0] in run.stored_verifications
+                                         for out in (outcomes[k] for k in range(len(final))))
     run.counts["store_entries_damaged"] = store.corrupt_entries
     summary = {"store": store.path.name, **run.counts, "extraction_task_s": round(run.task_s["extraction"], 3),
                "pair_task_s": round(run.task_s["pairs"], 3), "memory_budget_mb": config.store.memory_budget_mb,
@@ -415,7 +407,7 @@ def _pipelined(run: _Run, todo: Sequence[int], pairs: Sequence[tuple[int, int]],
         last = time.perf_counter()
         if progress is not None:
             progress("features", done, len(todo))
-        state["images_done"] = done == len(todo)
+        state["images_done"] = done >= len(todo)
         if state["images_done"]:
             logger.info("features: the last of %d images is extracted", done)
 

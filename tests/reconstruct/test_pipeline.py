@@ -15,6 +15,7 @@ from reconstruct.focal import focal_from_fundamentals
 from reconstruct.bundle import BundleConfig
 from reconstruct.config import DEFAULT_MAX_IMAGE_PX, ImagesConfig, PipelineConfig, parse_max_image_px
 from reconstruct.focal import SelfCalibrationConfig
+from reconstruct.pairs import PairingConfig
 from reconstruct.pipeline import reconstruct, run_reconstruct
 from reconstruct.prior_backend import PriorBackEndConfig, landmark_subset, round_schedule
 
@@ -125,14 +126,33 @@ def test_stack_without_camera_self_calibrates(tmp_path, fountain):
     sc = result.report["self_calibration"]
     # four views with small rotations constrain the singular-value cost weakly: a start value
     assert sc["used"] and sc["focal_px"] == pytest.approx(small.K[0, 0], rel=0.25)
-    # from the pair of the first two images, so every other pair was verified as its features came
-    assert sc["first_images"] == 2 and sc["pairs"] == 1
+    # one pair among the first two images is too few for an early estimate: every pair's F, then
+    # every pair's verification
     pairs, computed = result.report["pairs"]["num_pairs"], result.report["front_end"]["pairs_computed"]
-    assert pairs < computed < 2 * pairs, (pairs, computed)  # one worker: the last pairs were submitted after it
+    assert sc["first_images"] is None and sc["pairs"] == pairs and computed == 2 * pairs
     assert abs(sc["focal_px"] - small.K[0, 0]) < abs(sc["focal_guess_px"] - small.K[0, 0])
     f_final = result.report["reconstruction"]["bundle_rounds"][-1]["focal_px"]
     assert f_final == pytest.approx(small.K[0, 0], rel=0.02)
     assert result.num_registered == 4 and result.files == {}
+
+
+def test_early_self_calibration_verifies_pairs_as_they_come_and_a_rerun_computes_nothing(tmp_path, fountain):
+    write_fountain_stack(tmp_path / "stack", fountain, [f"{i:04d}.jpg" for i in range(2, 10)], camera=False)
+    ds = load_dataset(tmp_path / "stack")
+    config = PipelineConfig(workers=1, images=ImagesConfig(max_image_px=None), plot=False, pairing=PairingConfig(
+        mode="exhaustive"), self_calibration=SelfCalibrationConfig(early_min_pairs=1))
+    first = reconstruct(ds, config, tmp_path / "out")
+    sc, front = first.report["self_calibration"], first.report["front_end"]
+    pairs = first.report["pairs"]["num_pairs"]
+    # from the six pairs of the first four images; with one worker most of the others came after it
+    assert sc["first_images"] == 4 and sc["pairs"] == 6
+    assert pairs < front["pairs_computed"] < 2 * pairs and front["pairs_from_store"] == 0, (pairs, front)
+    assert first.num_registered == 8
+    again = reconstruct(ds, config, tmp_path / "out")  # the early set's pairs go first, so none is only fitted
+    front = again.report["front_end"]
+    assert front["images_from_store"] == 8 and front["pairs_computed"] == 0 and front["pairs_from_store"] == pairs
+    assert again.report["self_calibration"] == sc
+    assert again.report["landmarks"]["num_points"] == first.report["landmarks"]["num_points"]
 
 
 def test_focal_cost_unit():
