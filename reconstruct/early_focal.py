@@ -16,7 +16,6 @@ import numpy as np
 from reconstruct.focal import SelfCalibration, SelfCalibrationConfig, shared_focal, with_focal
 from reconstruct.types import ViewInput
 from rig.core.camera import Intrinsics
-from rig.core.images import image_size_px
 
 logger = logging.getLogger(__name__)
 
@@ -26,10 +25,10 @@ class EarlyFocal:
     views (by index) of `pairs`, then estimates the focal from them (with `priors`, (4, 4)
     world_T_cam per view, or None). A pair of an image that cannot be decoded leaves the set.
     `calibration` is set once a focal was found; until then, and for good when the estimate found
-    none, when the early set holds fewer than `early_min_pairs` pairs, when the readable headers
-    give more than one size or when every view is among the first, the pairs are only fitted and
-    the focal waits for all of them. `seconds`: the wall time spent here (the headers read and the
-    estimate, inside the front end's features lap)."""
+    none, when the early set holds fewer than `early_min_pairs` pairs, when the views' known
+    sizes (their intrinsics, from the headers) differ or when every view is among the first, the
+    pairs are only fitted and the focal waits for all of them. `seconds`: the wall time spent
+    here (the estimate, inside the front end's features lap)."""
 
     def __init__(self, views: Sequence[ViewInput], pairs: Sequence[tuple[int, int]],
                  priors: Sequence[np.ndarray] | None, config: SelfCalibrationConfig):
@@ -46,7 +45,7 @@ class EarlyFocal:
             why = "every image is among the first"
         elif len(self.waiting) < config.early_min_pairs:
             why = f"{len(self.waiting)} pairs among the first {self.first_views} images (< {config.early_min_pairs})"
-        elif len(sizes := {s for v in views if (s := image_size_px(v.path)) is not None}) > 1:
+        elif len(sizes := {(v.intrinsics.width_px, v.intrinsics.height_px) for v in views if v.intrinsics}) > 1:
             why = f"images of {len(sizes)} sizes"
         self.open = why is None
         if why is not None and config.early_fraction < 1:

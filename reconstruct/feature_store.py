@@ -47,10 +47,9 @@ class StoreConfig:
 
     reuse: read what an earlier run stored under the same settings (False: start the store over).
     memory_budget_mb: extractions run at once only while their estimated working sets
-        (`reconstruct.extraction_budget.SIFT_BYTES_PER_PX` per decoded
-        pixel) fit in this beside the main process and the
-        idle workers (at least one always runs). The default leaves half a GB of a 2 GB board
-        to the system.
+        (`reconstruct.extraction_budget.SIFT_BYTES_PER_PX` per decoded pixel) fit in this beside
+        the main process and the idle workers (at least one always runs). The default leaves half
+        a GB of a 2 GB board to the system.
     """
 
     reuse: bool = True
@@ -59,7 +58,6 @@ class StoreConfig:
     def __post_init__(self) -> None:
         if not self.memory_budget_mb > 0:
             raise ValueError(f"StoreConfig.memory_budget_mb must be > 0, got {self.memory_budget_mb}")
-
 
 
 class StoreError(OSError, ReconstructError):

@@ -208,17 +208,21 @@ class _Run:
                 else:
                     ready.append(k)
 
+        def focal_found() -> None:  # the early focal: the pairs only fitted so far go back to be verified
+            ready.extend(j for j, out in outcomes.items() if out.job.verify is None)
+
         def landed(k: int) -> None:
-            """Pair k's outcome is in: with the early focal found (now or before), a pair that was
-            only fitted goes back to be verified."""
-            if self.pair_in(k, outcomes[k]):
-                ready.extend(j for j, out in outcomes.items() if out.job.verify is None)
-            elif self.early is not None and self.early.calibration is not None and outcomes[k].job.verify is None:
+            """Pair k's outcome is in: its F goes to the early self-calibration; with the early
+            focal found before, a pair that was only fitted goes back to be verified."""
+            out = outcomes[k]
+            if self.early is not None and out.fit is not None and self.early.fitted(k, out.fit, out.job.intrinsics):
+                focal_found()
+            elif self.early is not None and self.early.calibration is not None and out.job.verify is None:
                 ready.append(k)
 
         def undecodable(i: int) -> None:
             if self.early is not None and self.images[i].features is None and self.early.image_failed(i):
-                ready.extend(j for j, out in outcomes.items() if out.job.verify is None)
+                focal_found()
 
         def next_job() -> tuple[int, PairJob] | None:
             """The next ready pair's job, built (its store keys hashed) only now, so that the
@@ -284,10 +288,6 @@ class _Run:
                 if on_pair is not None:
                     on_pair(len(outcomes))
         return outcomes
-
-    def pair_in(self, k: int, out: PairOutcome) -> bool:
-        """Hand pair k's F fit to the early self-calibration; True when that found the focal."""
-        return self.early is not None and out.fit is not None and self.early.fitted(k, out.fit, out.job.intrinsics)
 
     def extract_again(self, k: int, pair: tuple[int, int], exc: MissingEntry, images: deque, waiting: dict) -> bool:
         """Pair k found a stored image damaged: extract its images again (once per run) and run

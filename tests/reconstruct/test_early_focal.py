@@ -2,9 +2,7 @@
 the first images, finds the focal from them, and stands aside when it cannot be trusted."""
 
 import logging
-from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
@@ -17,15 +15,10 @@ from test_focal import F_TRUE, _fundamental, _K, _ring
 NUM = 12
 
 
-def _views(tmp_path, sizes):
-    tmp_path.mkdir(parents=True, exist_ok=True)
-    views = []
-    for i, (w, h) in enumerate(sizes):
-        path = tmp_path / f"{i:04d}.png"
-        if not cv2.imwrite(str(path), np.zeros((h, w), np.uint8)):
-            raise OSError(f"could not write {path}")
-        views.append(ViewInput(path.name, str(path), None))
-    return views
+def _views(sizes):
+    """Views as `load_dataset` gives them: intrinsics of each header's size, None without one."""
+    return [ViewInput(f"{i:04d}.png", f"/nonexistent/{i:04d}.png", None if wh is None else guess_intrinsics(*wh))
+            for i, wh in enumerate(sizes)]
 
 
 @pytest.fixture
@@ -39,9 +32,9 @@ def ring():
     return poses, pairs, fits, (guess, guess)
 
 
-def test_waits_for_the_first_images_pairs_then_finds_the_focal(tmp_path, ring):
+def test_waits_for_the_first_images_pairs_then_finds_the_focal(ring):
     poses, pairs, fits, guess = ring
-    early = EarlyFocal(_views(tmp_path, [(640, 480)] * NUM), pairs, poses,
+    early = EarlyFocal(_views([(640, 480)] * NUM), pairs, poses,
                        SelfCalibrationConfig(early_fraction=0.5, early_min_pairs=9))
     first = [k for k, (a, b) in enumerate(pairs) if b < 6]
     later = [k for k in fits if k not in first]
@@ -58,17 +51,17 @@ def test_waits_for_the_first_images_pairs_then_finds_the_focal(tmp_path, ring):
     assert early.intrinsics(other) is other
 
 
-def test_stands_aside_for_mixed_sizes_few_pairs_a_fraction_of_one_and_no_focal(tmp_path, ring, caplog):
+def test_stands_aside_for_mixed_sizes_few_pairs_a_fraction_of_one_and_no_focal(ring, caplog):
     poses, pairs, fits, guess = ring
     mixed = [(640, 480)] * (NUM - 1) + [(480, 640)]
     one_size = [(640, 480)] * NUM
-    for views, config in ((_views(tmp_path / "m", mixed), SelfCalibrationConfig(early_min_pairs=9)),
-                          (_views(tmp_path / "a", one_size), SelfCalibrationConfig(early_fraction=1.0)),
-                          (_views(tmp_path / "p", one_size), SelfCalibrationConfig(early_min_pairs=10))):  # 9 pairs
+    for views, config in ((_views(mixed), SelfCalibrationConfig(early_min_pairs=9)),
+                          (_views(one_size), SelfCalibrationConfig(early_fraction=1.0)),
+                          (_views(one_size), SelfCalibrationConfig(early_min_pairs=10))):  # 9 pairs
         early = EarlyFocal(views, pairs, poses, config)
         assert not early.open and not any(early.fitted(k, f, guess) for k, f in fits.items())
         assert early.calibration is None
-    early = EarlyFocal(_views(tmp_path / "n", one_size), pairs, poses, SelfCalibrationConfig(early_min_pairs=9))
+    early = EarlyFocal(_views(one_size), pairs, poses, SelfCalibrationConfig(early_min_pairs=9))
     assert early.open
     with caplog.at_level(logging.INFO, logger="reconstruct.early_focal"):
         assert not any(early.fitted(k, (None, 0), guess) for k in fits)  # no F at all: no focal
@@ -76,18 +69,16 @@ def test_stands_aside_for_mixed_sizes_few_pairs_a_fraction_of_one_and_no_focal(t
     assert "found no focal" in caplog.text and "waiting for every pair" in caplog.text
 
 
-def test_an_unreadable_or_undecodable_image_leaves_the_early_set(tmp_path, ring):
+def test_an_unreadable_or_undecodable_image_leaves_the_early_set(ring):
     poses, pairs, fits, guess = ring
-    views = _views(tmp_path, [(640, 480)] * NUM)
-    Path(views[9].path).write_bytes(b"not an image")  # a later image without a header: no size to compare
-    Path(views[2].path).write_bytes(b"not an image")  # one of the first: decoding it fails
+    views = _views([(640, 480)] * 9 + [None] + [(640, 480)] * 2)  # a later image without a header: no size
     first = [k for k, (a, b) in enumerate(pairs) if b < 6]
     kept = [k for k in first if 2 not in pairs[k]]
     for min_pairs, found in ((5, True), (6, False)):  # 5 pairs are left without image 2's
         early = EarlyFocal(views, pairs, poses, SelfCalibrationConfig(early_min_pairs=min_pairs))
         assert early.open
         assert not any(early.fitted(k, fits[k], guess) for k in kept)  # still waits for the pairs of image 2
-        assert early.image_failed(2) is found and not early.open  # they leave the set, which is now complete
+        assert early.image_failed(2) is found and not early.open  # image 2 does not decode: its pairs leave the set
         assert (early.calibration is not None) is found
     assert early.image_failed(3) is False  # once decided, it stays decided
     early = EarlyFocal(views, pairs, poses, SelfCalibrationConfig(early_min_pairs=5))
@@ -98,9 +89,9 @@ def test_an_unreadable_or_undecodable_image_leaves_the_early_set(tmp_path, ring)
     assert early.calibration.focal_px == pytest.approx(F_TRUE, rel=0.01)
 
 
-def test_closing_ends_the_wait(tmp_path, ring):
+def test_closing_ends_the_wait(ring):
     poses, pairs, fits, guess = ring
-    early = EarlyFocal(_views(tmp_path, [(640, 480)] * NUM), pairs, poses, SelfCalibrationConfig(early_min_pairs=9))
+    early = EarlyFocal(_views([(640, 480)] * NUM), pairs, poses, SelfCalibrationConfig(early_min_pairs=9))
     early.close()
     assert not any(early.fitted(k, f, guess) for k, f in fits.items()) and early.calibration is None
 
