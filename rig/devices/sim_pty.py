@@ -60,11 +60,20 @@ class PtyPort:
 class PtyDevice:
     """Base of a simulated serial device served on a `PtyPort` by one thread: `port_name` exists
     only once `start()` has opened the pty, and a second start is refused, as it would leak the
-    first's thread and pty. Subclasses call `_open_port()` then `_start_thread()` in `start()`."""
+    first's thread and pty. Subclasses call `_open_port()` then `_start_thread()` in `start()`,
+    and their thread ends when `_stop` is set. A context manager: started on entry, closed on exit."""
 
     def __init__(self) -> None:
         self._port: PtyPort | None = None
         self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()
 
     @property
     def port_name(self) -> str:

@@ -224,10 +224,17 @@ def _check_lengths(lengths_m: np.ndarray) -> np.ndarray:
 
 
 def _initial_guess(geom: CableRobotGeometry, lengths: np.ndarray, initial_xyz_m) -> np.ndarray:
+    """The caller's guess, else under the anchors' centroid, half way down; for a tilting base
+    then the level base's position for the lengths, a few cm from the settled pose: started far
+    across the frame, the statics can stop with a taut cable wrongly left slack."""
     if initial_xyz_m is not None:
         return np.asarray(initial_xyz_m, dtype=np.float64).reshape(3).copy()
     x0 = geom.anchors_m.mean(axis=0) - geom.attachments_m.mean(axis=0)
     x0[2] = geom.max_base_z_m - 0.5 * float(np.mean(lengths))
+    if geom.com_m is not None:
+        level, _ = _level_solve(geom, lengths, x0)
+        if np.all(np.isfinite(level)):
+            return level
     return x0
 
 
@@ -254,13 +261,9 @@ def base_pose_from_lengths(
 
 def _tilted_pose(geom: CableRobotGeometry, lengths: np.ndarray, x0: np.ndarray,
                  residual_tol_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """The tilting base's settled pose for checked `lengths` (see `base_pose_from_lengths`). The
-    statics start where the lengths would put a level base, a few cm from the settled pose: from
-    a guess far across the frame they can stop with a taut cable wrongly left slack."""
-    start, _ = _level_solve(geom, lengths, x0)
-    if not np.all(np.isfinite(start)):
-        start = x0
-    eq = statics.settle(geom.body, lengths[None], geom.com_m[None], start[None])
+    """The tilting base's settled pose for checked `lengths` from `x0` (`_initial_guess`; see
+    `base_pose_from_lengths`)."""
+    eq = statics.settle(geom.body, lengths[None], geom.com_m[None], x0[None])
     v, _ = statics.cable_vectors(geom.body, eq.p_m, eq.R)
     slack = lengths - np.linalg.norm(v[0], axis=-1)
     worst = float(np.max(slack))

@@ -37,7 +37,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from types import TracebackType
 
 import numpy as np
 
@@ -94,7 +93,6 @@ class SimGrblController(PtyDevice):
         self._rng = rng
         super().__init__()
         self._lock = threading.RLock()
-        self._stop = threading.Event()
         # machine state
         self._motion = AxisMotion(self._settings)
         self._state = "Alarm" if homing_enabled else "Idle"
@@ -128,14 +126,6 @@ class SimGrblController(PtyDevice):
         with self._lock:
             if self._port is not None:
                 self._port.close()
-
-    def __enter__(self) -> SimGrblController:
-        return self.start()
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
 
     # -- hooks ---------------------------------------------------------------------------------
     def sim_true_axes_mm(self) -> np.ndarray:

@@ -18,7 +18,6 @@ import select
 import threading
 import time
 from collections.abc import Callable
-from types import TracebackType
 
 import numpy as np
 
@@ -99,7 +98,6 @@ class SimDynamixelBus(PtyDevice):
         self._muted = False
         self._wake_r: int | None = None
         self._wake_w: int | None = None
-        self._stop = threading.Event()
         self._parser = PacketParser()
 
     # --- lifecycle ------------------------------------------------------------------------
@@ -123,13 +121,6 @@ class SimDynamixelBus(PtyDevice):
             if fd is not None:
                 os.close(fd)
                 setattr(self, name, None)
-
-    def __enter__(self) -> SimDynamixelBus:
-        return self.start()
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
 
     def _stop_thread(self) -> None:
         if self._thread is None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import logging
 import os
-import threading
 from typing import Callable
 
 import numpy as np
@@ -27,7 +26,6 @@ class SimWitMotion(PtyDevice):
         self._rng = rng
         self._noise_deg = float(noise_deg)
         self._period_s = float(period_s)
-        self._stop = threading.Event()
         self.sim_corrupt_next = 0  # test hook: corrupt the checksum of the next n packets
 
     def start(self) -> None:
