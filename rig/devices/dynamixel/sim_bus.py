@@ -39,6 +39,7 @@ from rig.devices.dynamixel.packet import (
     build_status_packet,
 )
 from rig.devices.dynamixel.sim_servo import SimServo, byte_owners
+from rig.core.errors import RigError
 from rig.devices.sim_pty import PtyDevice
 
 logger = logging.getLogger(__name__)
@@ -98,6 +99,7 @@ class SimDynamixelBus(PtyDevice):
         self._muted = False
         self._wake_r: int | None = None
         self._wake_w: int | None = None
+        self._idle = threading.Event()  # set while the serve loop waits for input: every reply is written
         self._parser = PacketParser()
 
     # --- lifecycle ------------------------------------------------------------------------
@@ -146,6 +148,13 @@ class SimDynamixelBus(PtyDevice):
         with self._lock:
             self._servo(servo_id)
             self._drops[servo_id] = int(n)
+
+    def sim_wait_replies_written(self, timeout_s: float = 2.0) -> None:
+        """Wait until the bus has written every reply to the packets it has read, e.g. the last
+        replies of a sync read the driver gave up on (the driver's next packet then flushes them,
+        as it would a real bus's late replies)."""
+        if not self._idle.wait(timeout_s):
+            raise RigError(f"SimDynamixelBus still answering after {timeout_s} s")
 
     def sim_delay_next_reply(self, servo_id: int, delay_s: float) -> None:
         """Servo `servo_id` sends its next status packet `delay_s` wall seconds late (after the
@@ -208,7 +217,9 @@ class SimDynamixelBus(PtyDevice):
         master, wake = self._port.master, self._wake_r
         while not self._stop.is_set():
             try:
+                self._idle.set()
                 ready, _, _ = select.select([master, wake], [], [])
+                self._idle.clear()
                 if wake in ready:
                     return
                 data = os.read(master, 4096)

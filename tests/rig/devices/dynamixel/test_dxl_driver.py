@@ -140,9 +140,11 @@ def test_corrupt_reply_retried_then_checksum_error(sim, bus):
     sim.sim_corrupt_next_replies(6)  # every reply of both attempts (3 servos each)
     with pytest.raises(ChecksumError, match="servo 1: corrupt status packet.*present position"):
         bus.read_present_positions_rad()
+    sim.sim_wait_replies_written()  # servos 2 and 3 answered the sync read the driver gave up on
     sim.sim_corrupt_next_replies(2)
     with pytest.raises(ChecksumError, match="servo 1: .* in reply to ping"):
         bus.ping_all()
+    sim.sim_wait_replies_written()
     assert bus.ping_all() == {1: 1020, 2: 1020, 3: 1020}
     no_retry = DynamixelBus(sim.port_name, 1_000_000, IDS, timeout_s=0.02, read_retries=0)
     bus.close()
