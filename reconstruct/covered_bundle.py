@@ -42,8 +42,9 @@ def subproblem(problem: BundleProblem, keep: np.ndarray) -> tuple[BundleProblem,
     """The problem over the (M,) `keep` observations of the landmarks keeping at least two of
     them, and (P',) those landmarks' indices in `problem`."""
     P = problem.points_world.shape[0]
-    keep = keep & (np.bincount(problem.obs_point[keep], minlength=P) >= 2)[problem.obs_point]
-    points = np.flatnonzero(np.bincount(problem.obs_point[keep], minlength=P) > 0)
+    two = np.bincount(problem.obs_point[keep], minlength=P) >= 2
+    keep = keep & two[problem.obs_point]
+    points = np.flatnonzero(two)
     remap = np.full(P, -1, np.int64)
     remap[points] = np.arange(points.size)
     sub = replace(problem, points_world=problem.points_world[points], obs_cam=problem.obs_cam[keep],

@@ -153,7 +153,7 @@ class _Scorer:
 
     During sampling (`score`) the validation set may be a seeded random subset of at most
     `max_validation_scored` matches, its weight scaled by |V| / |subset| so the score estimates
-    the full one; `score_full` and `truncated_cost` always use every match.
+    the full one; `combine_full` and `truncated_cost` always use every match.
     """
 
     def __init__(self, sets: MatchSets, K1, K2, config: TwoSetRansacConfig, rng: np.random.Generator):
@@ -178,11 +178,13 @@ class _Scorer:
         """Squared pixel Sampson errors on the hypothesis and the full validation set."""
         return self._errors(Es, self.full1t, self.full2t)
 
+    def _truncated(self, eh, ev, w):
+        return np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
+
     def _combine(self, eh, ev, w):
         ih, iv = eh < self.t2, ev < self.t2
         if self.config.scoring == "msac":
-            cost = np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
-            return -cost / self.t2, ih, iv
+            return -self._truncated(eh, ev, w) / self.t2, ih, iv
         return ih.sum(axis=-1) + w * iv.sum(axis=-1), ih, iv
 
     def score(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -190,19 +192,15 @@ class _Scorer:
         eh, ev = self._errors(Es, self.sub1t, self.sub2t)
         return self._combine(eh, ev, self.sub_weight)
 
-    def score_full(self, Es: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(C,) scores and (C, M), (C, K) inlier masks on the full sets."""
-        return self.combine_full(*self.errors(Es))
-
     def combine_full(self, eh: np.ndarray, ev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """`score_full` from the candidates' squared errors (`errors`)."""
+        """(C,) scores and (C, M), (C, K) inlier masks on the full sets, from the candidates'
+        squared errors (`errors`)."""
         return self._combine(eh, ev, self.config.validation_weight)
 
     def truncated_cost(self, eh: np.ndarray, ev: np.ndarray) -> np.ndarray:
         """(C,) MSAC cost sum(min(e^2, T^2)) over both full sets (validation weighted), in px^2,
         from the candidates' squared errors (`errors`)."""
-        w = self.config.validation_weight
-        return np.minimum(eh, self.t2).sum(axis=-1) + w * np.minimum(ev, self.t2).sum(axis=-1)
+        return self._truncated(eh, ev, self.config.validation_weight)
 
 
 @dataclass(slots=True)

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial import QhullError, cKDTree
 
 from rig.analysis.colour import colour_statistics
 from rig.analysis.extent import grown_hull_volume, largest_width, point_spacing

@@ -125,14 +125,14 @@ def _captured(run, stack_dir: Path, label: str, show_progress: bool):
     from capture.engine import CaptureFault
 
     progress = StageProgress("capture", enabled=show_progress and not quiet(), unit="shot")
+    resume = f"stack {stack_dir} is marked incomplete; resume with: rig capture --resume {stack_dir}"
     try:
-        with on_interrupt(lambda: _incomplete_reason(stack_dir),
-                          f"stack {stack_dir} is marked incomplete; resume with: rig capture --resume {stack_dir}"), progress:
+        with on_interrupt(lambda: _incomplete_reason(stack_dir), resume), progress:
             return run(shot_progress(progress, label))
     except CaptureFault as exc:
         if exc.shot_index is None and "plan refused" in str(exc):
             exit_error(str(exc), ["no shot was taken: fix the plan or the plant (see `rig plan show`)"])
-        exit_error(str(exc), [f"stack {stack_dir} is marked incomplete; resume with: rig capture --resume {stack_dir}"])
+        exit_error(str(exc), [resume])
 
 
 def _done(result) -> None:
