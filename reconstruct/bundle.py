@@ -124,6 +124,7 @@ def bundle_adjust(problem: BundleProblem, config: BundleConfig = BundleConfig(),
     # every accepted step and the next one is rejected, two linear solves per iteration
     params.setUseFixedLambdaFactor(False)
     params.setlambdaUpperBound(1e12)
+    params.setlambdaInitial(config.lambda_initial)
     params.setLinearSolverType(config.linear_solver.upper())
     params.setOrdering(elimination_ordering(graph, n, num_points, config))
     t_start = time.perf_counter()

@@ -35,6 +35,9 @@ class BundleConfig:
     ordering: GTSAM's elimination order (`bundle_factors.elimination_ordering`): "schur"
         (landmarks, then cameras in index order), "schur_colamd" (landmarks, then the cameras in
         COLAMD's order), or GTSAM's own "colamd" / "metis" over all variables.
+    lambda_initial: Levenberg-Marquardt's first damping (GTSAM's default 1e-5). A problem that
+        starts next to its optimum converges in fewer iterations from a smaller one, where the
+        first steps are Gauss-Newton's (`PriorBackEndConfig.polish_lambda_initial`).
     """
 
     pixel_sigma_px: float = 1.0
@@ -60,12 +63,13 @@ class BundleConfig:
     linear_solver: Literal["sequential_cholesky", "multifrontal_cholesky", "sequential_qr",
                            "multifrontal_qr"] = "sequential_cholesky"
     ordering: Literal["schur", "schur_colamd", "colamd", "metis"] = "schur"
+    lambda_initial: float = 1e-5
 
     def __post_init__(self) -> None:
         for name in ("pixel_sigma_px", "robust_threshold", "prior_position_sigma_m", "prior_rotation_sigma_deg",
                      "gauge_position_sigma_m", "gauge_rotation_sigma_deg", "gauge_distance_sigma_rel",
                      "max_reprojection_error_px", "focal_prior_sigma_rel", "k1_prior_sigma",
-                     "hand_eye_prior_position_sigma_m", "hand_eye_prior_rotation_sigma_deg"):
+                     "hand_eye_prior_position_sigma_m", "hand_eye_prior_rotation_sigma_deg", "lambda_initial"):
             if not getattr(self, name) > 0:
                 raise InputError(f"BundleConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.robust_loss not in ("huber", "cauchy", "none"):

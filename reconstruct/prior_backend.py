@@ -8,7 +8,8 @@ and the calibration close, because every track is re-triangulated with the refin
 it. "gated": every landmark, the mount offset held (priors = tag * offset: estimating the shared
 variable again couples every camera for no change of the poses), its filter gated at
 `final_gate_sigmas` robust sigmas of the errors, whose heavy tail (leaf edges, occlusions) would
-otherwise bend the cameras. "polish": the same on what that filter kept, to convergence. With
+otherwise bend the cameras. "polish": the same on what that filter kept, to convergence, from a
+small first damping (`polish_lambda_initial`), since it starts next to the gated optimum. With
 `final_gate_sigmas` = 0 the last two are one full round with the fixed gate only.
 
 A full round with more observations than `observation_cap` (a per-image share, never below a
@@ -65,6 +66,11 @@ class PriorBackEndConfig:
     full_bundle_min_per_image: under the cap, every image keeps at least this many
         observations in the graph (`reconstruct.landmark_cover`).
     min_landmark_observations: an image observing fewer landmarks is reported unregistered.
+    polish_lambda_initial: the polish's first Levenberg-Marquardt damping
+        (`BundleConfig.lambda_initial`): it starts next to the gated round's optimum, where
+        GTSAM's default 1e-5 damps the weak focal-depth direction so that it creeps towards the
+        optimum and the relative tolerance stops it short; near-Gauss-Newton steps reach it
+        in fewer iterations (bench/RESULTS.md).
     """
 
     hand_eye: bool | None = None
@@ -78,6 +84,7 @@ class PriorBackEndConfig:
     full_bundle_min_observations: int = 80_000
     full_bundle_min_per_image: int = 30
     min_landmark_observations: int = 6
+    polish_lambda_initial: float = 1e-8
 
     def __post_init__(self) -> None:
         if self.initial_bundle_max_iterations < 1 or self.gated_bundle_max_iterations < 1:
@@ -86,6 +93,8 @@ class PriorBackEndConfig:
                              f"({self.gated_bundle_max_iterations}) must be >= 1")
         if not self.final_gate_sigmas >= 0:
             raise InputError(f"PriorBackEndConfig.final_gate_sigmas must be >= 0, got {self.final_gate_sigmas}")
+        if not self.polish_lambda_initial > 0:
+            raise InputError(f"PriorBackEndConfig.polish_lambda_initial must be > 0, got {self.polish_lambda_initial}")
         if self.initial_bundle_max_points < 0 or self.min_landmark_observations < 0:
             raise InputError("PriorBackEndConfig: initial_bundle_max_points and min_landmark_observations must be >= 0")
         if self.full_bundle_observations_per_image < 0 or self.full_bundle_min_observations < 0 or not (
@@ -110,6 +119,7 @@ class BundleRound:
     inlier_gate_sigmas: the round's `BundleConfig.inlier_gate_sigmas` (0 = fixed gate only).
     max_iterations: the round's Levenberg-Marquardt cap.
     retriangulate_after: re-triangulate every track with the round's cameras afterwards.
+    lambda_initial: the round's first Levenberg-Marquardt damping; None = the bundle config's.
     """
 
     name: str
@@ -118,6 +128,7 @@ class BundleRound:
     inlier_gate_sigmas: float
     max_iterations: int
     retriangulate_after: bool = False
+    lambda_initial: float | None = None
 
 
 def round_schedule(config: PriorBackEndConfig, bundle: BundleConfig) -> tuple[BundleRound, ...]:
@@ -129,7 +140,7 @@ def round_schedule(config: PriorBackEndConfig, bundle: BundleConfig) -> tuple[Bu
         return coarse, BundleRound("full", "all", False, 0.0, cap)
     return (coarse,
             BundleRound("gated", "all", False, config.final_gate_sigmas, min(cap, config.gated_bundle_max_iterations)),
-            BundleRound("polish", "all", False, 0.0, cap))
+            BundleRound("polish", "all", False, 0.0, cap, lambda_initial=config.polish_lambda_initial))
 
 
 def observation_cap(config: PriorBackEndConfig, num_images: int) -> int:
@@ -209,7 +220,9 @@ def reconstruct_with_priors(tracks: list[Track], features: Sequence[Features], i
             colors = sub.colors_rgb
             del sub, lm  # the problem holds their observations; the tracks are rebuilt from it
             round_config = replace(bundle, hand_eye=bundle.hand_eye and spec.estimate_mount,
-                                   inlier_gate_sigmas=spec.inlier_gate_sigmas, max_iterations=spec.max_iterations)
+                                   inlier_gate_sigmas=spec.inlier_gate_sigmas, max_iterations=spec.max_iterations,
+                                   lambda_initial=bundle.lambda_initial if spec.lambda_initial is None
+                                   else spec.lambda_initial)
             cap = observation_cap(config, len(poses)) if spec.landmarks == "all" else 0
             if cap and problem.obs_cam.size > cap:
                 per_image = cap // max(1, len(poses))
