@@ -25,7 +25,7 @@ from reconstruct.bundle_factors import build_graph, elimination_ordering
 from reconstruct.bundle_types import BundleConfig, BundleProblem, BundleReport, BundleResult
 from reconstruct.errors import InputError
 from reconstruct.projection import project_observations
-from reconstruct.types import Features, Landmarks, Track, stack_observations
+from reconstruct.types import Features, Landmarks, stack_observations, tracks_from_rows
 from rig.core.camera import Intrinsics
 from rig.core.geometry import invert_transform, rotation_angle_deg
 
@@ -238,6 +238,5 @@ def bundled_landmarks(colors_rgb: np.ndarray, problem: BundleProblem, result: Bu
     img, feat, pt = img[order], feat[order], pt[order]
     bounds = np.searchsorted(pt, np.r_[keep, keep + 1] if keep.size else np.zeros(0, np.int64))
     starts, ends = bounds[: keep.size], bounds[keep.size:]
-    pairs = np.column_stack([img, feat]).astype(np.int64)
-    tracks = tuple(Track(pairs[s:e]) for s, e in zip(starts.tolist(), ends.tolist()))
+    tracks = tracks_from_rows(np.column_stack([img, feat]), starts, ends)
     return Landmarks(np.ascontiguousarray(result.points_world[keep]), colors_rgb[keep].copy(), tracks)

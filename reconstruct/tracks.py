@@ -17,7 +17,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from reconstruct.errors import InputError
-from reconstruct.types import Track, TwoViewResult
+from reconstruct.types import Track, TwoViewResult, tracks_from_rows
 
 logger = logging.getLogger(__name__)
 
@@ -98,12 +98,12 @@ def build_tracks_with_report(
     starts = np.flatnonzero(np.r_[True, nodes_label[1:] != nodes_label[:-1]])
     ends = np.r_[starts[1:], nodes_label.size]
 
-    tracks: list[Track] = []
     inconsistent = too_short = 0
-    # one (nodes, 2) array whose row slices are the tracks: a separate small array per track
-    # costs more than its data
-    rows = np.column_stack([node_image[order], node_feature[order]]).astype(np.int64)
+    # the tracks are row slices of one (nodes, 2) int64 array (see `tracks_from_rows`)
+    rows = np.column_stack([node_image[order], node_feature[order]])
     images_sorted = rows[:, 0]
+    kept_starts: list[int] = []
+    kept_ends: list[int] = []
     for s, e in zip(starts.tolist(), ends.tolist()):
         imgs = images_sorted[s:e]
         if np.any(imgs[1:] == imgs[:-1]):
@@ -112,7 +112,9 @@ def build_tracks_with_report(
         if e - s < min_length:
             too_short += 1
             continue
-        tracks.append(Track(rows[s:e]))
+        kept_starts.append(s)
+        kept_ends.append(e)
+    tracks = list(tracks_from_rows(rows, kept_starts, kept_ends))
     report = TrackReport(len(pairs), int(a.size), len(tracks), inconsistent, too_short)
     logger.info("tracks: %d from %d matches over %d pairs (%d inconsistent dropped)",
                 len(tracks), a.size, len(pairs), inconsistent)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from reconstruct.errors import InputError
-from reconstruct.types import Features, Landmarks, Track, stack_observations
+from reconstruct.types import Features, Landmarks, Track, stack_observations, tracks_from_rows
 from rig.core.camera import Intrinsics
 from rig.core.geometry import invert_transform, normalized_points, ray_angles_deg, triangulate_dlt
 
@@ -211,12 +211,12 @@ def triangulate_tracks(
             counts["small_angle"] += int(small.sum())
     keep_idx = np.flatnonzero(ok)
     pts_world = points[keep_idx] * cams.scale + cams.origin if keep_idx.size else np.zeros((0, 3))
-    # the tracks are views of one array: a separate small array per track costs more than its data
+    # the tracks are row slices of one array (see `tracks_from_rows`)
     kept_len = np.array([obs_kept[t].shape[0] for t in keep_idx], dtype=np.int64)
     kept_obs = np.concatenate([obs_kept[t] for t in keep_idx]) if keep_idx.size else np.zeros((0, 2), np.int64)
     kept_owner = np.repeat(np.arange(keep_idx.size, dtype=np.int64), kept_len)
     ends = np.cumsum(kept_len)
-    out_tracks = tuple(Track(kept_obs[s:e]) for s, e in zip((ends - kept_len).tolist(), ends.tolist()))
+    out_tracks = tracks_from_rows(kept_obs, ends - kept_len, ends)
     cols = cams.colors_rgb[cams.offsets[kept_obs[:, 0]] + kept_obs[:, 1]].astype(np.float64)
     sums = np.stack([np.bincount(kept_owner, cols[:, c], minlength=keep_idx.size) for c in range(3)], axis=1)
     n_obs = np.bincount(kept_owner, minlength=keep_idx.size).astype(np.float64)[:, None]

@@ -149,6 +149,14 @@ def stack_observations(tracks: Sequence[Track]) -> tuple[np.ndarray, np.ndarray]
     return observations, np.repeat(np.arange(len(tracks), dtype=np.int64), [len(t.observations) for t in tracks])
 
 
+def tracks_from_rows(rows: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[Track, ...]:
+    """Tracks that are row slices rows[starts[k]:ends[k]] of one (M, 2) (image, feature) array,
+    the inverse of `stack_observations`: a separate small array per track costs more than its
+    data. `rows` is converted to int64 only if it is not already."""
+    rows = np.asarray(rows, dtype=np.int64)
+    return tuple(Track(rows[s:e]) for s, e in zip(np.asarray(starts).tolist(), np.asarray(ends).tolist()))
+
+
 @dataclass(frozen=True, slots=True)
 class Landmarks:
     """Triangulated points.
