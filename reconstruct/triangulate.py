@@ -219,8 +219,7 @@ def triangulate_tracks(
     out_tracks = tracks_from_rows(kept_obs, ends - kept_len, ends)
     cols = cams.colors_rgb[cams.offsets[kept_obs[:, 0]] + kept_obs[:, 1]].astype(np.float64)
     sums = np.stack([np.bincount(kept_owner, cols[:, c], minlength=keep_idx.size) for c in range(3)], axis=1)
-    n_obs = np.bincount(kept_owner, minlength=keep_idx.size).astype(np.float64)[:, None]
-    colors = np.clip(np.rint(sums / np.maximum(n_obs, 1.0)), 0, 255).astype(np.uint8).reshape(-1, 3)
+    colors = np.clip(np.rint(sums / np.maximum(kept_len[:, None], 1.0)), 0, 255).astype(np.uint8).reshape(-1, 3)
     landmarks = Landmarks(np.ascontiguousarray(pts_world, dtype=np.float64), colors, out_tracks)
     report = TriangulationReport(
         num_tracks=len(tracks), num_landmarks=int(keep_idx.size), too_few_measurements=counts["too_few"],
