@@ -337,15 +337,16 @@ def _refit(E: np.ndarray, scorer: _Scorer, lmeds_iters: int, lmeds_rounds: int =
             fitted_on, robust, linear = (ih, iv), None, None
         p1, p2 = np.vstack([s.h1[ih], s.v1[iv]]), np.vstack([s.h2[ih], s.v2[iv]])
         use_robust = rnd < lmeds_rounds
-        if (use_robust and robust is None) or linear is None:
+        fit_robust, fit_linear = use_robust and robust is None, linear is None
+        if fit_robust or fit_linear:
             x1n, x2n = np.vstack([s.h1n[ih], s.v1n[iv]]), np.vstack([s.h2n[ih], s.v2n[iv]])
-        new_robust = list(_robust_refit(x1n, x2n, scorer, lmeds_iters)) if use_robust and robust is None else []
-        new_linear = [] if linear is not None else [e for e in [essential_least_squares(x1n, x2n)] if e is not None]
+        new_robust = list(_robust_refit(x1n, x2n, scorer, lmeds_iters)) if fit_robust else []
+        new_linear = [e for e in [essential_least_squares(x1n, x2n)] if e is not None] if fit_linear else []
         scored = _scored(new_robust + new_linear + [refine_essential_sampson(current.E, p1, p2, scorer.K1, scorer.K2)],
                          scorer)
-        if use_robust and robust is None:
+        if fit_robust:
             robust = scored[:len(new_robust)]
-        if linear is None:
+        if fit_linear:
             linear = scored[len(new_robust):-1]
         cand = (robust if use_robust else []) + linear + [scored[-1], current]
         # judged by the truncated (MSAC) cost whatever the scoring: counting is blind to accuracy
