@@ -198,6 +198,7 @@ def reconstruct_with_priors(tracks: list[Track], features: Sequence[Features], i
     rounds, names, mount, rep = [], [], None, None
     schedule = round_schedule(config, bundle)
     last_retriangulation = max((k for k, spec in enumerate(schedule) if spec.retriangulate_after), default=-1)
+    full_cap = observation_cap(config, len(poses))  # the same in every round: each keeps all the poses
     for k_round, spec in enumerate(schedule):
         if lm.points_world.shape[0] == 0:
             break
@@ -210,7 +211,7 @@ def reconstruct_with_priors(tracks: list[Track], features: Sequence[Features], i
             del sub, lm  # the problem holds their observations; the tracks are rebuilt from it
             round_config = replace(bundle, hand_eye=bundle.hand_eye and spec.estimate_mount,
                                    inlier_gate_sigmas=spec.inlier_gate_sigmas, max_iterations=spec.max_iterations)
-            cap = observation_cap(config, len(poses)) if spec.landmarks == "all" else 0
+            cap = full_cap if spec.landmarks == "all" else 0
             if cap and problem.obs_cam.size > cap:
                 per_image = cap // max(1, len(poses))
                 res = covered_bundle_adjust(problem, round_config, per_image,
