@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import logging
 import sys
+from collections.abc import Callable
 
 logger = logging.getLogger(__name__)
 
@@ -22,18 +24,28 @@ _M_TRIM_THRESHOLD = -1  # mallopt parameter numbers from glibc's <malloc.h>
 _M_MMAP_THRESHOLD = -3
 
 
+@functools.cache
+def _libc_function(name: str, argtypes: tuple[type, ...], restype: type) -> Callable[..., int] | None:
+    """glibc's function `name` with its C signature set, looked up once per process (finding
+    libc runs a helper program); None where there is none (not Linux/glibc)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        function = getattr(ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6"), name)
+    except (OSError, AttributeError):
+        return None
+    function.argtypes, function.restype = argtypes, restype
+    return function
+
+
 def keep_large_blocks_in_heap(mmap_threshold_bytes: int = 256 << 20, trim_threshold_bytes: int = 512 << 20) -> bool:
     """Set glibc's mmap and trim thresholds (mallopt). Returns False where that is not
     possible (not Linux/glibc); the process then runs with the platform's defaults."""
-    if not sys.platform.startswith("linux"):
+    mallopt = _libc_function("mallopt", (ctypes.c_int, ctypes.c_int), ctypes.c_int)
+    if mallopt is None:
+        if sys.platform.startswith("linux"):
+            logger.debug("no glibc mallopt: allocator left at its defaults")
         return False
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        logger.debug("no glibc mallopt: allocator left at its defaults")
-        return False
-    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
     return bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold_bytes)) and bool(mallopt(_M_TRIM_THRESHOLD, trim_threshold_bytes))
 
 
@@ -41,11 +53,5 @@ def release_free_heap() -> bool:
     """Hand the heap's free pages back to the system (glibc malloc_trim), so that what a stage
     freed (with `keep_large_blocks_in_heap` the heap is never trimmed by itself) does not stay
     in the process's resident memory beside the next stage's. False where that is not possible."""
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        trim = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-    except (OSError, AttributeError):
-        return False
-    trim.argtypes, trim.restype = (ctypes.c_size_t,), ctypes.c_int
-    return bool(trim(0))
+    trim = _libc_function("malloc_trim", (ctypes.c_size_t,), ctypes.c_int)
+    return False if trim is None else bool(trim(0))
