@@ -92,3 +92,8 @@ def perturb_pose(rng: np.random.Generator, T: np.ndarray, position_m: float, rot
     out[:3, :3] = T[:3, :3] @ rotation_from_rotvec(axis * np.radians(rotation_deg))
     out[:3, 3] = T[:3, 3] + shift
     return out
+
+
+def camera_centres(world_T_cams) -> np.ndarray:
+    """(N, 3) camera centres in the world of N (4, 4) world_T_cam poses."""
+    return np.array([T[:3, 3] for T in world_T_cams])

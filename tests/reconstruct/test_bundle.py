@@ -15,7 +15,7 @@ import dataclasses
 import gtsam
 import numpy as np
 import pytest
-from sfm_scene import K_TRUE, make_scene, perturb_pose, verified_pairs
+from sfm_scene import K_TRUE, camera_centres, make_scene, perturb_pose, verified_pairs
 
 from reconstruct.bundle import (
     BundleConfig,
@@ -44,10 +44,6 @@ LOOSE = TriangulationConfig(max_reprojection_error_px=40.0)
 TAG_CFG = BundleConfig(prior_position_sigma_m=0.01, prior_rotation_sigma_deg=1.0)
 
 
-def _centres(poses):
-    return np.array([T[:3, 3] for T in poses])
-
-
 def _truth_points(scene, landmarks):
     return scene.points_world[[scene.feature_point[i][f] for i, f in (t.observations[0] for t in landmarks.tracks)]]
 
@@ -74,16 +70,17 @@ def test_pose_priors_recover_cameras_and_landmarks(circle, tags):
     lm, problem = _setup(circle, tags)
     res = bundle_adjust(problem, TAG_CFG)
     rep = res.report
-    truth_c = _centres(circle.world_T_cams)
-    err_c = np.linalg.norm(_centres(res.world_T_cams) - truth_c, axis=1)
-    err_tag = np.linalg.norm(_centres(tags) - truth_c, axis=1)
+    truth_c = camera_centres(circle.world_T_cams)
+    err_c = np.linalg.norm(camera_centres(res.world_T_cams) - truth_c, axis=1)
+    err_tag = np.linalg.norm(camera_centres(tags) - truth_c, axis=1)
     assert np.median(err_c) < 2.5e-3 < np.median(err_tag) / 3
     out = landmarks_after_bundle(lm, problem, res)
     err_p = np.linalg.norm(out.points_world - _truth_points(circle, out), axis=1)
     assert np.median(err_p) < 2.5e-3
     # shape: after removing the tag-limited similarity, sub-millimetre
-    s, R, t = umeyama_similarity(_centres(res.world_T_cams), truth_c)
-    assert np.median(np.linalg.norm(apply_similarity(s, R, t, _centres(res.world_T_cams)) - truth_c, axis=1)) < 3e-4
+    est_c = camera_centres(res.world_T_cams)
+    s, R, t = umeyama_similarity(est_c, truth_c)
+    assert np.median(np.linalg.norm(apply_similarity(s, R, t, est_c) - truth_c, axis=1)) < 3e-4
     rot = [rotation_angle_deg(a[:3, :3], b[:3, :3]) for a, b in zip(res.world_T_cams, circle.world_T_cams)]
     assert np.median(rot) < 0.6  # these tags' mean rotation error is 0.36 deg (the gauge)
     rel = [rotation_angle_deg(a[:3, :3].T @ res.world_T_cams[0][:3, :3], b[:3, :3].T @ circle.world_T_cams[0][:3, :3])
@@ -105,14 +102,15 @@ def test_robust_loss_survives_gross_outliers(circle, tags, loss):
     px[bad] = rng.uniform([0, 0], [639, 479], (int(bad.sum()), 2))
     corrupted = dataclasses.replace(problem, obs_px=px)
     res = bundle_adjust(corrupted, dataclasses.replace(TAG_CFG, robust_loss=loss))
-    err_c = np.linalg.norm(_centres(res.world_T_cams) - _centres(circle.world_T_cams), axis=1)
+    err_c = np.linalg.norm(camera_centres(res.world_T_cams) - camera_centres(circle.world_T_cams), axis=1)
     assert np.median(err_c) < 3e-3
     assert (~res.observation_inlier[bad]).mean() > 0.97
     assert res.observation_inlier[~bad].mean() > 0.99
     assert res.report.final_rmse_px < 1.0
     # the same data without a robust loss is dragged off by the outliers
     plain = bundle_adjust(corrupted, dataclasses.replace(TAG_CFG, robust_loss="none"))
-    assert np.median(np.linalg.norm(_centres(plain.world_T_cams) - _centres(circle.world_T_cams), axis=1)) > 5e-3
+    drift = np.linalg.norm(camera_centres(plain.world_T_cams) - camera_centres(circle.world_T_cams), axis=1)
+    assert np.median(drift) > 5e-3
 
 
 def test_calibration_in_graph_recovers_focal_and_k1():
@@ -127,7 +125,7 @@ def test_calibration_in_graph_recovers_focal_and_k1():
     assert res.report.k1 == pytest.approx(-0.05, abs=0.005)
     assert res.intrinsics[0].K[0, 0] == res.report.focal_px and res.intrinsics[0].dist[0] == res.report.k1
     assert res.report.final_rmse_px < 1.0
-    err_c = np.linalg.norm(_centres(res.world_T_cams) - _centres(scene.world_T_cams), axis=1)
+    err_c = np.linalg.norm(camera_centres(res.world_T_cams) - camera_centres(scene.world_T_cams), axis=1)
     assert np.median(err_c) < 2e-3
 
 
@@ -153,11 +151,12 @@ def test_hand_eye_recovers_mount_offset():
     assert rotation_angle_deg(res.tag_T_cam[:3, :3], mount[:3, :3]) < 0.2
     assert res.report.hand_eye_translation_mm == pytest.approx(20.0, abs=2.0)
     assert res.report.hand_eye_rotation_deg == pytest.approx(2.0, abs=0.2)
-    err_c = np.linalg.norm(_centres(res.world_T_cams) - _centres(scene.world_T_cams), axis=1)
+    err_c = np.linalg.norm(camera_centres(res.world_T_cams) - camera_centres(scene.world_T_cams), axis=1)
     assert np.median(err_c) < 3e-3
     # without hand-eye the cameras stay near the (offset) tags
     plain = bundle_adjust(problem, dataclasses.replace(cfg, hand_eye=False))
-    assert np.median(np.linalg.norm(_centres(plain.world_T_cams) - _centres(scene.world_T_cams), axis=1)) > 1e-2
+    offset = np.linalg.norm(camera_centres(plain.world_T_cams) - camera_centres(scene.world_T_cams), axis=1)
+    assert np.median(offset) > 1e-2
 
 
 def test_hand_eye_factor_jacobians_match_numerical():
@@ -266,7 +265,7 @@ def test_gauge_without_priors_fixes_first_camera_and_scale(circle):
     np.testing.assert_allclose(res.world_T_cams[0], circle.world_T_cams[0], atol=1e-5)
     d = np.linalg.norm(res.world_T_cams[1][:3, 3] - res.world_T_cams[0][:3, 3])
     assert d == pytest.approx(np.linalg.norm(start[1][:3, 3] - start[0][:3, 3]), rel=1e-4)
-    err_c = np.linalg.norm(_centres(res.world_T_cams) - _centres(circle.world_T_cams), axis=1)
+    err_c = np.linalg.norm(camera_centres(res.world_T_cams) - camera_centres(circle.world_T_cams), axis=1)
     assert np.median(err_c) < 1e-3
     assert res.report.num_priors == 0 and "camera 0 fixed" in res.report.gauge
 
@@ -284,7 +283,7 @@ def test_tags_own_sigmas_let_exact_centres_outweigh_a_systematic_rotation_error(
     errors = []
     for sigmas in (None, np.tile([0.005, 3.0], (24, 1))):
         res = bundle_adjust(dataclasses.replace(problem, prior_sigmas=sigmas), config)
-        centre = np.linalg.norm(_centres(res.world_T_cams) - _centres(circle.world_T_cams), axis=1)
+        centre = np.linalg.norm(camera_centres(res.world_T_cams) - camera_centres(circle.world_T_cams), axis=1)
         rot = [rotation_angle_deg(a[:3, :3], b[:3, :3]) for a, b in zip(res.world_T_cams, circle.world_T_cams)]
         errors.append((np.median(centre), np.median(rot)))
     (tight_c, tight_r), (own_c, own_r) = errors

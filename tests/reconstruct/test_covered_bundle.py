@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from sfm_scene import make_scene, perturb_pose, verified_pairs
+from sfm_scene import camera_centres, make_scene, perturb_pose, verified_pairs
 
 from reconstruct.bundle import BundleConfig, bundle_adjust, problem_from_landmarks
 from reconstruct.covered_bundle import covered_bundle_adjust
@@ -33,10 +33,6 @@ def setup():
     return scene, tags, intr, tracks, lm
 
 
-def _centres(poses):
-    return np.array([T[:3, 3] for T in poses])
-
-
 def test_covered_round_gives_the_whole_track_cameras_within_a_fraction_of_a_millimetre(setup):
     scene, tags, intr, _, lm = setup
     problem = problem_from_landmarks(lm, scene.features, intr, tags, tags)
@@ -55,11 +51,11 @@ def test_covered_round_gives_the_whole_track_cameras_within_a_fraction_of_a_mill
     assert cov.observation_inlier.shape == (problem.obs_cam.size,) and cov.points_world.shape == (800, 3)
     assert not cov.observation_inlier[bad].any()
     assert abs(rep.observations_removed - whole.report.observations_removed) < 0.1 * whole.report.observations_removed
-    diff = np.linalg.norm(_centres(cov.world_T_cams) - _centres(whole.world_T_cams), axis=1)
+    diff = np.linalg.norm(camera_centres(cov.world_T_cams) - camera_centres(whole.world_T_cams), axis=1)
     assert np.median(diff) < 5e-4 and diff.max() < 1e-3  # the tags alone are 10 mm off
-    truth = _centres(scene.world_T_cams)
-    err_whole = np.median(np.linalg.norm(_centres(whole.world_T_cams) - truth, axis=1))
-    err_cov = np.median(np.linalg.norm(_centres(cov.world_T_cams) - truth, axis=1))
+    truth = camera_centres(scene.world_T_cams)
+    err_whole = np.median(np.linalg.norm(camera_centres(whole.world_T_cams) - truth, axis=1))
+    err_cov = np.median(np.linalg.norm(camera_centres(cov.world_T_cams) - truth, axis=1))
     assert err_cov < 1.2 * err_whole + 2e-4 and err_whole < 2.5e-3
     assert np.median(np.linalg.norm(cov.points_world - whole.points_world, axis=1)) < 1e-4
     assert cov.report.final_rmse_px < 1.1 * whole.report.final_rmse_px
@@ -81,7 +77,7 @@ def test_prior_back_end_with_the_cap_biting_stays_with_the_uncapped_run(setup):
     assert [r.points_refined_fixed_cameras for r in whole.bundle_rounds] == [0, 0, 0]
     assert all(r.points_refined_fixed_cameras > 0 for r in capped.bundle_rounds[1:])
     assert all(r.num_observations <= NUM_CAMERAS * 120 + 2 * 435 + 60 * 30 for r in capped.bundle_rounds[1:])
-    diff = np.linalg.norm(_centres(capped.world_T_cams) - _centres(whole.world_T_cams), axis=1)
+    diff = np.linalg.norm(camera_centres(capped.world_T_cams) - camera_centres(whole.world_T_cams), axis=1)
     assert diff.max() < 1e-3
     n_whole, n_capped = len(whole.landmarks.tracks), len(capped.landmarks.tracks)
     assert abs(n_capped - n_whole) <= 0.02 * n_whole
