@@ -131,13 +131,11 @@ def write_colmap_text(model: SparseModel, sparse_dir: str | Path) -> Path:
     for i in reg:
         sel = obs[:, 0] == i
         point3d_of[i][obs[sel, 1]] = owner[sel] + 1
-    # owner is sorted (track by track): each point's track is one slice; the lines are written
-    # as they are formatted, so the text of a large model is never held whole
-    bounds = np.searchsorted(owner, np.arange(len(tracks) + 1))
     n_obs = sum(int((v >= 0).sum()) for v in point3d_of.values())
     atomic_write_text(out / "cameras.txt", "# Camera list with one line of data per camera:\n"
                  "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
                  f"# Number of cameras: {len(cam_lines)}\n" + "".join(f"{line}\n" for line in cam_lines))
+    # the lines are written as they are formatted, so the text of a large model is never held whole
     with atomic_writer(out / "images.txt") as f:
         f.write(("# Image list with two lines of data per image:\n"
                  "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n"
@@ -148,20 +146,47 @@ def write_colmap_text(model: SparseModel, sparse_dir: str | Path) -> Path:
             cam_T_world = invert_transform(model.world_T_cams[i])
             q = gtsam.Rot3(cam_T_world[:3, :3]).toQuaternion()
             qw, qx, qy, qz = q.w(), q.x(), q.y(), q.z()
-            xy = model.features_px[i] + COLMAP_PIXEL_OFFSET
             f.write((f"{i + 1} {_fmt([qw, qx, qy, qz])} {_fmt(cam_T_world[:3, 3])} {image_cam[i]} "
-                     f"{model.image_names[i]}\n"
-                     + " ".join(f"{x!r} {y!r} {pid}" for (x, y), pid in zip(xy.tolist(), point3d_of[i].tolist()))
-                     + "\n").encode())
+                     f"{model.image_names[i]}\n{_points2d(model.features_px[i], point3d_of[i])}\n").encode())
     with atomic_writer(out / "points3D.txt") as f:
         f.write(("# 3D point list with one line of data per point:\n"
                  "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n"
                  f"# Number of points: {len(tracks)}\n").encode())
-        for p, (X, c, err) in enumerate(zip(model.landmarks.points_world.tolist(), model.landmarks.colors_rgb.tolist(),
-                                            np.asarray(model.point_errors_px, dtype=np.float64).tolist())):
-            track = " ".join(f"{img + 1} {feat}" for img, feat in obs[bounds[p]:bounds[p + 1]].tolist())
-            f.write(f"{p + 1} {_fmt(X)} {c[0]} {c[1]} {c[2]} {err!r} {track}\n".encode())
+        for text in _points3d(model.landmarks.points_world, model.landmarks.colors_rgb, model.point_errors_px,
+                              obs, owner):
+            f.write(text.encode())
     return out
+
+
+def _points2d(features_px: np.ndarray, point_ids: np.ndarray) -> str:
+    """An image's POINTS2D line without its newline: "X Y POINT3D_ID" per feature, the (F, 2)
+    raw-pixel `features_px` shifted to COLMAP's convention, as the shortest repr of each float64.
+    The fields are interleaved into one list and formatted by a single C-level pass (`map(repr)`:
+    an int's repr is its str), not a Python expression per feature."""
+    xy = features_px + COLMAP_PIXEL_OFFSET
+    fields: list = [None] * (3 * len(point_ids))
+    fields[0::3] = xy[:, 0].tolist()
+    fields[1::3] = xy[:, 1].tolist()
+    fields[2::3] = point_ids.tolist()
+    return " ".join(map(repr, fields))
+
+
+def _points3d(points_world: np.ndarray, colors_rgb: np.ndarray, errors_px: np.ndarray, obs: np.ndarray,
+              owner: np.ndarray, lines_per_chunk: int = 4096):
+    """points3D.txt's data lines in chunks of `lines_per_chunk`: per point its id, X Y Z, R G B,
+    ERROR and TRACK (image id, feature index) from the (M, 2) observations `obs` of the
+    registered images, whose (M,) sorted `owner` gives each one's point."""
+    n = points_world.shape[0]
+    bounds = (2 * np.searchsorted(owner, np.arange(n + 1))).tolist()  # owner is sorted: a point's track is one slice
+    track_fields = list(map(str, (obs + np.array([1, 0], np.int64)).ravel().tolist()))
+    xyz, rgb = points_world.tolist(), colors_rgb.tolist()
+    errors = np.asarray(errors_px, dtype=np.float64).tolist()
+    for start in range(0, n, lines_per_chunk):
+        yield "".join(f"{p + 1} {x!r} {y!r} {z!r} {r} {g} {b} {errors[p]!r} "
+                      f"{' '.join(track_fields[bounds[p]:bounds[p + 1]])}\n"
+                      for p, (x, y, z), (r, g, b) in zip(range(start, min(n, start + lines_per_chunk)),
+                                                       xyz[start:start + lines_per_chunk],
+                                                       rgb[start:start + lines_per_chunk]))
 
 
 # ----------------------------------------------------------------------------------------------

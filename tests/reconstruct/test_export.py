@@ -1,12 +1,13 @@
 """Exports read back: PLY by plyfile, the COLMAP text model by pycolmap, cameras.json, the plot."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from plyfile import PlyData
 
-from reconstruct.export import SparseModel, colmap_camera_params, export_model, write_ply
+from reconstruct.export import SparseModel, colmap_camera_params, export_model, write_colmap_text, write_ply
 from rig.core.geometry import invert_transform, project_pinhole as project_points
 from rig.core.camera import Intrinsics
 from reconstruct.types import Landmarks, Track
@@ -99,3 +100,31 @@ def test_colmap_distortion_read_back(tmp_path):
     assert cam.model.name == "OPENCV"
     np.testing.assert_allclose(cam.params, [500, 500, 320, 240, 0.05, -0.01, 0, 0])
     assert "plot" not in files
+
+
+def test_colmap_text_fields_exact(tmp_path):
+    """Every number of images.txt and points3D.txt is the shortest repr of the model's float64
+    value (2D points shifted by +0.5), with the ids of the model; an image without features
+    writes an empty POINTS2D line."""
+    model, _ = scene_model()
+    feats = list(model.features_px)
+    feats[1] = feats[1] * np.float64(1.0 / 3.0)  # values with 17 significant digits
+    feats[3] = np.zeros((0, 2))
+    tracks = tuple(Track(t.observations[t.observations[:, 0] != 3]) for t in model.landmarks.tracks)
+    model = replace(model, features_px=tuple(feats), landmarks=replace(model.landmarks, tracks=tracks))
+    out = write_colmap_text(model, tmp_path / "sparse")
+    lines = [ln for ln in (out / "images.txt").read_text().split("\n")[4:]]
+    assert lines[-1] == "" and len(lines) == 2 * 5 + 1
+    point_of = {(int(i), int(f)): p + 1 for p, t in enumerate(tracks) for i, f in t.observations}
+    for k, i in enumerate(model.registered):
+        head, points = lines[2 * k].split(" "), lines[2 * k + 1]
+        assert head[0] == str(i + 1) and head[-1] == f"im{i}.png"
+        expected = [v for f, (x, y) in enumerate(feats[i] + 0.5)
+                    for v in (repr(float(x)), repr(float(y)), str(point_of.get((i, f), -1)))]
+        assert points.split(" ") == expected if expected else points == ""
+    rows = (out / "points3D.txt").read_text().split("\n")[3:-1]
+    assert len(rows) == len(tracks)
+    for p, row in enumerate(rows):
+        X, c, err = model.landmarks.points_world[p], model.landmarks.colors_rgb[p], model.point_errors_px[p]
+        track = [str(v) for i, f in tracks[p].observations if i != 5 for v in (i + 1, f)]
+        assert row.split(" ") == [str(p + 1), *map(repr, X.tolist()), *map(str, c.tolist()), repr(float(err)), *track]
