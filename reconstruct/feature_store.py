@@ -22,7 +22,7 @@ import json
 import logging
 import sqlite3
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, is_dataclass
+from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
 
 import numpy as np
@@ -64,16 +64,28 @@ class StoreError(OSError, ReconstructError):
     """The feature store cannot be opened or written (a disk error, not a corrupt entry)."""
 
 
+_DTYPE_NAMES: dict[np.dtype, str] = {}
+
+
 def _plain(value):
-    """A JSON-stable form of a settings value (dataclasses, arrays, tuples, None)."""
+    """A JSON-stable form of a settings value (dataclasses, arrays, tuples, None). A dataclass's
+    fields are walked as `dataclasses.asdict` would give them, without its deep copy of every
+    value, and a dtype's name is looked up once (`str(dtype)` runs Python code): a run hashes a
+    few keys per pair."""
+    if type(value) in (str, int, float, bool) or value is None:
+        return value
+    if isinstance(value, np.ndarray):
+        dtype = value.dtype
+        name = _DTYPE_NAMES.get(dtype)
+        if name is None:
+            name = _DTYPE_NAMES[dtype] = str(dtype)
+        return [name, list(value.shape), value.tobytes().hex()]
     if is_dataclass(value) and not isinstance(value, type):
-        return _plain(asdict(value))
+        return {f.name: _plain(getattr(value, f.name)) for f in fields(value)}
     if isinstance(value, dict):
         return {str(k): _plain(v) for k, v in sorted(value.items())}
     if isinstance(value, (list, tuple)):
         return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return [str(value.dtype), list(value.shape), value.tobytes().hex()]
     if isinstance(value, (np.generic,)):
         return value.item()
     return value

@@ -90,6 +90,10 @@ class _Run:
         self.reextracted: set[int] = set()
         self.early: EarlyFocal | None = None
         self.stored_verifications: set[str] = set()
+        # store keys already hashed (a pair's job is built two or three times): matches per (a, b),
+        # verification per (k, a, b) with the K bytes and the image intrinsics it was made with
+        self.match_keys: dict[tuple[int, int], str] = {}
+        self.verify_keys: dict[tuple[int, int, int], tuple] = {}
 
     # -------------------------------------------------------------- jobs
 
@@ -98,7 +102,9 @@ class _Run:
         intrinsics) it verifies, else (self-calibration pending) it fits F."""
         ia, ib = self.images[a].intrinsics, self.images[b].intrinsics
         cfg = self.config
-        match_key = pair_key("matches", self.keys[a], self.keys[b], cfg.ratio_test)
+        match_key = self.match_keys.get((a, b))
+        if match_key is None:
+            match_key = self.match_keys[a, b] = pair_key("matches", self.keys[a], self.keys[b], cfg.ratio_test)
         fit = verify = None
         if intrinsics is None:
             thr, seed = cfg.ransac.threshold_px, cfg.ransac.seed + k
@@ -107,7 +113,11 @@ class _Run:
             ransac = replace(cfg.ransac, seed=cfg.ransac.seed + k)
             prior = None if self.poses is None else invert_transform(self.poses[b]) @ self.poses[a]
             K1, K2 = intrinsics(a).K, intrinsics(b).K
-            verify = (pair_key("verification", match_key, ia, ib, K1, K2, ransac, prior), K1, K2, ransac, prior)
+            made = self.verify_keys.get((k, a, b))
+            if made is None or made[:2] != (K1.tobytes(), K2.tobytes()) or made[2] is not ia or made[3] is not ib:
+                made = self.verify_keys[k, a, b] = (K1.tobytes(), K2.tobytes(), ia, ib, pair_key(
+                    "verification", match_key, ia, ib, K1, K2, ransac, prior))
+            verify = (made[4], K1, K2, ransac, prior)
         return PairJob(k, a, b, (self.keys[a], self.keys[b]), (ia, ib), match_key, cfg.ratio_test, fit, verify)
 
     def _record(self, key: str, read: Callable):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import sqlite3
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -78,6 +79,30 @@ def test_entries_round_trip_and_keys_follow_their_inputs(tmp_path):
     assert image_key(view, 640, SiftConfig(), None) != key  # the file's content, not its name
     assert settings_hash(TwoSetRansacConfig(seed=1)) != settings_hash(TwoSetRansacConfig(seed=2))
 
+
+
+@dataclass(frozen=True)
+class _Inner:
+    sigma: float = 1.6
+    sizes: tuple = (3, 5)
+
+
+@dataclass(frozen=True)
+class _Settings:
+    name: str = "x"
+    inner: _Inner = _Inner()
+    table: dict = field(default_factory=lambda: {"b": [1, 2.5], "a": None})
+    mask: np.ndarray = field(default_factory=lambda: np.arange(4, dtype=np.int32))
+    flag: bool = True
+    scale: np.float64 = np.float64(0.1)
+
+
+def test_settings_hash_is_stable():
+    """The key of fixed settings (nested dataclasses, a dict, arrays, numpy scalars, None) is the
+    one earlier versions computed, so a store they wrote is still read."""
+    key = settings_hash("verification", "ab" * 20, Intrinsics(K, np.zeros(5), 640, 480), _Settings(), (_Inner(2.0),),
+                        np.eye(4), None, 7)
+    assert key == "272d3c166d4a67d3bc43e688f6f7adcd4aea7755"  # main 1a760c9's code
 
 def test_damaged_entry_and_damaged_file_are_reported_and_recomputed(tmp_path, caplog):
     rng = np.random.default_rng(3)
