@@ -8,6 +8,8 @@ on a console and INFO under systemd; -v shows INFO, -vv DEBUG; -q shows errors o
 
 from __future__ import annotations
 
+import atexit
+import gc
 import logging
 import os
 import sys
@@ -34,6 +36,15 @@ def load_config(path: str | None):
     from rig.devices.config import default_rig_config, load_rig_config
 
     return load_rig_config(path) if path else default_rig_config()
+
+
+def _freeze_at_exit() -> None:
+    """Move every object to the garbage collector's permanent generation as the interpreter
+    exits, so that its finalization's collections do not trace them all (the modules of gtsam,
+    SciPy and OpenCV hold many): the process ends sooner and the system takes the memory back
+    as it would. The commands close their files, stores and pools before they return; objects
+    alive at exit are not guaranteed their finalizers by Python in any case."""
+    gc.freeze()
 
 
 class _Group(click.Group):
@@ -75,3 +86,5 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
         raise click.UsageError("-v and -q exclude each other")
     ctx.meta["rig.quiet"] = quiet
     setup_logging(verbose, quiet)
+    atexit.unregister(_freeze_at_exit)  # once per process, however often the group is invoked (tests)
+    atexit.register(_freeze_at_exit)
