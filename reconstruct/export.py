@@ -7,6 +7,7 @@ COLMAP stores the world->camera pose: qvec (w, x, y, z) of R = cam_R_world and t
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 from dataclasses import dataclass
@@ -223,10 +224,12 @@ def write_cameras_json(model: SparseModel, path: str | Path, priors: tuple[np.nd
 # Plot
 
 
+@functools.cache
 def prepare_plotting() -> None:
     """Import matplotlib with its file-only backend and render one small 3D figure in memory,
     which loads the fonts and the 3D toolkit: what makes a first `plot_cameras` slow, so a
-    pipeline runs this early in a spare process."""
+    pipeline runs this early in a spare process. Once per process: `plot_camera_sets` calls it
+    again, and the figure is not drawn a second time in the process that drew it first."""
     import io
 
     import matplotlib
