@@ -150,12 +150,20 @@ def assemble_model(names: Sequence[str], intrinsics_all: Sequence[Intrinsics | N
         initial[i] = backend.initial_world_T_cams[k]
         intr[i] = backend.intrinsics[k]
         feats_px[i] = features[k].points_px
-    ok = np.asarray(loaded, dtype=np.int64)
     lm = backend.landmarks
-    lm_all = Landmarks(lm.points_world, lm.colors_rgb,
-                       tuple(Track(np.column_stack([ok[t.observations[:, 0]], t.observations[:, 1]]))
-                             for t in lm.tracks))
+    lm_all = lm if tuple(loaded) == tuple(range(n_all)) else replace(lm, tracks=_reindexed(lm.tracks, loaded))
     errors = landmark_errors_px(lm, features, backend.intrinsics, backend.world_T_cams) if len(loaded) \
         else np.zeros(0)
     return SparseModel(tuple(names), tuple(intr), tuple(poses), tuple(feats_px), lm_all,
                        np.asarray(errors, dtype=np.float64), tuple(initial), backend.initial_points_world)
+
+
+def _reindexed(tracks: Sequence[Track], loaded: Sequence[int]) -> tuple[Track, ...]:
+    """The tracks with their image column mapped from loaded-image index k to the dataset index
+    loaded[k]: all observations mapped at once, then split back into one view per track."""
+    if not tracks:
+        return ()
+    obs, _ = stack_observations(tracks)
+    obs = np.column_stack([np.asarray(loaded, dtype=np.int64)[obs[:, 0]], obs[:, 1]])
+    ends = np.cumsum([len(t.observations) for t in tracks[:-1]], dtype=np.int64)
+    return tuple(Track(o) for o in np.split(obs, ends))
