@@ -11,8 +11,9 @@ the seconds from the polish round's end to the "exported" line (model assembly, 
 text, cameras.json), from there to the "reconstruction:" line (the wait for the camera plot, the
 report) and from there to the process's end (the plot process's shutdown, the output folder
 swapped in, the summary, the interpreter's exit), with the load average. The second form runs
-the pipeline once in this process (the PYTHONPATH tree's code, one process) and times `write_colmap_text` and
-`plot_camera_sets` on its model, `--repeat` calls each.
+the pipeline once in this process (the PYTHONPATH tree's code, no worker processes), prints the
+store keys it hashed (`feature_store.settings_hash` calls and their time) and times
+`write_colmap_text` and `plot_camera_sets` on its model, `--repeat` calls each.
 """
 
 from __future__ import annotations
@@ -80,13 +81,29 @@ def tails(args) -> None:
 
 
 def exports(args) -> None:
+    import reconstruct.feature_store as store
     from reconstruct.export import plot_camera_sets, prepare_plotting, write_colmap_text
     from reconstruct.pipeline import run_reconstruct
 
+    hashing = {"calls": 0, "s": 0.0}
+    settings_hash = store.settings_hash
+
+    def counted(*parts):
+        t0 = time.perf_counter()
+        try:
+            return settings_hash(*parts)
+        finally:
+            hashing["calls"] += 1
+            hashing["s"] += time.perf_counter() - t0
+
+    store.settings_hash = counted  # image_key and pair_key look it up in the module at each call
     with tempfile.TemporaryDirectory(prefix="rig-bench-tail-") as tmp:
         out = Path(tmp) / "out"
         shutil.copytree(args.store, out)
-        model = run_reconstruct(args.stack, out, workers=1).model  # no worker processes: the store has it all
+        result = run_reconstruct(args.stack, out, workers=1)  # no worker processes: the store has it all
+        model, front = result.model, result.report["front_end"]
+        print(f"re-run: {front['images_from_store']} images and {front['pairs_from_store']} pairs from the store; "
+              f"settings_hash {hashing['calls']} calls, {1000 * hashing['s']:.1f} ms")
         prepare_plotting()  # as the pipeline's plot process has done before it draws
         before = [T for T in model.initial_world_T_cams if T is not None]
         after = [T for T in model.world_T_cams if T is not None]
