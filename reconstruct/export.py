@@ -174,20 +174,22 @@ def _points2d(features_px: np.ndarray, point_ids: np.ndarray) -> str:
 
 def _points3d(points_world: np.ndarray, colors_rgb: np.ndarray, errors_px: np.ndarray, obs: np.ndarray,
               owner: np.ndarray, lines_per_chunk: int = 4096):
-    """points3D.txt's data lines in chunks of `lines_per_chunk`: per point its id, X Y Z, R G B,
-    ERROR and TRACK (image id, feature index) from the (M, 2) observations `obs` of the
-    registered images, whose (M,) sorted `owner` gives each one's point."""
+    """points3D.txt's data lines in chunks of `lines_per_chunk` points: per point its id, X Y Z,
+    R G B, ERROR and TRACK (image id, feature index) from the (M, 2) observations `obs` of the
+    registered images, whose (M,) sorted `owner` gives each one's point. Only a chunk's values
+    are ever converted to Python objects at once."""
     n = points_world.shape[0]
-    bounds = (2 * np.searchsorted(owner, np.arange(n + 1))).tolist()  # owner is sorted: a point's track is one slice
-    track_fields = list(map(str, (obs + np.array([1, 0], np.int64)).ravel().tolist()))
-    xyz, rgb = points_world.tolist(), colors_rgb.tolist()
-    errors = np.asarray(errors_px, dtype=np.float64).tolist()
+    rows = np.searchsorted(owner, np.arange(n + 1))  # owner is sorted: a point's track is one slice of obs
+    errors = np.asarray(errors_px, dtype=np.float64)
     for start in range(0, n, lines_per_chunk):
-        yield "".join(f"{p + 1} {x!r} {y!r} {z!r} {r} {g} {b} {errors[p]!r} "
-                      f"{' '.join(track_fields[bounds[p]:bounds[p + 1]])}\n"
-                      for p, (x, y, z), (r, g, b) in zip(range(start, min(n, start + lines_per_chunk)),
-                                                       xyz[start:start + lines_per_chunk],
-                                                       rgb[start:start + lines_per_chunk]))
+        stop = min(n, start + lines_per_chunk)
+        first = rows[start]
+        fields = list(map(str, (obs[first:rows[stop]] + np.array([1, 0], np.int64)).ravel().tolist()))
+        bounds = (2 * (rows[start:stop + 1] - first)).tolist()
+        yield "".join(f"{p} {x!r} {y!r} {z!r} {r} {g} {b} {e!r} {' '.join(fields[bounds[k]:bounds[k + 1]])}\n"
+                      for k, (p, (x, y, z), (r, g, b), e) in enumerate(zip(
+                          range(start + 1, stop + 1), points_world[start:stop].tolist(),
+                          colors_rgb[start:stop].tolist(), errors[start:stop].tolist())))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 from plyfile import PlyData
 
-from reconstruct.export import SparseModel, colmap_camera_params, export_model, write_colmap_text, write_ply
+from reconstruct.export import (SparseModel, _points3d, colmap_camera_params, export_model, write_colmap_text,
+                               write_ply)
 from rig.core.geometry import invert_transform, project_pinhole as project_points
 from rig.core.camera import Intrinsics
-from reconstruct.types import Landmarks, Track
+from reconstruct.types import Landmarks, Track, stack_observations
 from tests.reconstruct.sfm_scene import make_scene
 
 
@@ -128,3 +129,8 @@ def test_colmap_text_fields_exact(tmp_path):
         X, c, err = model.landmarks.points_world[p], model.landmarks.colors_rgb[p], model.point_errors_px[p]
         track = [str(v) for i, f in tracks[p].observations if i != 5 for v in (i + 1, f)]
         assert row.split(" ") == [str(p + 1), *map(repr, X.tolist()), *map(str, c.tolist()), repr(float(err)), *track]
+    obs, owner = stack_observations(tracks)  # the same lines when they are made a few points at a time
+    keep = obs[:, 0] != 5
+    chunks = list(_points3d(model.landmarks.points_world, model.landmarks.colors_rgb, model.point_errors_px, obs[keep],
+                            owner[keep], lines_per_chunk=7))
+    assert len(chunks) == -(-len(tracks) // 7) and "".join(chunks).split("\n")[:-1] == rows
