@@ -79,7 +79,7 @@ class PriorBackEndConfig:
     initial_bundle_max_points: int = 3000
     initial_bundle_max_track_length: int = 8
     final_gate_sigmas: float = 3.0
-    gated_bundle_max_iterations: int = 6
+    gated_bundle_max_iterations: int = 5
     full_bundle_observations_per_image: int = 80
     full_bundle_min_observations: int = 80_000
     full_bundle_min_per_image: int = 30

@@ -236,6 +236,19 @@ def test_linear_solvers_and_orderings_agree(circle, tags, change):
     assert other.report.iterations == seq.report.iterations
 
 
+def test_first_damping_reaches_gtsam(circle, tags):
+    """`lambda_initial` is Levenberg-Marquardt's first damping: from 1e-8 the first iteration is
+    nearly Gauss-Newton's and lands next to the optimum; from 100 it is a short gradient step."""
+    _, problem = _setup(circle, tags)
+    ref = bundle_adjust(problem, dataclasses.replace(TAG_CFG, max_iterations=50, relative_error_tol=1e-12,
+                                                     absolute_error_tol=0.0)).report
+    first = {lam: bundle_adjust(problem, dataclasses.replace(TAG_CFG, max_iterations=1, lambda_initial=lam)).report
+             for lam in (1e-8, 100.0)}
+    assert all(r.iterations == 1 for r in first.values())
+    assert first[1e-8].final_graph_error < 1.3 * ref.final_graph_error < 0.02 * ref.initial_graph_error
+    assert first[100.0].final_graph_error > 0.9 * ref.initial_graph_error
+
+
 def test_report_gives_seconds_per_iteration(circle, tags):
     _, problem = _setup(circle, tags)
     rep = bundle_adjust(problem, TAG_CFG).report

@@ -203,13 +203,19 @@ def test_round_schedule_is_coarse_gated_polish():
     assert (coarse.landmarks, coarse.estimate_mount, coarse.max_iterations, coarse.retriangulate_after) == \
         ("subset", True, 15, True)
     assert (gated.landmarks, gated.estimate_mount, gated.inlier_gate_sigmas, gated.max_iterations) == \
-        ("all", False, 3.0, 6)
-    assert (polish.inlier_gate_sigmas, polish.max_iterations, polish.retriangulate_after) == (0.0, 100, False)
+        ("all", False, 3.0, 5)
+    assert gated.lambda_initial is None and coarse.lambda_initial is None  # the bundle config's
+    assert (polish.inlier_gate_sigmas, polish.max_iterations, polish.retriangulate_after, polish.lambda_initial) == \
+        (0.0, 100, False, 1e-8)
     # no gate: one full round after the coarse one; caps never above the bundle's own
     rounds = round_schedule(PriorBackEndConfig(final_gate_sigmas=0.0), BundleConfig(max_iterations=10))
     assert [r.name for r in rounds] == ["coarse", "full"] and [r.max_iterations for r in rounds] == [10, 10]
     with pytest.raises(InputError, match="initial_bundle_max_track_length must be 0 .* got 1"):
         PriorBackEndConfig(initial_bundle_max_track_length=1)
+    with pytest.raises(InputError, match="polish_lambda_initial must be > 0, got 0"):
+        PriorBackEndConfig(polish_lambda_initial=0.0)
+    with pytest.raises(InputError, match="lambda_initial must be > 0, got -1"):
+        BundleConfig(lambda_initial=-1.0)
 
 
 def test_max_image_px_defaults_to_the_library_value():
