@@ -223,19 +223,29 @@ def _check_lengths(lengths_m: np.ndarray) -> np.ndarray:
     return lengths
 
 
-def _initial_guess(geom: CableRobotGeometry, lengths: np.ndarray, initial_xyz_m) -> np.ndarray:
-    """The caller's guess, else under the anchors' centroid, half way down; for a tilting base
-    then the level base's position for the lengths, a few cm from the settled pose: started far
-    across the frame, the statics can stop with a taut cable wrongly left slack."""
-    if initial_xyz_m is not None:
-        return np.asarray(initial_xyz_m, dtype=np.float64).reshape(3).copy()
+def _centre_guess(geom: CableRobotGeometry, lengths: np.ndarray) -> np.ndarray:
+    """Under the anchors' centroid, half way down: a level solve from here ends below the anchors."""
     x0 = geom.anchors_m.mean(axis=0) - geom.attachments_m.mean(axis=0)
     x0[2] = geom.max_base_z_m - 0.5 * float(np.mean(lengths))
-    if geom.com_m is not None:
-        level, _ = _level_solve(geom, lengths, x0)
-        if np.all(np.isfinite(level)):
-            return level
     return x0
+
+
+def level_start_m(geom: CableRobotGeometry, lengths_m: np.ndarray) -> np.ndarray:
+    """Where to start the tilting base's statics for cable lengths (4,) m: the level base's
+    position (3,) for them (the start under the anchors' centroid if that solve fails), a few cm
+    from the settled pose; started far across the frame, the statics can stop with a taut cable
+    wrongly left slack."""
+    lengths = _check_lengths(lengths_m)
+    x0 = _centre_guess(geom, lengths)
+    level, _ = _level_solve(geom, lengths, x0)
+    return level if np.all(np.isfinite(level)) else x0
+
+
+def _initial_guess(geom: CableRobotGeometry, lengths: np.ndarray, initial_xyz_m) -> np.ndarray:
+    """The caller's guess, else `level_start_m` for a tilting base, `_centre_guess` for a level one."""
+    if initial_xyz_m is not None:
+        return np.asarray(initial_xyz_m, dtype=np.float64).reshape(3).copy()
+    return _centre_guess(geom, lengths) if geom.com_m is None else level_start_m(geom, lengths)
 
 
 def base_pose_from_lengths(

@@ -37,7 +37,7 @@ from rig.core.configio import to_plain
 from rig.core.errors import CalibrationError
 from rig.core.geometry import TOOL_R_CAM, rot_rpy_deg, rotation_from_rotvec, rotvec_from_rotation
 from rig.devices.cable import statics
-from rig.devices.cable.kinematics import cable_lengths_m
+from rig.devices.cable.kinematics import cable_lengths_m, level_start_m
 from rig.devices.config import RigConfig
 from rig.devices.model import RigModel, cable_geometry
 
@@ -165,8 +165,10 @@ class _Problem:
         body = statics.RigidBase(prm.anchors_m, self.model.cable.attachments_m, self.model.cable.base_mass_kg, np.zeros(3))
         lengths = self.park_lengths_m + prm.drum_scale * (self.obs.cable_lengths_m - self.park_lengths_m)
         com = self.com_nominal + self.com_share * prm.com_offset_m
-        p0 = self.p_guess if self.p_guess is not None else np.broadcast_to(self.rig.cable.home_xyz_m, (len(lengths), 3))
-        eq = statics.settle(body, lengths, com, p0)
+        if self.p_guess is None:  # the level base's positions: from home, edge shots can settle with a cable slack
+            geom = dataclasses.replace(self.model.cable, anchors_m=prm.anchors_m)
+            self.p_guess = np.array([level_start_m(geom, shot) for shot in lengths])
+        eq = statics.settle(body, lengths, com, self.p_guess)
         self.p_guess = eq.p_m
         world_T_base = np.tile(np.eye(4), (len(lengths), 1, 1))
         world_T_base[:, :3, :3], world_T_base[:, :3, 3] = eq.R, eq.p_m

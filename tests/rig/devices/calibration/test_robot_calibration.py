@@ -18,10 +18,11 @@ from click.testing import CliRunner
 
 from capture.plans import load_plan_params, make_plan
 from rig.cli import main
-from rig.core.geometry import make_transform, rot_rpy_deg, rotation_from_rotvec
-from rig.devices.calibration.robot import calibrate_robot, load_observations
+from rig.core.geometry import make_transform, rot_rpy_deg, rotation_from_rotvec, rotvec_from_rotation
+from rig.devices.cable.kinematics import cable_lengths_m
+from rig.devices.calibration.robot import Observations, _Problem, calibrate_robot, load_observations
 from rig.devices.config import default_rig_config, load_rig_config
-from rig.devices.model import RigModel
+from rig.devices.model import RigModel, cable_geometry
 from rig.devices.sim import true_rig_model
 
 ANCHOR_OFFSET = (0.006, -0.008, 0.0)
@@ -31,31 +32,42 @@ MOUNT = make_transform(rot_rpy_deg(0.3, -0.4, 0.0), np.array([0.003, -0.004, 0.0
 GAUGE = make_transform(rotation_from_rotvec(np.radians([0.1, -0.05, 0.2])), np.array([0.004, -0.003, 0.002]))
 
 
+def _shots(cfg, viewpoints, rng):
+    """Encoder readings (the nominal model's commands) and reconstructed poses (the hidden truth
+    under the cable the winches really paid out, seen through MOUNT and GAUGE with noise) of
+    (camera centre, target) pairs: lists of joints (J,), cable lengths (4,) and recon_T_cam (4, 4)."""
+    nominal = RigModel.from_sections(cfg.cable, cfg.arm)
+    truth = true_rig_model(cfg.cable, cfg.arm, cfg.sim)
+    park_lengths = cable_lengths_m(cable_geometry(cfg.cable), cfg.cable.home_xyz_m)
+    joints, lengths, poses = [], [], []
+    for centre, target in viewpoints:
+        sol = nominal.solve_viewpoint(np.asarray(centre), np.asarray(target))
+        true_lengths = park_lengths + cfg.sim.true_drum_scale * (sol.cable_lengths_m - park_lengths)
+        T = truth.pose_from_encoders(true_lengths, sol.joints_rad, sol.base_xyz_m).world_T_cam @ MOUNT
+        noise = make_transform(rotation_from_rotvec(np.radians(rng.normal(0, 0.02 / np.sqrt(3), 3))),
+                               rng.normal(0, 0.0003 / np.sqrt(3), 3))
+        joints.append(sol.joints_rad)
+        lengths.append(sol.cable_lengths_m)
+        poses.append(GAUGE @ T @ noise)
+    return joints, lengths, poses
+
+
 def _write_reconstructions(tmp_path, cfg, shots_per_plant=None):
     """One stack + reconstruction directory per plant, from the nominal commands and the hidden truth."""
     rng = np.random.default_rng(0)
-    nominal = RigModel.from_sections(cfg.cable, cfg.arm)
-    truth = true_rig_model(cfg.cable, cfg.arm, cfg.sim)
     dirs = []
     for plant in cfg.plants:
         plan = make_plan(load_plan_params("circle15deg"), plant.id, plant.xyz_m)
         stack = tmp_path / plant.id
         (stack / "reconstruction").mkdir(parents=True)
         images, cameras = [], []
-        from rig.devices.cable.kinematics import cable_lengths_m
-        from rig.devices.model import cable_geometry
-
-        park_lengths = cable_lengths_m(cable_geometry(cfg.cable), cfg.cable.home_xyz_m)
-        for k, shot in enumerate(plan.shots[:shots_per_plant]):
-            sol = nominal.solve_viewpoint(shot.camera_centre_m, shot.target_m)
-            true_lengths = park_lengths + cfg.sim.true_drum_scale * (sol.cable_lengths_m - park_lengths)
-            T = truth.pose_from_encoders(true_lengths, sol.joints_rad, sol.base_xyz_m).world_T_cam @ MOUNT
-            noise = make_transform(rotation_from_rotvec(np.radians(rng.normal(0, 0.02 / np.sqrt(3), 3))),
-                                   rng.normal(0, 0.0003 / np.sqrt(3), 3))
+        shots = plan.shots[:shots_per_plant]
+        readings = _shots(cfg, [(shot.camera_centre_m, shot.target_m) for shot in shots], rng)
+        for k, (q, lengths, T) in enumerate(zip(*readings)):
             name = f"{k:04d}.png"
-            images.append({"index": k, "file": f"images/{name}", "cable_lengths_m": sol.cable_lengths_m.tolist(),
-                           "joints_rad": sol.joints_rad.tolist()})
-            cameras.append({"index": k, "name": name, "registered": True, "world_T_cam": (GAUGE @ T @ noise).tolist()})
+            images.append({"index": k, "file": f"images/{name}", "cable_lengths_m": lengths.tolist(),
+                           "joints_rad": q.tolist()})
+            cameras.append({"index": k, "name": name, "registered": True, "world_T_cam": T.tolist()})
         (stack / "manifest.json").write_text(json.dumps({"images": images}))
         recon = stack / "reconstruction"
         (recon / "cameras.json").write_text(json.dumps({"cameras": cameras}))
@@ -106,3 +118,33 @@ def test_missing_encoder_readings_are_named(tmp_path):
     (tmp_path / "plant1" / "manifest.json").write_text(json.dumps(manifest))
     r = CliRunner().invoke(main, ["calibrate", "robot", str(dirs[0])])
     assert r.exit_code == 2 and "cameras[3] '0003.png': no encoder readings" in r.output, r.output
+
+
+
+# Viewpoints whose base sits near the frame's edge, close to its minimum cable tension: the
+# statics started at the home position settle their lengths with a cable wrongly left slack,
+# 28 cm from the equilibrium (2 of 3000 reachable viewpoints sampled near the edges).
+EDGE_VIEWPOINTS = [((0.506, 0.277, 0.3235), (0.474, 0.123, 0.04)), ((1.977, 0.33, 0.34), (2.047, 0.182, 0.04))]
+
+
+def test_edge_shots_meet_the_model_from_its_first_evaluation():
+    cfg = default_rig_config()
+    cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, **HIDDEN))
+    plant = cfg.plants[1]
+    plan = make_plan(load_plan_params("circle15deg"), plant.id, plant.xyz_m)
+    viewpoints = [(shot.camera_centre_m, shot.target_m) for shot in plan.shots[:20]] + EDGE_VIEWPOINTS
+    joints, lengths, poses = _shots(cfg, viewpoints, np.random.default_rng(0))
+    n = len(viewpoints)
+    obs = Observations(np.array(poses), np.array(lengths), np.array(joints),
+                       tuple(f"shot{k}" for k in range(n)), np.zeros(n, dtype=int))
+    problem = _Problem(cfg, obs)
+    known = {}  # the rig file's physics, with the camera mount and the gauge the shots were seen through
+    for name, T in (("mount", MOUNT), ("gauge0", GAUGE)):
+        known.update(zip((f"{name}.r{a}" for a in "xyz"), rotvec_from_rotation(T[:3, :3])))
+        known.update(zip((f"{name}.{a}" for a in "xyz"), T[:3, 3]))
+    first = problem.residual(np.array([known.get(name, 0.0) for name in problem.names])).reshape(n, 6)
+    miss_m = np.linalg.norm(first[:, :3], axis=1)
+    # the first evaluation misses by what the hidden parameters move (mm), not by a wrong equilibrium (dm)
+    assert np.max(miss_m) < 0.02, miss_m
+    result = calibrate_robot(cfg, obs)
+    assert np.max(result.after_position_m) < 0.0015, result.after_position_m
