@@ -54,6 +54,10 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
     Exit status 0 when every image was registered, 3 when some were skipped or left out (the
     console lists which and why), 2 when nothing could be registered.
     """
+    if workers > 1:  # the workers' server imports the engine while this process does the same
+        from reconstruct.workers import start_forkserver
+
+        start_forkserver()
     from reconstruct.config import parse_max_image_px
     from reconstruct.errors import InputError
     from rig.core.output_dir import check_output_dir, replaced_dir
@@ -68,10 +72,6 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
     incomplete = incomplete_stack(input_path)
     if incomplete:
         warn(incomplete)
-    if workers > 1:  # the workers' server imports the engine while this process does the same
-        from reconstruct.workers import start_forkserver
-
-        start_forkserver()
     from reconstruct.pipeline import run_reconstruct
 
     mode = "priors" if pairs == "prior" else pairs
