@@ -18,7 +18,7 @@ from reconstruct.export import SparseModel
 from reconstruct.incremental import IncrementalConfig, incremental_reconstruct
 from reconstruct.tracks import restrict_inliers
 from reconstruct.triangulate import TriangulationReport
-from reconstruct.types import Features, Landmarks, PairMatches, Track, TwoViewResult, stack_observations
+from reconstruct.types import Features, Landmarks, PairMatches, Track, TwoViewResult, stack_observations, tracks_from_rows
 from rig.core.camera import Intrinsics
 from rig.core.geometry import invert_transform
 
@@ -160,10 +160,10 @@ def assemble_model(names: Sequence[str], intrinsics_all: Sequence[Intrinsics | N
 
 def _reindexed(tracks: Sequence[Track], loaded: Sequence[int]) -> tuple[Track, ...]:
     """The tracks with their image column mapped from loaded-image index k to the dataset index
-    loaded[k]: all observations mapped at once, then split back into one view per track."""
+    loaded[k]: all observations mapped at once, then split back into row slices (`tracks_from_rows`)."""
     if not tracks:
         return ()
     obs, _ = stack_observations(tracks)
     obs = np.column_stack([np.asarray(loaded, dtype=np.int64)[obs[:, 0]], obs[:, 1]])
-    ends = np.cumsum([len(t.observations) for t in tracks[:-1]], dtype=np.int64)
-    return tuple(Track(o) for o in np.split(obs, ends))
+    ends = np.cumsum([len(t.observations) for t in tracks], dtype=np.int64)
+    return tracks_from_rows(obs, np.r_[0, ends[:-1]], ends)
