@@ -17,6 +17,7 @@ as it finishes; workers open the file read-only and read one image's descriptors
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -64,22 +65,17 @@ class StoreError(OSError, ReconstructError):
     """The feature store cannot be opened or written (a disk error, not a corrupt entry)."""
 
 
-_DTYPE_NAMES: dict[np.dtype, str] = {}
+_dtype_name = functools.cache(str)  # str(dtype) runs Python code; a run hashes a few keys per pair
 
 
 def _plain(value):
     """A JSON-stable form of a settings value (dataclasses, arrays, tuples, None). A dataclass's
     fields are walked as `dataclasses.asdict` would give them, without its deep copy of every
-    value, and a dtype's name is looked up once (`str(dtype)` runs Python code): a run hashes a
-    few keys per pair."""
+    value, and a dtype's name is made once (`_dtype_name`)."""
     if type(value) in (str, int, float, bool) or value is None:
         return value
     if isinstance(value, np.ndarray):
-        dtype = value.dtype
-        name = _DTYPE_NAMES.get(dtype)
-        if name is None:
-            name = _DTYPE_NAMES[dtype] = str(dtype)
-        return [name, list(value.shape), value.tobytes().hex()]
+        return [_dtype_name(value.dtype), list(value.shape), value.tobytes().hex()]
     if is_dataclass(value) and not isinstance(value, type):
         return {f.name: _plain(getattr(value, f.name)) for f in fields(value)}
     if isinstance(value, dict):
