@@ -119,7 +119,7 @@ class BundleRound:
     inlier_gate_sigmas: the round's `BundleConfig.inlier_gate_sigmas` (0 = fixed gate only).
     max_iterations: the round's Levenberg-Marquardt cap.
     retriangulate_after: re-triangulate every track with the round's cameras afterwards.
-    lambda_initial: the round's first Levenberg-Marquardt damping; None = the bundle config's.
+    lambda_initial: the round's first Levenberg-Marquardt damping.
     """
 
     name: str
@@ -127,20 +127,22 @@ class BundleRound:
     estimate_mount: bool
     inlier_gate_sigmas: float
     max_iterations: int
+    lambda_initial: float
     retriangulate_after: bool = False
-    lambda_initial: float | None = None
 
 
 def round_schedule(config: PriorBackEndConfig, bundle: BundleConfig) -> tuple[BundleRound, ...]:
-    """The rounds for `config` (see the module docstring), iteration caps no higher than `bundle`'s."""
-    cap = bundle.max_iterations
+    """The rounds for `config` (see the module docstring), iteration caps no higher than `bundle`'s,
+    `bundle`'s first damping but for the polish's."""
+    cap, lam = bundle.max_iterations, bundle.lambda_initial
     coarse = BundleRound("coarse", "subset", True, bundle.inlier_gate_sigmas,
-                         min(cap, config.initial_bundle_max_iterations), retriangulate_after=True)
+                         min(cap, config.initial_bundle_max_iterations), lam, retriangulate_after=True)
     if config.final_gate_sigmas <= 0:
-        return coarse, BundleRound("full", "all", False, 0.0, cap)
+        return coarse, BundleRound("full", "all", False, 0.0, cap, lam)
     return (coarse,
-            BundleRound("gated", "all", False, config.final_gate_sigmas, min(cap, config.gated_bundle_max_iterations)),
-            BundleRound("polish", "all", False, 0.0, cap, lambda_initial=config.polish_lambda_initial))
+            BundleRound("gated", "all", False, config.final_gate_sigmas, min(cap, config.gated_bundle_max_iterations),
+                        lam),
+            BundleRound("polish", "all", False, 0.0, cap, config.polish_lambda_initial))
 
 
 def observation_cap(config: PriorBackEndConfig, num_images: int) -> int:
@@ -222,8 +224,7 @@ def reconstruct_with_priors(tracks: list[Track], features: Sequence[Features], i
             del sub, lm  # the problem holds their observations; the tracks are rebuilt from it
             round_config = replace(bundle, hand_eye=bundle.hand_eye and spec.estimate_mount,
                                    inlier_gate_sigmas=spec.inlier_gate_sigmas, max_iterations=spec.max_iterations,
-                                   lambda_initial=bundle.lambda_initial if spec.lambda_initial is None
-                                   else spec.lambda_initial)
+                                   lambda_initial=spec.lambda_initial)
             cap = full_cap if spec.landmarks == "all" else 0
             if cap and problem.obs_cam.size > cap:
                 per_image = cap // max(1, len(poses))

@@ -204,12 +204,14 @@ def test_round_schedule_is_coarse_gated_polish():
         ("subset", True, 15, True)
     assert (gated.landmarks, gated.estimate_mount, gated.inlier_gate_sigmas, gated.max_iterations) == \
         ("all", False, 3.0, 5)
-    assert gated.lambda_initial is None and coarse.lambda_initial is None  # the bundle config's
+    assert coarse.lambda_initial == gated.lambda_initial == BundleConfig().lambda_initial == 1e-5  # GTSAM's
     assert (polish.inlier_gate_sigmas, polish.max_iterations, polish.retriangulate_after, polish.lambda_initial) == \
         (0.0, 100, False, 1e-8)
     # no gate: one full round after the coarse one; caps never above the bundle's own
     rounds = round_schedule(PriorBackEndConfig(final_gate_sigmas=0.0), BundleConfig(max_iterations=10))
     assert [r.name for r in rounds] == ["coarse", "full"] and [r.max_iterations for r in rounds] == [10, 10]
+    rounds = round_schedule(PriorBackEndConfig(final_gate_sigmas=0.0), BundleConfig(lambda_initial=1e-3))
+    assert [r.lambda_initial for r in rounds] == [1e-3, 1e-3]
     with pytest.raises(InputError, match="initial_bundle_max_track_length must be 0 .* got 1"):
         PriorBackEndConfig(initial_bundle_max_track_length=1)
     with pytest.raises(InputError, match="polish_lambda_initial must be > 0, got 0"):
