@@ -38,7 +38,8 @@ def serve(db: Path, executor: str = "local", mode: Mode = "forever", config: Wor
     lower_priority(nice)
     ex = make_executor(executor)
     worker = Worker(db, ex, KINDS, config)
-    previous = {sig: signal.signal(sig, lambda signum, _frame: _stop(worker, signum)) for sig in (signal.SIGTERM, signal.SIGINT)}
+    previous = {sig: signal.signal(sig, lambda signum, _frame: worker.request_stop_from_signal(signum))
+                for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         logger.info("worker %s on %s: %s executor, %d slot(s), mode %s", config.owner, db, ex.name, config.slots, mode)
         return worker.run(mode)
@@ -47,7 +48,3 @@ def serve(db: Path, executor: str = "local", mode: Mode = "forever", config: Wor
             signal.signal(sig, handler)
         ex.close()
 
-
-def _stop(worker: Worker, signum: int) -> None:
-    logger.info("%s: finishing or giving back the running job, then stopping", signal.Signals(signum).name)
-    worker.request_stop(signal.Signals(signum).name)

@@ -4,14 +4,16 @@ One attempt: claim (lease) -> if an earlier attempt already committed this job's
 record it -> else a fresh work directory, the body on the executor while a `LeaseKeeper` renews
 the lease -> commit the output (`rig.jobs.outputs`) while the lease is still ours -> the kind's
 `on_commit` step -> mark done. A failed body is retried after its backoff, a permanent failure goes
-to dead; a lost lease drops the attempt without touching anything. `request_stop()` (SIGTERM)
-lets running bodies finish within `stop_grace_s`, then cancels them and gives their jobs back.
+to dead; a lost lease drops the attempt without touching anything. `request_stop()` (SIGTERM,
+through `request_stop_from_signal()` in a handler) lets running bodies finish within
+`stop_grace_s`, then cancels them and gives their jobs back.
 By default one body runs at a time (`slots=1`): a board never runs two reconstructions at once.
 """
 
 from __future__ import annotations
 
 import logging
+import signal
 import threading
 import time
 from collections.abc import Mapping
@@ -97,6 +99,18 @@ class Worker:
             self.report.stopped_by = by
             self._stop_at = time.monotonic()
             self._stop.set()
+
+    def request_stop_from_signal(self, signum: int) -> None:
+        """`request_stop()` for a signal handler, from a new thread: Python runs a handler in the
+        main thread between two bytecodes, possibly while that thread holds the stop event's lock
+        inside `Event.wait`, and taking that non-reentrant lock again there would wait forever.
+        The new thread takes it as soon as the main thread lets go."""
+        threading.Thread(target=self._stop_by_signal, args=(signal.Signals(signum).name,),
+                         name="rig-worker-stop", daemon=True).start()
+
+    def _stop_by_signal(self, name: str) -> None:
+        logger.info("%s: finishing or giving back the running job, then stopping", name)
+        self.request_stop(name)
 
     def run(self, mode: Mode = "forever") -> WorkerReport:
         """Work until stopped (`forever`), after one job (`once`) or when nothing is ready (`drain`)."""

@@ -19,7 +19,7 @@ def main() -> int:
     worker = Worker(db, LocalExecutor(), {syn.KIND.name: syn.KIND},
                     WorkerConfig(lease_s=3.0, poll_s=0.05, stop_grace_s=grace), queue=queue)
     for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: worker.request_stop())
+        signal.signal(sig, lambda signum, _frame: worker.request_stop_from_signal(signum))
     worker.run(mode)
     return 0
 

@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -165,6 +166,22 @@ def test_sigterm_gives_the_running_job_back(tmp_path):
         assert q.events(job.id)[-1]["event"] == "given-back"
         assert "not finished within 1 s" in q.events(job.id)[-1]["detail"]
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
+
+
+def test_a_stop_signal_that_lands_while_the_main_thread_holds_the_stop_lock_still_stops(tmp_path):
+    # A handler runs in the main thread between two bytecodes, here while that thread holds the
+    # stop event's lock as Event.wait does: a worker that logged SIGINT and never stopped (CI).
+    worker = make_worker(tmp_path / "jobs.sqlite3")
+    handler_returned = threading.Event()
+
+    def main_thread_when_the_signal_lands():
+        with worker._stop._cond:
+            worker.request_stop_from_signal(signal.SIGINT)
+            handler_returned.set()
+
+    threading.Thread(target=main_thread_when_the_signal_lands, daemon=True).start()
+    assert handler_returned.wait(5), "the handler waits for a lock its own thread holds"
+    assert worker._stop.wait(5) and worker.report.stopped_by == "SIGINT"
 
 
 def test_corrupt_stacks_go_dead_with_their_reason_while_other_jobs_finish(tmp_path):
