@@ -36,21 +36,22 @@ logger = logging.getLogger(__name__)
 RECONSTRUCTION_DIR = "reconstruction"
 
 
-def reconstruct_stack(stack_dir: Path, out_dir: Path, max_image_px: int | None, workers: int) -> dict[str, Any]:
+def reconstruct_stack(stack_dir: Path, out_dir: Path, max_image_px: int | None, workers: int | None) -> dict[str, Any]:
     """The adapter to the reconstruction: reconstruct `stack_dir` into `out_dir` and summarise
-    (`max_image_px` None: the reconstruction's own default size)."""
+    (`max_image_px`, `workers` None: the reconstruction's own defaults, the board's two cores)."""
     from reconstruct.pipeline import run_reconstruct
 
-    size = {} if max_image_px is None else {"max_image_px": max_image_px}
-    result = run_reconstruct(stack_dir, out_dir, workers=workers, **size)
+    chosen = {name: value for name, value in (("max_image_px", max_image_px), ("workers", workers)) if value is not None}
+    result = run_reconstruct(stack_dir, out_dir, **chosen)
     files = {kind: str(Path(path).resolve().relative_to(out_dir.resolve())) for kind, path in result.files.items()}
     return {"registered": result.num_registered, "views": len(result.model.image_names), "files": files}
 
 
 def reconstruct_step(payload: dict[str, Any], stack_dir: Path, work_dir: Path, results: dict[str, Any]) -> None:
     try:
+        workers = payload.get("workers")
         results["reconstruction"] = reconstruct_stack(stack_dir, work_dir, payload.get("max_image_px"),
-                                                      int(payload.get("workers", 1)))
+                                                      None if workers is None else int(workers))
     except ReconstructError as exc:  # the same stack fails the same way again: no retry
         raise PermanentJobError(f"reconstruction of {stack_dir} failed: {exc}") from None
 
@@ -112,9 +113,11 @@ def stack_ids(stack_dir: Path) -> tuple[str, str]:
 
 
 def enqueue_stack(queue: JobQueue, stack_dir: str | Path, requeue: bool = False,
-                  max_image_px: int | None = None, workers: int = 1) -> tuple[Job, bool]:
+                  max_image_px: int | None = None, workers: int | None = None) -> tuple[Job, bool]:
     """Queue the reconstruction of a complete stack; (job, created). Queuing it again returns the
-    existing job (with `requeue`, puts it back to queued: e.g. after a repair)."""
+    existing job (with `requeue`, puts it back to queued: e.g. after a repair). `max_image_px` and
+    `workers` None leave them to the reconstruction's defaults when the job runs (workers: its
+    processes for features and matching, as `rig reconstruct --workers`)."""
     stack_dir = Path(stack_dir).resolve()
     stack_id, plant_id = stack_ids(stack_dir)
     payload = {"stack": str(stack_dir), "out": str(stack_dir / RECONSTRUCTION_DIR), "stack_id": stack_id,

@@ -99,7 +99,8 @@ def test_scan_skips_the_failing_plant_and_the_worker_reconstructs_the_rest(bed, 
             assert job.state == "done" and job.result["reconstruction"]["registered"] == 8
             out = Path(job.payload["out"])
             assert out == Path(job.payload["stack"]) / "reconstruction"
-            assert (out / job.result["reconstruction"]["files"]["report"]).is_file()
+            report = json.loads((out / job.result["reconstruction"]["files"]["report"]).read_text())
+            assert report["input"]["workers"] == 2  # the board's two cores, as `rig reconstruct`
             assert read_stack(job.payload["stack"]).complete
             analysis = json.loads((out / job.result["analysis"]["file"]).read_text())  # the worker's analysis step
             assert analysis["plant_id"] == job.payload["plant_id"] and analysis["plant"] is not None
