@@ -20,6 +20,12 @@ class ProgressCallback(Protocol):
     def __call__(self, stage: str, done: int, total: int | None, detail: str | None = None) -> None: ...
 
 
+#: The stages that run in the calling process alone, after the front end's worker processes have
+#: ended: from the first of them on, a reconstruction keeps one core busy (the bundle adjustment's
+#: single thread; GTSAM's pip wheel has no TBB), so a scheduler may give the other to other work.
+ONE_CORE_STAGES = frozenset({"triangulation", "incremental", "bundle", "export"})
+
+
 def no_progress(stage: str, done: int, total: int | None, detail: str | None = None) -> None:
     """The callback of a caller that does not watch: does nothing."""
 

@@ -168,6 +168,9 @@ def queue_purge(include_dead, config_file, as_json) -> None:
 @click.option("--drain", "mode", flag_value="drain", help="Run jobs until none is ready, then exit.")
 @click.option("--executor", default="local", show_default=True, help="'local' or dask://HOST:PORT (a Dask scheduler).")
 @click.option("--slots", type=click.IntRange(min=1), default=1, show_default=True, help="Jobs run at once.")
+@click.option("--overlap/--no-overlap", default=True, show_default=True,
+              help="Start the next job beside one whose rest keeps one core busy (a reconstruction's bundle "
+                   "adjustment), its memory budget less what the running job holds.")
 @click.option("--lease-s", type=click.FloatRange(min=1.0), default=60.0, show_default=True,
               help="Lease length; a dead worker's job is taken again after it.")
 @click.option("--stop-grace-s", type=click.FloatRange(min=0.0), default=20.0, show_default=True,
@@ -175,7 +178,7 @@ def queue_purge(include_dead, config_file, as_json) -> None:
 @click.option("--nice", type=click.IntRange(0, 19), default=10, show_default=True, help="CPU niceness (I/O runs idle-class).")
 @config_option
 @json_option
-def worker_cmd(mode, executor, slots, lease_s, stop_grace_s, nice, config_file, as_json) -> None:
+def worker_cmd(mode, executor, slots, overlap, lease_s, stop_grace_s, nice, config_file, as_json) -> None:
     """Reconstruct queued stacks (forever, unless --once or --drain).
 
     SIGTERM (systemd's stop) ends it with status 0, Ctrl-C with 130, once the running job has
@@ -186,7 +189,7 @@ def worker_cmd(mode, executor, slots, lease_s, stop_grace_s, nice, config_file, 
     from rig.jobs.service import serve
     from rig.jobs.worker import WorkerConfig
 
-    config = WorkerConfig(lease_s=lease_s, slots=slots, stop_grace_s=stop_grace_s)
+    config = WorkerConfig(lease_s=lease_s, slots=slots, stop_grace_s=stop_grace_s, overlap=overlap)
     report = serve(db_path(_data_dir(config_file)), executor, mode or "forever", config, nice)
     if as_json:
         _echo_json(report.__dict__)

@@ -4,7 +4,8 @@ A job kind's body is named by reference, "package.module:function", so that it c
 or network boundary as a string; it is called as `body(payload, work_dir)`, writes its outputs into
 the empty directory `work_dir` and returns a small JSON-able summary (or None). `run_body` never
 raises: it returns an `Outcome` saying whether the attempt failed for good (`PermanentJobError`) or
-may be retried (anything else).
+may be retried (anything else). A body whose last part keeps one core busy says so
+(`mark_one_core`), and the worker may run the next body beside it.
 """
 
 from __future__ import annotations
@@ -20,6 +21,13 @@ from typing import Any
 from rig.jobs.errors import PermanentJobError
 
 logger = logging.getLogger(__name__)
+
+#: The file a body creates in its work directory once the rest of its work keeps one core busy
+#: (`mark_one_core`); the worker may then start the next job's body beside it. The commit removes it.
+ONE_CORE_MARK = ".job-one-core"
+#: The payload key through which the worker tells a body started beside others their resident
+#: memory, MB, so that a body with a memory budget takes it off (`Worker`'s overlap).
+BESIDE_MB = "beside_mb"
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,6 +45,17 @@ class Outcome:
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> "Outcome":
         return cls(bool(d["ok"]), d.get("result"), d.get("error"), bool(d.get("permanent")))
+
+
+def mark_one_core(work_dir: Path) -> None:
+    """Tell the worker that the rest of this body keeps one core busy (a reconstruction's bundle
+    adjustment), so that the next job's body may start beside it."""
+    (Path(work_dir) / ONE_CORE_MARK).touch()
+
+
+def marked_one_core(work_dir: Path) -> bool:
+    """Whether the body writing into `work_dir` said the rest of its work keeps one core busy."""
+    return (Path(work_dir) / ONE_CORE_MARK).exists()
 
 
 def resolve(ref: str) -> Callable[..., Any]:

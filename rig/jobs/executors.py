@@ -19,6 +19,9 @@ import time
 from pathlib import Path
 from typing import Any, Protocol
 
+import psutil
+
+from rig.core.procfs import proc_field_bytes
 from rig.jobs.body import Outcome
 from rig.jobs.errors import JobsError
 
@@ -34,6 +37,11 @@ class Running(Protocol):
 
     def cancel(self) -> None:
         """Stop the body (its partial work directory is discarded by the worker)."""
+        ...
+
+    def resident_mb(self) -> float | None:
+        """The memory the body holds on this board, MB (its process's peak so far and its child
+        processes' resident sets now); None when it runs elsewhere or has ended."""
         ...
 
 
@@ -68,6 +76,20 @@ class _ChildRun:
         else:
             self.outcome = Outcome(False, error=f"job process exited with status {code} without an outcome")
         return self.outcome
+
+    def resident_mb(self) -> float | None:
+        try:
+            body = psutil.Process(self.proc.pid)
+            held = proc_field_bytes(self.proc.pid, "status", "VmHWM") or body.memory_info().rss
+            children = body.children(recursive=True)
+        except psutil.Error:  # ended (or not ours to read): it holds nothing here any more
+            return None
+        for child in children:  # the reconstruction's workers, forkserver and plot process
+            try:
+                held += child.memory_info().rss
+            except psutil.Error:  # ended since it was listed
+                pass
+        return held / 2**20
 
     def cancel(self) -> None:
         if self.proc.poll() is None:
@@ -122,6 +144,9 @@ class _DaskRun:
 
     def cancel(self) -> None:
         self.future.cancel()
+
+    def resident_mb(self) -> float | None:
+        return None  # the cluster's memory, not this board's
 
 
 class DaskExecutor:

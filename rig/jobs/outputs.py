@@ -21,6 +21,7 @@ from typing import Any
 
 from rig.core.atomic import atomic_write_text, fsync_directory
 from rig.core.ids import check_id
+from rig.jobs.body import ONE_CORE_MARK
 from rig.jobs.errors import PermanentJobError
 from rig.jobs.queue import Job
 
@@ -73,6 +74,7 @@ def commit(work: Path, final: Path, job: Job, token: str, result: dict[str, Any]
     """Mark `work` and rename it to `final`. False when the same job and generation was already
     committed there by another attempt (ours is discarded)."""
     marker = {"job_id": job.id, "key": job.key, "generation": job.generation, "token": token, "result": result}
+    (work / ONE_CORE_MARK).unlink(missing_ok=True)  # the worker's scheduling note, not an output
     atomic_write_text(work / MARKER, json.dumps(marker, indent=1))
     old = None
     if final.exists():

@@ -24,9 +24,11 @@ from typing import Any
 from capture.errors import StackError
 from capture.stack import COMPLETE, read_stack
 from reconstruct.errors import ReconstructError
+from reconstruct.progress import ONE_CORE_STAGES
 from rig.analysis.analyze import analyze_reconstruction
 from rig.analysis.errors import AnalysisError
 from rig.core.ids import check_id
+from rig.jobs.body import BESIDE_MB, mark_one_core
 from rig.jobs.errors import NotQueueable, PermanentJobError
 from rig.jobs.queue import Job, JobQueue
 from rig.jobs.worker import JobKind
@@ -34,24 +36,49 @@ from rig.jobs.worker import JobKind
 logger = logging.getLogger(__name__)
 
 RECONSTRUCTION_DIR = "reconstruction"
+#: The least memory budget a job started beside others gets, MB; under its own base memory the
+#: front end runs one extraction at a time whatever its budget (reconstruct.extraction_budget).
+MIN_BUDGET_MB = 256.0
 
 
-def reconstruct_stack(stack_dir: Path, out_dir: Path, max_image_px: int | None, workers: int | None) -> dict[str, Any]:
+def reconstruct_stack(stack_dir: Path, out_dir: Path, max_image_px: int | None, workers: int | None,
+                      beside_mb: float = 0.0) -> dict[str, Any]:
     """The adapter to the reconstruction: reconstruct `stack_dir` into `out_dir` and summarise
-    (`max_image_px`, `workers` None: the reconstruction's own defaults, the board's two cores)."""
+    (`max_image_px`, `workers` None: the reconstruction's own defaults, the board's two cores).
+    Its memory budget is the default's less `beside_mb`, what the jobs already running on the
+    board hold; `out_dir` is marked once the reconstruction's one-core stages begin, so the worker
+    may start the next job beside them."""
+    from reconstruct.feature_store import StoreConfig
     from reconstruct.pipeline import run_reconstruct
 
     chosen = {name: value for name, value in (("max_image_px", max_image_px), ("workers", workers)) if value is not None}
-    result = run_reconstruct(stack_dir, out_dir, **chosen)
+    if beside_mb > 0:
+        chosen["memory_budget_mb"] = max(StoreConfig().memory_budget_mb - beside_mb, MIN_BUDGET_MB)
+    result = run_reconstruct(stack_dir, out_dir, progress=_one_core_marker(out_dir), **chosen)
     files = {kind: str(Path(path).resolve().relative_to(out_dir.resolve())) for kind, path in result.files.items()}
     return {"registered": result.num_registered, "views": len(result.model.image_names), "files": files}
+
+
+def _one_core_marker(work_dir: Path) -> Callable[..., None]:
+    """A reconstruction progress callback that marks `work_dir` (`rig.jobs.body.mark_one_core`)
+    when the first of the reconstruction's one-core stages starts."""
+    marked = False
+
+    def progress(stage: str, done: int, total: int | None, detail: str | None = None) -> None:
+        nonlocal marked
+        if not marked and stage in ONE_CORE_STAGES:
+            mark_one_core(work_dir)
+            marked = True
+
+    return progress
 
 
 def reconstruct_step(payload: dict[str, Any], stack_dir: Path, work_dir: Path, results: dict[str, Any]) -> None:
     try:
         workers = payload.get("workers")
         results["reconstruction"] = reconstruct_stack(stack_dir, work_dir, payload.get("max_image_px"),
-                                                      None if workers is None else int(workers))
+                                                      None if workers is None else int(workers),
+                                                      float(payload.get(BESIDE_MB) or 0.0))
     except ReconstructError as exc:  # the same stack fails the same way again: no retry
         raise PermanentJobError(f"reconstruction of {stack_dir} failed: {exc}") from None
 

@@ -7,7 +7,9 @@ the lease -> commit the output (`rig.jobs.outputs`) while the lease is still our
 to dead; a lost lease drops the attempt without touching anything. `request_stop()` (SIGTERM,
 through `request_stop_from_signal()` in a handler) lets running bodies finish within
 `stop_grace_s`, then cancels them and gives their jobs back.
-By default one body runs at a time (`slots=1`): a board never runs two reconstructions at once.
+By default one body runs at a time (`slots=1`), and one more only beside bodies that have marked
+that the rest of their work keeps one core busy (`overlap`): the next stack's front end then runs
+on the core a bundle adjustment leaves idle, told the memory the running bodies hold.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from rig.jobs import outputs, sdnotify
-from rig.jobs.body import Outcome, resolve
+from rig.jobs.body import BESIDE_MB, Outcome, marked_one_core, resolve
 from rig.jobs.errors import JobsError, LeaseLost, PermanentJobError, QueueError
 from rig.jobs.executors import Executor, Running
 from rig.jobs.lease import LeaseKeeper
@@ -50,6 +52,9 @@ class WorkerConfig:
     lease_s: float = 60.0  # renewed every third of it; a dead worker's job is taken again after this
     poll_s: float = 5.0  # idle wait between looks at an empty queue
     slots: int = 1  # bodies run at once
+    # one more body while every running one has marked that the rest of it keeps one core busy
+    # (rig.jobs.body.mark_one_core: a reconstruction's bundle adjustment), told their memory
+    overlap: bool = True
     stop_grace_s: float = 20.0  # after a stop request, running bodies get this long to finish
     owner: str = field(default_factory=default_owner)
 
@@ -120,7 +125,7 @@ class Worker:
             while True:
                 self._ping()
                 if not self._stop.is_set() and not (mode == "once" and claimed):
-                    while len(self._active) < self.config.slots:
+                    while len(self._active) < self._room():
                         started = self._start_next()
                         if started is None:
                             break
@@ -164,9 +169,14 @@ class Worker:
         except OSError as exc:
             self._fail(claim, f"cannot prepare the output directory: {exc}")
             return False
+        payload = job.payload
+        beside = [mb for mb in (a.running.resident_mb() for a in self._active) if mb is not None]
+        if beside:
+            payload = {**payload, BESIDE_MB: round(sum(beside), 1)}
+            logger.info("job %d starts beside %d running job(s) holding %.0f MB", job.id, len(self._active), sum(beside))
         keeper = LeaseKeeper(self.db, claim, self.config.lease_s, clock=self.queue.clock).__enter__()
         try:
-            running = self.executor.submit(kind.body, job.payload, work)
+            running = self.executor.submit(kind.body, payload, work)
         except Exception as exc:  # noqa: BLE001 - an executor that cannot take the job fails the attempt, not the worker
             keeper.__exit__()
             outputs.discard(work)
@@ -261,6 +271,13 @@ class Worker:
         self._active.remove(attempt)
 
     # ------------------------------------------------------------------ helpers
+    def _room(self) -> int:
+        """How many bodies may run now: `slots`, and one more while every running body has
+        marked that the rest of its work keeps one core busy (`overlap`), so that a board's other
+        core starts the next stack's front end beside a bundle adjustment."""
+        one_core = self.config.overlap and bool(self._active) and all(marked_one_core(a.work) for a in self._active)
+        return self.config.slots + int(one_core)
+
     def _ready_soon(self) -> bool:
         """In drain mode: a job still running elsewhere may come back (its worker may have died and
         its lease lapse), so a draining worker waits for it; jobs waiting out a backoff do not hold it."""

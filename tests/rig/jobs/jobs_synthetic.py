@@ -3,6 +3,8 @@
 `write_output` derives `size` pseudo-random bytes from the job's seed, writes them and their
 SHA-256 (a reader can tell a half-written output), optionally pausing between the two files so
 that kills land mid-job, and can be told to fail (`fail_until_attempt`, `permanent`, `enospc`).
+For the overlap tests it notes its start and end in a `timeline` file, can mark that its rest
+keeps one core busy (`mark_one_core`) and stay until another job's body has started (`wait_for`).
 `log_completion` (the kind's on_commit) appends the job's name to a side log with one O_APPEND
 write, so the test can count how often each job was committed.
 """
@@ -17,6 +19,7 @@ import time
 from pathlib import Path
 
 from rig.core.atomic import atomic_write_bytes, atomic_write_text
+from rig.jobs.body import BESIDE_MB, mark_one_core
 from rig.jobs.errors import PermanentJobError
 from rig.jobs.worker import JobKind
 
@@ -39,12 +42,44 @@ def write_output(payload: dict, work_dir: Path) -> dict:
             raise OSError(errno.EIO, f"simulated I/O error on attempt {os.path.getsize(counter)}")
     if payload.get("enospc"):
         raise OSError(errno.ENOSPC, "No space left on device (simulated)")
+    timeline = payload.get("timeline")
+    if timeline:
+        note(timeline, payload["name"], "start")
     data = random.Random(payload["seed"]).randbytes(payload["size"])
     atomic_write_bytes(work_dir / "data.bin", data)
+    if payload.get("mark_one_core"):
+        mark_one_core(work_dir)
+    waited_for = payload.get("wait_for")
+    if waited_for:  # stay until that job's body has started (or give up), then a little longer
+        deadline = time.monotonic() + payload.get("wait_s", 60.0)
+        while time.monotonic() < deadline and (waited_for, "start") not in events(timeline):
+            time.sleep(0.02)
     time.sleep(payload.get("sleep_s", 0.0))
     digest = hashlib.sha256(data).hexdigest()
     atomic_write_text(work_dir / "sha256.txt", digest + "\n")
-    return {"sha256": digest, "name": payload["name"]}
+    result = {"sha256": digest, "name": payload["name"]}
+    if timeline:  # the overlap tests: when it ran, and beside how much memory
+        note(timeline, payload["name"], "end")
+        result["beside_mb"] = payload.get(BESIDE_MB)
+    return result
+
+
+def note(timeline: str, name: str, event: str) -> None:
+    """Append `name event wall-clock time` to the timeline file with one O_APPEND write."""
+    fd = os.open(timeline, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, f"{name} {event} {time.time():.6f}\n".encode())
+    finally:
+        os.close(fd)
+
+
+def events(timeline: str) -> dict[tuple[str, str], float]:
+    """The timeline's (name, event) -> time."""
+    try:
+        lines = Path(timeline).read_text().splitlines()
+    except FileNotFoundError:
+        return {}
+    return {(name, event): float(t) for name, event, t in (line.split() for line in lines)}
 
 
 def log_completion(payload: dict, final: Path, recovered: bool) -> None:

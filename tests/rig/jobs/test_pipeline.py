@@ -1,10 +1,13 @@
-"""The stack job's adapter to the reconstruction: what a queued stack is reconstructed with."""
+"""The stack job's adapter to the reconstruction: what a queued stack is reconstructed with, the
+memory budget of a job started beside another, and the mark of its one-core stages."""
 
 import numpy as np
 import pytest
 
 from capture.stack import StackWriter
+from reconstruct.feature_store import StoreConfig
 from rig.jobs import pipeline
+from rig.jobs.body import BESIDE_MB, marked_one_core
 from rig.jobs.queue import JobQueue
 
 
@@ -16,22 +19,58 @@ def complete_stack(path):
     return path
 
 
-def test_a_queued_stack_is_reconstructed_with_the_engines_defaults_unless_the_queue_chose(tmp_path, monkeypatch):
+@pytest.fixture
+def engine(monkeypatch):
+    """run_reconstruct replaced by one that records its options, walks the stages' progress as the
+    reconstruction does (noting when the work directory got its mark) and stops."""
     import reconstruct.pipeline
 
     calls = []
 
-    def run_reconstruct(stack_dir, out_dir, **options):
-        calls.append(options)
+    def run_reconstruct(stack_dir, out_dir, progress, **options):
+        marked = []
+        for stage in ("features", "matching", "verification", "tracks", "triangulation", "bundle", "export"):
+            progress(stage, 0, None)
+            marked.append((stage, marked_one_core(out_dir)))
+        calls.append((options, marked))
         raise reconstruct.pipeline.ReconstructError("stop here")
 
     monkeypatch.setattr(reconstruct.pipeline, "run_reconstruct", run_reconstruct)
+    return calls
+
+
+def run_step(job, tmp_path, payload=None, attempt=0):
+    work = tmp_path / f"work-{job.id}-{attempt}"
+    work.mkdir()
+    with pytest.raises(pipeline.PermanentJobError, match="stop here"):
+        pipeline.reconstruct_step(payload or job.payload, tmp_path / job.payload["stack_id"], work, {})
+
+
+def test_a_queued_stack_is_reconstructed_with_the_engines_defaults_unless_the_queue_chose(tmp_path, engine):
     with JobQueue(tmp_path / "jobs.sqlite3") as q:
         default, _ = pipeline.enqueue_stack(q, complete_stack(tmp_path / "a"))
         chosen, _ = pipeline.enqueue_stack(q, complete_stack(tmp_path / "b"), max_image_px=800, workers=1)
     assert default.payload["workers"] is None and default.payload["max_image_px"] is None
-    for job in (default, chosen):
-        with pytest.raises(pipeline.PermanentJobError, match="stop here"):
-            pipeline.reconstruct_step(job.payload, tmp_path / job.payload["stack_id"], tmp_path / "work", {})
+    run_step(default, tmp_path)
+    run_step(chosen, tmp_path)
     # nothing passed: run_reconstruct's own defaults, two worker processes and 2000 px
-    assert calls == [{}, {"max_image_px": 800, "workers": 1}]
+    assert [options for options, _ in engine] == [{}, {"max_image_px": 800, "workers": 1}]
+
+
+def test_the_work_directory_is_marked_when_the_one_core_stages_begin(tmp_path, engine):
+    with JobQueue(tmp_path / "jobs.sqlite3") as q:
+        job, _ = pipeline.enqueue_stack(q, complete_stack(tmp_path / "a"))
+    run_step(job, tmp_path)
+    (_, marked), = engine
+    assert marked == [("features", False), ("matching", False), ("verification", False), ("tracks", False),
+                      ("triangulation", True), ("bundle", True), ("export", True)]
+
+
+def test_a_job_started_beside_others_takes_their_memory_off_its_budget(tmp_path, engine):
+    with JobQueue(tmp_path / "jobs.sqlite3") as q:
+        job, _ = pipeline.enqueue_stack(q, complete_stack(tmp_path / "a"))
+    default = StoreConfig().memory_budget_mb
+    run_step(job, tmp_path, {**job.payload, BESIDE_MB: 400.0})
+    run_step(job, tmp_path, {**job.payload, BESIDE_MB: default + 100}, attempt=1)
+    assert [options for options, _ in engine] == [{"memory_budget_mb": default - 400.0},
+                                                  {"memory_budget_mb": pipeline.MIN_BUDGET_MB}]

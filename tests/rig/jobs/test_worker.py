@@ -184,6 +184,55 @@ def test_a_stop_signal_that_lands_while_the_main_thread_holds_the_stop_lock_stil
     assert worker._stop.wait(5) and worker.report.stopped_by == "SIGINT"
 
 
+def chained_jobs(q, root, n, timeline, **extra):
+    """n synthetic jobs job-0 .. job-(n-1) noting their start and end in `timeline`, each but the
+    last staying until the next one's body has started."""
+    return [q.add(syn.KIND.name, f"synthetic:{k}", {
+        "name": f"job-{k}", "seed": k, "size": 4096, "out": str(root / "out" / f"job-{k}"),
+        "side_log": str(root / "side.log"), "timeline": timeline, "wait_for": f"job-{k + 1}" if k < n - 1 else None,
+        **extra})[0] for k in range(n)]
+
+
+def running_at_once(timeline, n):
+    """The most of job-0 .. job-(n-1) running at one time, from their start and end notes."""
+    names = [f"job-{k}" for k in range(n)]
+    ev = syn.events(timeline)
+    edges = sorted([(ev[(n, "start")], 1) for n in names] + [(ev[(n, "end")], -1) for n in names])
+    running, most = 0, 0
+    for _, step in edges:
+        running += step
+        most = max(most, running)
+    return most
+
+
+def test_the_next_body_starts_beside_one_whose_rest_keeps_one_core_busy(tmp_path):
+    db, timeline = tmp_path / "jobs.sqlite3", str(tmp_path / "timeline.txt")
+    with JobQueue(db) as q:  # each stays until the next has started beside it, and a second longer: time for a third
+        jobs = chained_jobs(q, tmp_path, 3, timeline, mark_one_core=True, sleep_s=1.0)
+    report = make_worker(db).run("drain")
+    assert report.done == 3 and report.failed == 0
+    ev = syn.events(timeline)
+    assert ev[("job-1", "start")] < ev[("job-0", "end")] and ev[("job-2", "start")] < ev[("job-1", "end")]
+    assert running_at_once(timeline, 3) == 2  # slots=1, and one more: never three
+    with JobQueue(db) as q:
+        results = [q.get(job.id).result for job in jobs]
+    assert results[0]["beside_mb"] is None  # it started alone
+    assert all(r["beside_mb"] > 5 for r in results[1:])  # told the memory of the Python body beside it
+    for job in jobs:  # the worker's note is not committed with the output
+        assert not (tmp_path / "out" / job.payload["name"] / ".job-one-core").exists()
+        syn.check_output(tmp_path / "out" / job.payload["name"], job.payload["seed"], 4096)
+
+
+@pytest.mark.parametrize("overlap, mark", [(False, True), (True, False)], ids=["overlap-off", "no-mark"])
+def test_bodies_run_one_at_a_time_without_the_mark_or_with_overlap_off(tmp_path, overlap, mark):
+    db, timeline = tmp_path / "jobs.sqlite3", str(tmp_path / "timeline.txt")
+    with JobQueue(db) as q:  # the first waits 1.5 s for the second to start beside it, in vain
+        chained_jobs(q, tmp_path, 2, timeline, mark_one_core=mark, wait_s=1.5)
+    report = make_worker(db, config=WorkerConfig(lease_s=5, poll_s=0.05, stop_grace_s=5, overlap=overlap)).run("drain")
+    assert report.done == 2
+    assert running_at_once(timeline, 2) == 1
+
+
 def test_corrupt_stacks_go_dead_with_their_reason_while_other_jobs_finish(tmp_path):
     from capture.stack import StackWriter
     from rig.jobs.pipeline import KINDS, enqueue_stack
