@@ -12,6 +12,7 @@ from reconstruct.bundle import BundleConfig
 from reconstruct.errors import InputError
 from reconstruct.features import SiftConfig
 from reconstruct.focal import SelfCalibrationConfig
+from reconstruct.image_size import DEFAULT_MAX_IMAGE_PX
 from reconstruct.incremental import IncrementalConfig
 from reconstruct.klt_front_end import KltFrontEndConfig
 from reconstruct.matching import RatioTestConfig
@@ -22,8 +23,6 @@ from reconstruct.texture_filter import TextureFilterConfig
 from reconstruct.triangulate import TriangulationConfig
 from reconstruct.two_view import TwoSetRansacConfig
 
-DEFAULT_MAX_IMAGE_PX = 2000
-FULL_SIZE_WORDS = ("0", "full")
 FRONT_ENDS = ("sift", "klt")
 
 
@@ -90,20 +89,3 @@ class PipelineConfig:
             raise InputError(f"PipelineConfig.workers must be >= 1, got {self.workers}")
         if self.front_end not in FRONT_ENDS:
             raise InputError(f"PipelineConfig.front_end must be one of {', '.join(FRONT_ENDS)}, got {self.front_end!r}")
-
-
-def parse_max_image_px(text: str | int | None) -> int | None:
-    """A user's max-image-px setting: absent -> the library default (DEFAULT_MAX_IMAGE_PX),
-    "0" or "full" -> None (full size), else a positive pixel count."""
-    if text is None:
-        return DEFAULT_MAX_IMAGE_PX
-    word = str(text).strip().lower()
-    if word in FULL_SIZE_WORDS:
-        return None
-    try:
-        value = int(word)
-    except ValueError:
-        raise InputError(f"max-image-px must be a positive pixel count, 0 or 'full', got {text!r}") from None
-    if value < 0:
-        raise InputError(f"max-image-px must be a positive pixel count, 0 or 'full', got {text!r}")
-    return value or None

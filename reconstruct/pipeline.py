@@ -41,8 +41,9 @@ import numpy as np
 from reconstruct.allocator import keep_large_blocks_in_heap
 from reconstruct.backend import BackEndResult, MountOffset, assemble_model, failed_back_end, reconstruct_incremental
 from reconstruct.bundle import BundleConfig
-from reconstruct.config import DEFAULT_MAX_IMAGE_PX, ImagesConfig, PipelineConfig
+from reconstruct.config import ImagesConfig, PipelineConfig
 from reconstruct.errors import ReconstructError
+from reconstruct.image_size import DEFAULT_MAX_IMAGE_PX
 from reconstruct.feature_store import STORE_FILE, FeatureStore, StoreConfig
 from reconstruct.export import SparseModel, export_model, plot_camera_sets, prepare_plotting
 from reconstruct.georeference import georeference
@@ -337,7 +338,7 @@ def run_reconstruct(input_path: str | Path, out_dir: str | Path, intrinsics_file
                     gps_priors: bool | None = None, progress: ProgressCallback | None = None,
                     reuse_features: bool = True, memory_budget_mb: float | None = None) -> ReconstructionResult:
     """Load a stack or image folder and reconstruct it into `out_dir` with the default settings
-    but these (max_image_px None: full size; `reconstruct.config.parse_max_image_px` reads a
+    but these (max_image_px None: full size; `reconstruct.image_size.parse_max_image_px` reads a
     user's value; front_end "sift" | "klt"; pairs a `PairingConfig.mode`; gps_priors: a photo
     folder's EXIF GPS as position priors, None = when every photo has it; reuse_features: read
     `out_dir`'s feature store, else start it over; memory_budget_mb None: `StoreConfig`'s

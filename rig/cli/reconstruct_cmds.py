@@ -54,12 +54,8 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
     Exit status 0 when every image was registered, 3 when some were skipped or left out (the
     console lists which and why), 2 when nothing could be registered.
     """
-    if workers > 1:  # the workers' server imports the engine while this process does the same
-        from reconstruct.workers import start_forkserver
-
-        start_forkserver()
-    from reconstruct.config import parse_max_image_px
     from reconstruct.errors import InputError
+    from reconstruct.image_size import parse_max_image_px
     from rig.core.output_dir import check_output_dir, replaced_dir
 
     try:
@@ -69,6 +65,10 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
     if no_priors and gps_priors:
         raise click.UsageError("--no-priors and --gps-priors contradict each other")
     out = check_output_dir(Path(out_dir) if out_dir else Path(input_path) / "reconstruction", force)
+    if workers > 1:  # the options hold: the workers' server imports the engine while this process does the same
+        from reconstruct.workers import start_forkserver
+
+        start_forkserver()
     incomplete = incomplete_stack(input_path)
     if incomplete:
         warn(incomplete)

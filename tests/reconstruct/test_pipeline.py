@@ -13,7 +13,8 @@ from rig.core.geometry import umeyama_similarity
 from reconstruct.inputs import load_dataset, read_strecha_camera
 from reconstruct.focal import focal_from_fundamentals
 from reconstruct.bundle import BundleConfig
-from reconstruct.config import DEFAULT_MAX_IMAGE_PX, ImagesConfig, PipelineConfig, parse_max_image_px
+from reconstruct.config import ImagesConfig, PipelineConfig
+from reconstruct.image_size import DEFAULT_MAX_IMAGE_PX, parse_max_image_px
 from reconstruct.focal import SelfCalibrationConfig
 from reconstruct.pairs import PairingConfig
 from reconstruct.pipeline import reconstruct, run_reconstruct

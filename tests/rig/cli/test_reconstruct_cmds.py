@@ -9,7 +9,8 @@ from click.testing import CliRunner
 
 import reconstruct.pipeline
 from reconstruct.backend import MountOffset
-from reconstruct.config import DEFAULT_MAX_IMAGE_PX
+import reconstruct.workers
+from reconstruct.image_size import DEFAULT_MAX_IMAGE_PX
 from rig.cli import main
 
 
@@ -62,6 +63,16 @@ def test_bad_max_image_px_names_the_option(tmp_path, calls):
     result = CliRunner().invoke(main, ["reconstruct", str(tmp_path), "--workers", "1", "--max-image-px", "big"])
     assert result.exit_code == 2 and "--max-image-px" in result.output and "'big'" in result.output
     assert calls == []
+
+
+@pytest.mark.parametrize("args, starts", [(("--max-image-px", "big"), False), (("--no-priors", "--gps-priors"), False),
+                                          ((), True)])
+def test_the_workers_server_starts_only_once_the_options_hold(tmp_path, calls, monkeypatch, args, starts):
+    started = []
+    monkeypatch.setattr(reconstruct.workers, "start_forkserver", lambda: started.append(True))
+    result = CliRunner().invoke(main, ["reconstruct", str(tmp_path), "--workers", "2", *args])
+    assert result.exit_code == (0 if starts else 2), result.output
+    assert started == ([True] if starts else [])
 
 
 @pytest.mark.parametrize("args, expected", [
