@@ -71,6 +71,21 @@ def pair_selection(num_images: int, priors: Sequence[np.ndarray] | None, dataset
     return select_pairs(num_images, priors, pairing, positions_only=not dataset.prior_rotation_known)
 
 
+@dataclass(frozen=True, slots=True)
+class _VerifyKey:
+    """A pair's verification store key and what it was hashed from that can change within a run:
+    both cameras' K as bytes (the shared focal refines) and the images' intrinsics objects (the
+    same objects unless an image is re-extracted)."""
+
+    K_bytes: tuple[bytes, bytes]
+    ia: object
+    ib: object
+    key: str
+
+    def made_with(self, K_bytes: tuple[bytes, bytes], ia: object, ib: object) -> bool:
+        return self.K_bytes == K_bytes and self.ia is ia and self.ib is ib
+
+
 class _Run:
     """One front end's state: the images and pair outcomes so far, and the tasks in flight."""
 
@@ -93,7 +108,7 @@ class _Run:
         # store keys already hashed (a pair's job is built two or three times): matches per (a, b),
         # verification per (k, a, b) with the K bytes and the image intrinsics it was made with
         self.match_keys: dict[tuple[int, int], str] = {}
-        self.verify_keys: dict[tuple[int, int, int], tuple] = {}
+        self.verify_keys: dict[tuple[int, int, int], _VerifyKey] = {}
 
     # -------------------------------------------------------------- jobs
 
@@ -113,11 +128,11 @@ class _Run:
             ransac = replace(cfg.ransac, seed=cfg.ransac.seed + k)
             prior = None if self.poses is None else invert_transform(self.poses[b]) @ self.poses[a]
             K1, K2 = intrinsics(a).K, intrinsics(b).K
-            made = self.verify_keys.get((k, a, b))
-            if made is None or made[:2] != (K1.tobytes(), K2.tobytes()) or made[2] is not ia or made[3] is not ib:
-                made = self.verify_keys[k, a, b] = (K1.tobytes(), K2.tobytes(), ia, ib, pair_key(
+            made, K_bytes = self.verify_keys.get((k, a, b)), (K1.tobytes(), K2.tobytes())
+            if made is None or not made.made_with(K_bytes, ia, ib):
+                made = self.verify_keys[k, a, b] = _VerifyKey(K_bytes, ia, ib, pair_key(
                     "verification", match_key, ia, ib, K1, K2, ransac, prior))
-            verify = (made[4], K1, K2, ransac, prior)
+            verify = (made.key, K1, K2, ransac, prior)
         return PairJob(k, a, b, (self.keys[a], self.keys[b]), (ia, ib), match_key, cfg.ratio_test, fit, verify)
 
     def _record(self, key: str, read: Callable):
