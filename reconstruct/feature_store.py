@@ -237,6 +237,15 @@ class FeatureStore:
         return conn
 
     def close(self) -> None:
+        """Close the connection; a writer first copies its journal (WAL) into the file and empties
+        it, which SQLite does by itself only when no other connection is open: the workers' read
+        connections end with their processes, unclosed, and a features.db copied or moved without
+        its -wal would lack the run's last entries."""
+        if not self.readonly:
+            try:
+                self._conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            except sqlite3.Error as exc:  # the entries stay in the journal, which the next open replays
+                logger.warning("feature store %s: journal not folded into the file: %s", self.path, exc)
         self._conn.close()
 
     def __enter__(self) -> FeatureStore:

@@ -97,6 +97,24 @@ class _Settings:
     scale: np.float64 = np.float64(0.1)
 
 
+def test_a_closed_store_holds_every_entry_in_its_file_while_a_worker_still_reads_it(tmp_path):
+    import shutil
+
+    path, copy = tmp_path / "features.db", tmp_path / "copy" / "features.db"
+    store = FeatureStore(path)
+    reader = FeatureStore(path, readonly=True)  # a worker's connection, which its process never closes
+    reader.get("pairs", "none")
+    for k in range(50):
+        store.put("pairs", f"p{k}", f"pair {k}", {"inliers": np.full((100, 2), k, np.int64)})
+    store.close()
+    copy.parent.mkdir()
+    shutil.copyfile(path, copy)  # the file alone, as a user copies features.db
+    with FeatureStore(copy, readonly=True) as alone:
+        assert [int(alone.get("pairs", f"p{k}")["inliers"][0, 0]) for k in range(50)] == list(range(50))
+    assert path.with_name("features.db-wal").stat().st_size == 0  # folded in, though the reader stays open
+    reader.close()
+
+
 def test_settings_hash_is_stable():
     """The key of fixed settings (nested dataclasses, a dict, arrays, numpy scalars, None) is the
     one earlier versions computed, so a store they wrote is still read."""
