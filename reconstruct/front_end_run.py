@@ -46,8 +46,8 @@ class _VerifyKey:
 class FrontEndRun:
     """One front end's state: the images and pair outcomes so far, their counts, and the store keys."""
 
-    def __init__(self, dataset: Dataset, config, pool: WorkerPool, store: FeatureStore, timer):
-        self.dataset, self.config, self.pool, self.store, self.timer = dataset, config, pool, store, timer
+    def __init__(self, dataset: Dataset, config, pool: WorkerPool, store: FeatureStore):
+        self.dataset, self.config, self.pool, self.store = dataset, config, pool, store
         images = config.images
         self.texture = images.texture_filter if dataset.has_priors or images.texture_filter_without_priors else None
         self.keys = [image_key(v, images.max_image_px, images.sift, self.texture) for v in dataset.views]

@@ -78,7 +78,7 @@ def run_sift_front_end(dataset: Dataset, config, timer, pool: WorkerPool, store:
     may run its F fit, then its verification), pairs whose verification was read from the store,
     tasks that read stored matches, damaged entries; the tasks' own seconds and the peak RSS of
     this process and of the largest worker (MB)."""
-    run = FrontEndRun(dataset, config, pool, store, timer)
+    run = FrontEndRun(dataset, config, pool, store)
     views = dataset.views
     priors_all = [v.prior_world_T_cam for v in views] if dataset.has_priors else None
     planned = pair_selection(len(views), priors_all, dataset, config).pairs
