@@ -29,10 +29,14 @@ from pathlib import Path
 from rig.core.procfs import proc_field_bytes
 
 
+def _rig_command(tree: Path, data: Path, *args: str) -> tuple[list[str], dict[str, str]]:
+    """`rig ARGS` run with `tree`'s code on the data directory `data`: the command and its environment."""
+    return [sys.executable, "-m", "rig.cli", *args], dict(os.environ, PYTHONPATH=str(tree), RIG_DATA_DIR=str(data))
+
+
 def _rig(tree: Path, data: Path, *args: str) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(tree), RIG_DATA_DIR=str(data))
-    return subprocess.run([sys.executable, "-m", "rig.cli", *args], env=env, cwd=tree, capture_output=True,
-                          text=True, check=False)
+    command, env = _rig_command(tree, data, *args)
+    return subprocess.run(command, env=env, cwd=tree, capture_output=True, text=True, check=False)
 
 
 def _copy_stack(stack: Path, dest: Path) -> None:
@@ -82,9 +86,8 @@ def run_once(tree: Path, stack: Path, work: Path, copies: int, worker_args: list
         sys.exit(f"rig queue add failed in {tree}:\n{queued.stderr}")
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    env = dict(os.environ, PYTHONPATH=str(tree), RIG_DATA_DIR=str(data))
-    with subprocess.Popen([sys.executable, "-m", "rig.cli", "worker", "--drain", "--nice", "0", "--json",
-                           *worker_args], env=env, cwd=tree, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    command, env = _rig_command(tree, data, "worker", "--drain", "--nice", "0", "--json", *worker_args)
+    with subprocess.Popen(command, env=env, cwd=tree, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           text=True) as proc:
         peak_tree_mb, most_jobs = _sample_tree_memory(proc)
         out, err = proc.communicate()
