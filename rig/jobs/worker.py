@@ -172,8 +172,9 @@ class Worker:
         payload = job.payload
         beside = [mb for mb in (a.running.resident_mb() for a in self._active) if mb is not None]
         if beside:
-            payload = {**payload, BESIDE_MB: round(sum(beside), 1)}
-            logger.info("job %d starts beside %d running job(s) holding %.0f MB", job.id, len(self._active), sum(beside))
+            held_mb = sum(beside)
+            payload = {**payload, BESIDE_MB: round(held_mb, 1)}
+            logger.info("job %d starts beside %d running job(s) holding %.0f MB", job.id, len(self._active), held_mb)
         keeper = LeaseKeeper(self.db, claim, self.config.lease_s, clock=self.queue.clock).__enter__()
         try:
             running = self.executor.submit(kind.body, payload, work)
