@@ -129,8 +129,11 @@ class CalibrationResult:
     corrected: RigConfig
 
 
-class _Problem:
-    """The parameter vector <-> parameters and the batched prediction of every camera pose."""
+class CalibrationProblem:
+    """The fit's parameter vector (`names`: offsets from the rig file, then one gauge per
+    reconstruction) <-> `RobotParameters`, and the batched prediction of every camera pose from
+    them; `residual(x)` is what `calibrate_robot` minimises, public so that the model can be
+    evaluated at known parameters."""
 
     names = ([f"anchor{a}.{'xyz'[i]}" for a, i in _FREE_ANCHOR_COORDS] + ["com.x", "com.y", "com.z", "drum_scale"]
              + [f"mount.r{'xyz'[i]}" for i in range(3)] + [f"mount.{'xyz'[i]}" for i in range(3)])
@@ -145,7 +148,7 @@ class _Problem:
         self.com_share = 1.0 - share  # the body's centre moves the whole centre by this fraction
         self.p_guess = None
         self.n_recon = int(obs.recon_index.max()) + 1
-        self.names = _Problem.names + [f"gauge{r}.{k}" for r in range(self.n_recon)
+        self.names = CalibrationProblem.names + [f"gauge{r}.{k}" for r in range(self.n_recon)
                                        for k in ("rx", "ry", "rz", "x", "y", "z")]
 
     def unpack(self, x: np.ndarray) -> RobotParameters:
@@ -212,10 +215,10 @@ def corrected_rig(rig: RigConfig, prm: RobotParameters) -> RigConfig:
 
 def calibrate_robot(rig: RigConfig, obs: Observations) -> CalibrationResult:
     """Least-squares fit of the robot's kinematic parameters to the reconstructed poses."""
-    problem = _Problem(rig, obs)
+    problem = CalibrationProblem(rig, obs)
     x0 = np.zeros(len(problem.names))
     # "before": the rig file's model, only the gauges fitted (otherwise the frame offset dominates)
-    gauge = slice(len(_Problem.names), len(x0))
+    gauge = slice(len(CalibrationProblem.names), len(x0))
     fit0 = least_squares(lambda g: problem.residual(np.r_[x0[:gauge.start], g]), x0[gauge], x_scale=0.01)
     before = pose_errors(problem.predict(problem.unpack(np.r_[x0[:gauge.start], fit0.x])), obs.recon_T_cam)
     scale = np.r_[np.full(len(_FREE_ANCHOR_COORDS), 0.01), [0.01] * 3, [0.001], [0.01] * 6, np.full(6 * problem.n_recon, 0.01)]

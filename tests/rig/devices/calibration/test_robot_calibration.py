@@ -20,7 +20,7 @@ from capture.plans import load_plan_params, make_plan
 from rig.cli import main
 from rig.core.geometry import make_transform, rot_rpy_deg, rotation_from_rotvec, rotvec_from_rotation
 from rig.devices.cable.kinematics import cable_lengths_m
-from rig.devices.calibration.robot import Observations, _Problem, calibrate_robot, load_observations
+from rig.devices.calibration.robot import CalibrationProblem, Observations, calibrate_robot, load_observations
 from rig.devices.config import default_rig_config, load_rig_config
 from rig.devices.model import RigModel, cable_geometry
 from rig.devices.sim import true_rig_model
@@ -137,7 +137,7 @@ def test_edge_shots_meet_the_model_from_its_first_evaluation():
     n = len(viewpoints)
     obs = Observations(np.array(poses), np.array(lengths), np.array(joints),
                        tuple(f"shot{k}" for k in range(n)), np.zeros(n, dtype=int))
-    problem = _Problem(cfg, obs)
+    problem = CalibrationProblem(cfg, obs)
     known = {}  # the rig file's physics, with the camera mount and the gauge the shots were seen through
     for name, T in (("mount", MOUNT), ("gauge0", GAUGE)):
         known.update(zip((f"{name}.r{a}" for a in "xyz"), rotvec_from_rotation(T[:3, :3])))
