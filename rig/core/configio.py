@@ -5,7 +5,9 @@ an instance of the (possibly nested) frozen dataclass `cls`, rejecting unknown k
 the wrong type. Supported field types: the scalars bool/int/float/str, `X | None`, nested
 dataclasses, `tuple[T, ...]`, `tuple[A, B, C]`, `list[T]` (converted to tuple), `dict[str, T]`,
 `Literal[...]`, and `numpy.ndarray` (given as nested lists; shapes are checked by the class's own
-`__post_init__`).
+`__post_init__`). Numbers must be finite: a `.nan` or `.inf` compares false with every limit a
+class checks, so it is refused here, by key and line. Exponent floats such as `1e9` or `1.5e2` are
+numbers, as YAML 1.2 and every other tool read them, not PyYAML's 1.1 strings.
 """
 
 from __future__ import annotations
@@ -50,6 +52,11 @@ def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> _Loca
 
 
 _LineLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+# YAML 1.2's exponent floats (1e9, 1.5e2, .5E-3): SafeLoader's 1.1 rules read them as text unless they
+# have both a dot and an exponent sign
+_LineLoader.add_implicit_resolver("tag:yaml.org,2002:float",
+                                  re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
+                                  list("-+.0123456789"))
 
 
 def load_yaml_text(text: str, source: str) -> Any:
@@ -72,6 +79,9 @@ def load_yaml(path: str | Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {exc.start}: {exc.object[exc.start:exc.start + 1]!r}); "
+                          "a YAML file is UTF-8 text") from None
     return load_yaml_text(text, str(path))
 
 
@@ -105,6 +115,8 @@ def _convert(tp: Any, value: Any, source: str, key_path: str, parent: Any, key: 
                 return _convert(arg, value, source, key_path, parent, key)
             except ConfigError as exc:
                 errors.append(str(exc))
+        if len(errors) == 1:  # `X | None` given something that is not None: X's own reason, which names the key
+            raise ConfigError(errors[0])
         raise ConfigError(f"{where()}: expected {_type_name(tp)}, got {value!r}")
     if origin is Literal:
         choices = get_args(tp)
@@ -124,6 +136,8 @@ def _convert(tp: Any, value: Any, source: str, key_path: str, parent: Any, key: 
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where()}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where()}: expected a finite number, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
@@ -136,6 +150,8 @@ def _convert(tp: Any, value: Any, source: str, key_path: str, parent: Any, key: 
             raise ConfigError(f"{where()}: expected a numeric array, got {value!r}") from None
         if arr.dtype == object:
             raise ConfigError(f"{where()}: expected a rectangular numeric array, got {value!r}")
+        if not np.isfinite(arr).all():
+            raise ConfigError(f"{where()}: expected finite numbers, got {value!r}")
         return arr
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):

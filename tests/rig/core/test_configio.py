@@ -1,0 +1,66 @@
+"""Typed YAML loading: numbers that are not finite, YAML 1.2 exponent floats, files that are not
+UTF-8, and the reason an optional section was refused."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from rig.core.configio import build, load_yaml, load_yaml_text
+from rig.core.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class _Camera:
+    width_mm: float = 6.0
+
+    def __post_init__(self) -> None:
+        if not self.width_mm > 0:
+            raise ValueError(f"width_mm must be > 0, got {self.width_mm}")
+
+
+@dataclass(frozen=True)
+class _File:
+    altitude_m: float = 10.0
+    K: np.ndarray | None = None
+    camera: _Camera | None = None
+
+
+def _load(text: str) -> _File:
+    return build(_File, load_yaml_text(text, "f.yaml"), "f.yaml")
+
+
+@pytest.mark.parametrize("value", [".nan", ".inf", "-.inf", ".NaN"])
+def test_a_number_that_is_not_finite_is_refused_by_key_and_line(value):
+    with pytest.raises(ConfigError) as err:
+        _load(f"# a mission\naltitude_m: {value}\n")
+    assert str(err.value).startswith("f.yaml: altitude_m (line 2): expected a finite number, got"), err.value
+
+
+def test_an_array_with_a_nan_is_refused():
+    with pytest.raises(ConfigError, match=r"f.yaml: K \(line 1\): expected finite numbers"):
+        _load("K: [[1, 0], [0, .nan]]\n")
+    assert _load("K: [[1, 0], [0, 2]]\n").K.tolist() == [[1, 0], [0, 2]]
+
+
+def test_exponent_floats_are_numbers_as_in_yaml_1_2():
+    assert load_yaml_text("a: 1e9\nb: -2E-3\nc: 1.5e2\nd: '1e9'\ne: 12\nf: .5e1\n", "x") == \
+        {"a": 1e9, "b": -2e-3, "c": 150.0, "d": "1e9", "e": 12, "f": 5.0}
+    assert _load("altitude_m: 1e2\n").altitude_m == 100.0
+
+
+def test_a_file_that_is_not_utf8_is_a_config_error(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(b"altitude_m: 10\n\xff\xfe bad\n")
+    with pytest.raises(ConfigError, match=r"bad.yaml: not a UTF-8 text file \(byte 15: b'\\xff'\)"):
+        load_yaml(path)
+
+
+def test_an_optional_section_is_refused_with_its_own_reason():
+    with pytest.raises(ConfigError) as err:
+        _load("camera:\n  width_mm: -1\n")
+    assert str(err.value) == "f.yaml: camera.width_mm (line 2): width_mm must be > 0, got -1.0", err.value
+    assert _load("camera: null\n").camera is None
+    assert _load("camera:\n  width_mm: 4\n").camera == _Camera(4.0)
