@@ -24,6 +24,7 @@ from missions.mission_file import Mission
 from missions.survey import Transect, camera_shots, plan_transects
 
 NAN = float("nan")  # MAV_CMD_NAV_* yaw: NaN means "unchanged" (the vehicle keeps its heading)
+MAX_TRIGGER_POINTS = 1_000_000  # camera positions a plan may list (a survey of hours flies a few thousand)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -161,6 +162,9 @@ def _trigger_points(items: tuple[MissionItem, ...], frame: LocalFrame) -> np.nda
                 seg = p[:2] - last[:2]
                 length = float(np.linalg.norm(seg))
                 n = math.floor((travelled + length) / distance_m + 1e-9)
+                if len(out) + n > MAX_TRIGGER_POINTS:  # a typo'd distance would fill the board's memory
+                    raise PlanningError(f"mission item {item.seq}: a trigger distance of {distance_m:g} m fires the "
+                                        f"camera more than {MAX_TRIGGER_POINTS} times along the path")
                 for k in range(1, n + 1):
                     out.append(last[:2] + seg * ((k * distance_m - travelled) / length))
                 travelled = travelled + length - n * distance_m

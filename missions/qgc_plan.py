@@ -148,13 +148,27 @@ def _simple_item(obj: dict, where: str, source: str) -> MissionItem:
     p = [float("nan") if v is None else float(v) for v in params]
     frame = int(_get(obj, "frame", int, where, source))
     positional = frame != it.MAV_FRAME_MISSION
-    return MissionItem(
-        seq=0, command=int(_get(obj, "command", int, where, source)), frame=FROM_PLAN_FRAME.get(frame, frame),
-        autocontinue=int(bool(_get(obj, "autoContinue", bool, where, source, True))),
-        param1=p[0], param2=p[1], param3=p[2], param4=p[3],
-        x=it.deg_to_e7(p[4]) if positional and not math.isnan(p[4]) else 0,
-        y=it.deg_to_e7(p[5]) if positional and not math.isnan(p[5]) else 0, z=0.0 if math.isnan(p[6]) else p[6],
-    )
+    lat, lon = (0.0 if math.isnan(v) or not positional else v for v in p[4:6])
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise MissionFileError(f"{source}: {where}.params: latitude {lat!r} / longitude {lon!r} out of range "
+                               "(-90..90 and -180..180 degrees)")
+    try:
+        return MissionItem(
+            seq=0, command=int(_get(obj, "command", int, where, source)), frame=FROM_PLAN_FRAME.get(frame, frame),
+            autocontinue=int(bool(_get(obj, "autoContinue", bool, where, source, True))),
+            param1=p[0], param2=p[1], param3=p[2], param4=p[3],
+            x=it.deg_to_e7(lat), y=it.deg_to_e7(lon), z=0.0 if math.isnan(p[6]) else p[6],
+        )
+    except it.MissionError as exc:
+        raise MissionFileError(f"{source}: {where}: {exc}") from None
+
+
+def _latlon_pairs(value: Any, where: str, source: str) -> list[list[float]]:
+    """A polygon's [[lat, lon], ...] as floats (the mission file checks their ranges and shape)."""
+    try:
+        return [[float(a), float(b)] for a, b in value]
+    except (TypeError, ValueError):
+        raise MissionFileError(f"{source}: {where}: expected [lat, lon] pairs, got {value!r}") from None
 
 
 def _survey_fields(obj: dict, where: str, source: str, imported: ImportedMission) -> dict[str, Any] | None:
@@ -178,18 +192,15 @@ def _survey_fields(obj: dict, where: str, source: str, imported: ImportedMission
     if bad:
         imported.unsupported.append(f"{where}: survey with " + "; ".join(bad))
         return None
-    entry = int(_get(obj, "entryLocation", (int, float), where, source))
+    entry = _get(obj, "entryLocation", (int, float), where, source)
     names = {v: k for k, v in ENTRY_LOCATIONS.items()}
     if entry not in names:
         raise MissionFileError(f"{source}: {where}.entryLocation: {entry} is not 0..3")
-    try:
-        poly = [[float(a), float(b)] for a, b in polygon]
-    except (TypeError, ValueError):
-        raise MissionFileError(f"{source}: {where}.polygon: expected [lat, lon] pairs, got {polygon!r}") from None
+    poly = _latlon_pairs(polygon, f"{where}.polygon", source)
     fields: dict[str, Any] = {
         "polygon_latlon": poly, "altitude_m": float(_get(calc, "DistanceToSurface", (int, float), calc_where, source)),
         "turnaround_m": float(_get(inner, "TurnAroundDistance", (int, float), inner_where, source)),
-        "angle_deg": float(_get(obj, "angle", (int, float), where, source)), "entry": names[entry],
+        "angle_deg": float(_get(obj, "angle", (int, float), where, source)), "entry": names[int(entry)],
         "photos_in_turnarounds": bool(_get(inner, "CameraTriggerInTurnAround", bool, inner_where, source)),
     }
     if _get(calc, "CameraName", str, calc_where, source) == MANUAL_CAMERA:
@@ -210,12 +221,19 @@ def _survey_fields(obj: dict, where: str, source: str, imported: ImportedMission
     return fields
 
 
+def _not_json(constant: str) -> None:
+    """Python's json reads NaN and Infinity, which JSON has not (QGroundControl writes NaN as null)."""
+    raise MissionFileError(f"{constant} is not a JSON number (QGroundControl writes a NaN parameter as null)")
+
+
 def parse_plan(text: str, source: str) -> ImportedMission:
     """A .plan's mission, geofence and rally points -> mission-file keys (`ImportedMission`)."""
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, parse_constant=_not_json)
     except json.JSONDecodeError as exc:
         raise MissionFileError(f"{source}: line {exc.lineno}, column {exc.colno}: not a JSON .plan file: {exc.msg}") from None
+    except MissionFileError as exc:
+        raise MissionFileError(f"{source}: not a JSON .plan file: {exc}") from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise MissionFileError(f"{source}: fileType: expected 'Plan', got {doc.get('fileType') if isinstance(doc, dict) else doc!r}")
     _version(doc, "<top level>", source, (PLAN_VERSION,), ".plan file")
@@ -252,7 +270,7 @@ def parse_plan(text: str, source: str) -> ImportedMission:
     rally = doc.get("rallyPoints")
     if rally is not None:
         _version(rally, "rallyPoints", source, (RALLY_VERSION,), "rallyPoints")
-        for i, _ in enumerate(rally.get("points", [])):
+        for i, _ in enumerate(_get(rally, "points", list, "rallyPoints", source, [])):
             imported.unsupported.append(f"rallyPoints.points[{i}]: a rally point (a mission file has none)")
     return imported
 
@@ -262,14 +280,17 @@ def _read_fence(doc: dict, source: str, imported: ImportedMission) -> None:
     if fence is None:
         return
     _version(fence, "geoFence", source, (FENCE_VERSION,), "geoFence")
-    for i, _ in enumerate(fence.get("circles", [])):
+    for i, _ in enumerate(_get(fence, "circles", list, "geoFence", source, [])):
         imported.unsupported.append(f"geoFence.circles[{i}]: a circular fence (a mission file has one inclusion polygon)")
-    for i, poly in enumerate(fence.get("polygons", [])):
+    for i, poly in enumerate(_get(fence, "polygons", list, "geoFence", source, [])):
         where = f"geoFence.polygons[{i}]"
-        if not poly.get("inclusion", True) or "geofence" in imported.fields:
+        if not isinstance(poly, dict):
+            raise MissionFileError(f"{source}: {where}: expected a polygon object, got {poly!r}")
+        if not _get(poly, "inclusion", bool, where, source, True) or "geofence" in imported.fields:
             imported.unsupported.append(f"{where}: an exclusion or second fence polygon (a mission file has one inclusion polygon)")
             continue
-        imported.fields["geofence"] = {"polygon_latlon": [[float(a), float(b)] for a, b in _get(poly, "polygon", list, where, source)]}
+        polygon = _get(poly, "polygon", list, where, source)
+        imported.fields["geofence"] = {"polygon_latlon": _latlon_pairs(polygon, f"{where}.polygon", source)}
 
 
 def read_plan(path: str | Path) -> ImportedMission:

@@ -60,6 +60,7 @@ def parse_wpl(text: str, source: str) -> list[MissionItem]:
         except ValueError as exc:
             raise MissionFileError(f"{source}: line {n}: {exc}") from None
         positional = frame != it.MAV_FRAME_MISSION
+        _check_coordinates(lat, lon, alt, positional, command, f"{source}: line {n}")
         try:
             out.append(MissionItem(
                 seq=seq, current=current, frame=FROM_PLAN_FRAME.get(frame, frame), command=command,
@@ -74,6 +75,20 @@ def parse_wpl(text: str, source: str) -> list[MissionItem]:
     except it.MissionError as exc:
         raise MissionFileError(f"{source}: {exc}") from None
     return out
+
+
+def _check_coordinates(lat: float, lon: float, alt: float, positional: bool, command: int, where: str) -> None:
+    """Refuse what would reach the vehicle as a wrong position: a latitude or longitude that is not
+    a number in range (NaN compares false with every limit), a local coordinate that is not finite,
+    and a navigation command (MAV_CMD_NAV_*, but return-to-launch, which has no position) without a
+    finite altitude."""
+    if positional and not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise MissionFileError(f"{where}: latitude {lat!r} / longitude {lon!r} out of range "
+                               "(-90..90 and -180..180 degrees)")
+    if not positional and not (math.isfinite(lat) and math.isfinite(lon)):
+        raise MissionFileError(f"{where}: x {lat!r} / y {lon!r} must be finite numbers")
+    if command <= it.MAV_CMD_NAV_LAST and command != it.MAV_CMD_NAV_RETURN_TO_LAUNCH and not math.isfinite(alt):
+        raise MissionFileError(f"{where}: altitude {alt!r} of navigation command {command} must be a finite number")
 
 
 def read_wpl(path: str | Path) -> list[MissionItem]:

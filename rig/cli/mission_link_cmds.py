@@ -65,12 +65,11 @@ class _Bar:
 @_link_options
 def upload_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heartbeat):
     """Upload MISSION_FILE (a mission YAML, planned here, or a WPL file) to the vehicle."""
-    from missions.mission_source import load_items
     from missions.session import upload
 
     from missions.session import UPLOAD_FAILED_NOTE
 
-    items = load_items(mission_file)  # validated before the link is opened
+    items = _items_to_send(mission_file)  # validated before the link is opened
     link = _open(url, signing_key, wait_heartbeat)
     bar = _Bar("upload")
     t0 = time.monotonic()
@@ -144,6 +143,18 @@ def clear_cmd(url, signing_key, item_timeout, retries, wait_heartbeat):
     click.echo("mission cleared")
 
 
+def _items_to_send(mission_file: str) -> tuple:
+    """The items of `mission_file` for an upload, refusing an empty mission: uploading nothing
+    clears the vehicle's mission, which `rig mission clear` does when that is what is meant."""
+    from missions.mission_source import load_items
+
+    items = load_items(mission_file)
+    if not items:
+        raise click.BadParameter(f"{mission_file} holds no mission items; `rig mission clear` removes the "
+                                 "vehicle's mission", param_hint="MISSION_FILE")
+    return items
+
+
 @mission_group.command("fly", short_help="Fly a mission and geotag its photos.")
 @click.argument("mission_file", type=click.Path(exists=True, dir_okay=False))
 @click.option("--out", "out", type=click.Path(file_okay=False), required=True, help="The geotagged stack to write.")
@@ -161,10 +172,13 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, it
     from missions.errors import MissionError
     from missions.flight import FlightConfig, fly
     from missions.geotag import write_geotagged_stack
-    from missions.mission_source import load_items
     from missions.session import upload, verify
 
-    items = load_items(mission_file)
+    target = Path(out)
+    if target.exists() and (not target.is_dir() or any(target.iterdir())):  # before take-off, not after the flight
+        raise click.BadParameter(f"{out} already exists and is not empty: the flight's stack needs a new folder",
+                                 param_hint="--out")
+    items = _items_to_send(mission_file)
     link = _open(url, signing_key, wait_heartbeat)
     try:
         config = _config(item_timeout, retries)

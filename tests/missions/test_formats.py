@@ -11,7 +11,7 @@ import pytest
 
 from missions import items as it
 from missions.convert import import_mission
-from missions.errors import MissionFileError
+from missions.errors import MissionFileError, PlanningError
 from missions.mission_file import load_mission
 from missions.planner import plan_mission
 from missions.qgc_plan import parse_plan, plan_document, plan_json
@@ -115,6 +115,52 @@ def test_wpl_header_and_field_errors():
         parse_wpl("QGC WPL 100\n", "w.txt")
     with pytest.raises(MissionFileError, match=r"w.txt: line 2: expected 12 fields"):
         parse_wpl("QGC WPL 110\n0\t0\t0\t16\t0\n", "w.txt")
+
+
+WPL_WAYPOINT = "1\t0\t3\t16\t0\t0\t0\tnan\t{lat}\t{lon}\t{alt}\t1\n"
+
+
+@pytest.mark.parametrize("lat, lon, alt, message", [
+    ("nan", "103.68", "3", r"line 3: latitude nan / longitude 103.68 out of range"),
+    ("inf", "103.68", "3", r"line 3: latitude inf / longitude 103.68 out of range"),
+    ("200", "103.68", "3", r"line 3: latitude 200.0 / longitude 103.68 out of range"),
+    ("1.35", "-181", "3", r"line 3: latitude 1.35 / longitude -181.0 out of range"),
+    ("1.35", "103.68", "nan", r"line 3: altitude nan of navigation command 16 must be a finite number"),
+])
+def test_wpl_positions_that_cannot_be_flown_are_refused_by_line(lat, lon, alt, message):
+    home = "0\t1\t0\t16\t0\t0\t0\t0\t1.348\t103.683\t15\t1\n"
+    with pytest.raises(MissionFileError, match=r"w.txt: " + message):
+        parse_wpl("QGC WPL 110\n" + home + WPL_WAYPOINT.format(lat=lat, lon=lon, alt=alt), "w.txt")
+    assert parse_wpl("QGC WPL 110\n" + home + WPL_WAYPOINT.format(lat=1.35, lon=103.68, alt=3), "w.txt")[1].z == 3.0
+
+
+def test_plan_values_json_has_not_and_malformed_sections_are_errors(grass_plan):
+    text = plan_json(grass_plan)
+    doc = json.loads(text)
+    waypoint = next(k for k, item in enumerate(doc["mission"]["items"]) if item["type"] == "SimpleItem" and item["frame"] != 2)
+    cases = []
+    d = json.loads(text); d["mission"]["items"][waypoint]["params"][0] = 1e400  # json.dumps writes Infinity
+    cases.append((json.dumps(d), r"not a JSON .plan file: Infinity is not a JSON number"))
+    d = json.loads(text); d["mission"]["items"][waypoint]["params"][4] = 1e30
+    cases.append((json.dumps(d), rf"mission.items\[{waypoint}\].params: latitude 1e\+30 / longitude .* out of range"))
+    d = json.loads(text); d["geoFence"]["polygons"] = [[1, 2, 3]]
+    cases.append((json.dumps(d), r"geoFence.polygons\[0\]: expected a polygon object, got \[1, 2, 3\]"))
+    d = json.loads(text); d["geoFence"]["polygons"] = [{"inclusion": True, "polygon": [[1, 2, 3]], "version": 1}]
+    cases.append((json.dumps(d), r"geoFence.polygons\[0\].polygon: expected \[lat, lon\] pairs"))
+    d = json.loads(text); d["geoFence"]["circles"] = 5
+    cases.append((json.dumps(d), r"geoFence.circles: expected list, got 5"))
+    d = json.loads(text); d["rallyPoints"]["points"] = 5
+    cases.append((json.dumps(d), r"rallyPoints.points: expected list, got 5"))
+    for bad, message in cases:
+        with pytest.raises(MissionFileError, match=r"g\.plan: " + message):
+            parse_plan(bad, "g.plan")
+
+
+def test_a_trigger_distance_that_would_fill_the_memory_is_refused(tmp_path):
+    text = GRASS.read_text().replace("trigger_distance_m: 0.5", "trigger_distance_m: 0.00001")
+    atomic_write_text(tmp_path / "m.yaml", text)
+    with pytest.raises(PlanningError, match=r"a trigger distance of 1e-05 m fires the camera more than 1000000 times"):
+        plan_mission(load_mission(tmp_path / "m.yaml"))
 
 
 def test_kml_import_takes_the_template_parameters(tmp_path):

@@ -79,3 +79,20 @@ def test_upload_plan_and_wpl_exports_of_grass(start_sim, tmp_path):
         assert compare_items(plan.items, sim.sim_mission).ok, name
         assert rig("mission", "verify", str(GRASS), *link).exit_code == 0
         assert rig("mission", "clear", *link).exit_code == 0
+
+
+def test_refusals_before_the_link_opens(tmp_path):
+    """An empty waypoint file (its upload would clear the vehicle's mission) and a flight whose
+    stack folder is taken are refused before any link is opened: nothing listens on the port."""
+    empty = tmp_path / "empty.waypoints"
+    empty.write_text("QGC WPL 110\n")
+    result = rig("mission", "upload", str(empty), "--connect", "udpout:127.0.0.1:9", "--wait-heartbeat", "30")
+    assert result.exit_code == 2 and "holds no mission items; `rig mission clear` removes" in result.output, result.output
+    taken = tmp_path / "stack"
+    taken.mkdir()
+    (taken / "manifest.json").write_text("{}")
+    result = rig("mission", "fly", str(GRASS), "--out", str(taken), "--photos", str(tmp_path),
+                 "--connect", "udpout:127.0.0.1:9", "--wait-heartbeat", "30")
+    assert result.exit_code == 2 and "already exists and is not empty: the flight's stack needs a new folder" \
+        in result.output, result.output
+    assert (taken / "manifest.json").read_text() == "{}"
