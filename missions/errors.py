@@ -23,4 +23,4 @@ class LinkTimeout(TimeoutError, MissionError):
 
 
 class LinkLost(ConnectionError, MissionError):
-    """The MAVLink link dropped (no heartbeat) during an operation."""
+    """The MAVLink link dropped (nothing from the vehicle, not even its heartbeat) during an operation."""

@@ -92,7 +92,9 @@ class VehicleInfo:
 
 class MavLink:
     """A GCS connection to one vehicle. Use as a context manager; `open()` blocks until the vehicle's
-    heartbeat arrives (LinkTimeout otherwise)."""
+    heartbeat arrives (LinkTimeout otherwise). The link is lost when nothing has come from the
+    vehicle for `heartbeat_timeout_s`: any of its messages proves the link, so a lossy radio that
+    drops a few heartbeats while the mission transfer's messages get through is not declared lost."""
 
     def __init__(self, url: str, *, signing_key: bytes | None = None, heartbeat_timeout_s: float = 3.0,
                  clock: Callable[[], float] = time.monotonic, source_system: int = GCS_SYSTEM_ID,
@@ -105,7 +107,7 @@ class MavLink:
         self.source_component = source_component
         self.vehicle: VehicleInfo | None = None
         self._conn = None
-        self._last_heartbeat_rx = -float("inf")
+        self._last_heard = -float("inf")
         self._next_heartbeat_tx = -float("inf")
 
     # -- lifetime --------------------------------------------------------------------------------
@@ -172,21 +174,19 @@ class MavLink:
             msg = conn.recv_match(blocking=True, timeout=max(0.0, min(remaining, 0.1)))
             if msg is not None and msg.get_type() != "BAD_DATA":
                 if self.vehicle is None or msg.get_srcSystem() == self.vehicle.system_id:
-                    if msg.get_type() == "HEARTBEAT":
-                        self._last_heartbeat_rx = self.clock()
+                    if self.vehicle is not None:
+                        self._last_heard = self.clock()
                     logger.debug("rx %s", msg)
                     return msg
             if self.clock() >= deadline:
                 return None
 
     def check_alive(self) -> None:
-        """Raise LinkLost if the vehicle's heartbeat has been missing for `heartbeat_timeout_s`."""
-        silent_s = self.clock() - self._last_heartbeat_rx
+        """Raise LinkLost if nothing has come from the vehicle for `heartbeat_timeout_s`."""
+        silent_s = self.clock() - self._last_heard
         if silent_s > self.heartbeat_timeout_s:
-            raise LinkLost(f"link to vehicle on {self.spec.url} lost: no heartbeat for {silent_s:.1f} s")
-
-    def seconds_since_heartbeat(self) -> float:
-        return self.clock() - self._last_heartbeat_rx
+            raise LinkLost(f"link to vehicle on {self.spec.url} lost: no message from it for {silent_s:.1f} s "
+                           "(not even its heartbeat)")
 
     # -- internals -------------------------------------------------------------------------------
     def _require(self):
@@ -209,7 +209,7 @@ class MavLink:
                 continue
             if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
                 continue
-            self._last_heartbeat_rx = self.clock()
+            self._last_heard = self.clock()
             return VehicleInfo(msg.get_srcSystem(), msg.get_srcComponent(), msg.type, msg.autopilot)
         hint = " (is the key right? a signing vehicle ignores unsigned or wrongly signed messages)" \
             if self.signing_key is not None else ""

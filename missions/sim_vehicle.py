@@ -55,10 +55,11 @@ class LinkFaults:
                 raise ValueError(f"LinkFaults.{name} must be in [0, 1), got {getattr(self, name)}")
 
 
-def _parse_url(url: str) -> tuple[str, str, int]:
+def parse_sim_url(url: str) -> tuple[str, str, int]:
+    """The sim vehicle's --connect URL as (mode, host, port); ValueError naming what is wrong."""
     m = re.fullmatch(r"(udpin|udpout):([^:]+):(\d{1,5})", url.strip())
-    if not m:
-        raise ValueError(f"sim vehicle --connect {url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+    if not m or int(m[3]) > 65535:
+        raise ValueError(f"{url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT (port 0..65535)")
     return m[1], m[2], int(m[3])
 
 
@@ -72,7 +73,7 @@ class SimVehicle:
                  request_timeout_s: float = 0.3, heartbeat_interval_s: float = 1.0) -> None:
         if time_scale < 1:
             raise ValueError(f"time_scale must be >= 1, got {time_scale}")
-        self.mode_url, host, port = _parse_url(url)
+        self.mode_url, host, port = parse_sim_url(url)
         self.params = params
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.faults = faults

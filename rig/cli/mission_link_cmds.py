@@ -4,6 +4,7 @@ talk MAVLink to a vehicle."""
 from __future__ import annotations
 
 import json
+import math
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -229,10 +230,12 @@ def _floats(text: str | None, n: int, name: str) -> tuple[float, ...] | None:
 @click.option("--connect", "url", default="udpout:127.0.0.1:14550", show_default=True,
               help="udpin:HOST:PORT (listen) or udpout:HOST:PORT (send to the ground station).")
 @click.option("--home", default=None, help="LAT,LON,ALT_MSL of the vehicle's home (default: the sim's).")
-@click.option("--time-scale", type=float, default=1.0, show_default=True, help="Simulated seconds per real second.")
-@click.option("--loss", type=float, default=0.0, show_default=True, help="Datagram loss in both directions.")
-@click.option("--duplicate", type=float, default=0.0, show_default=True)
-@click.option("--reorder", type=float, default=0.0, show_default=True)
+@click.option("--time-scale", type=click.FloatRange(min=1.0), default=1.0, show_default=True,
+              help="Simulated seconds per real second (>= 1).")
+@click.option("--loss", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0, show_default=True,
+              help="Datagram loss in both directions, a probability in [0, 1).")
+@click.option("--duplicate", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0, show_default=True)
+@click.option("--reorder", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--photos", type=click.Path(file_okay=False), default=None, help="The camera card: photos go here.")
 @click.option("--field", "field_m", default="-10,-10,40,30", show_default=True,
@@ -248,18 +251,25 @@ def sim_vehicle_cmd(url, home, time_scale, loss, duplicate, reorder, seed, photo
     from missions.link import read_signing_key
     from missions.sim_autopilot import SimVehicleParams
     from missions.sim_field import make_grass_field
-    from missions.sim_vehicle import LinkFaults, SimVehicle
+    from missions.sim_vehicle import LinkFaults, SimVehicle, parse_sim_url
     from rig.core.atomic import atomic_write_text
 
     params = SimVehicleParams()
     if home is not None:
         lat, lon, alt = _floats(home, 3, "--home")
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+            raise click.BadParameter(f"latitude {lat:g} / longitude {lon:g} out of range (-90..90, -180..180 degrees) "
+                                     f"or altitude {alt:g} not finite", param_hint="--home")
         params = SimVehicleParams(home_lat_deg=lat, home_lon_deg=lon, home_alt_msl_m=alt)
     rng = np.random.default_rng(seed)
     field = None
     if photos is not None:
         Path(photos).mkdir(parents=True, exist_ok=True)
         field = make_grass_field(_floats(field_m, 4, "--field"), np.random.default_rng(seed + 1))
+    try:
+        parse_sim_url(url)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--connect") from None
     sim = SimVehicle(url, params=params, rng=rng, faults=LinkFaults(loss, loss, duplicate, reorder),
                      time_scale=time_scale, field=field, photo_dir=photos,
                      signing_key=read_signing_key(signing_key) if signing_key else None)

@@ -4,6 +4,7 @@ links, and the failures a user must hear about (rejection, silence, a dropped li
 from __future__ import annotations
 
 import os
+import time
 
 import pytest
 from mission_testkit import FAST, many_items
@@ -97,8 +98,22 @@ def test_link_lost_mid_upload(start_sim):
         with pytest.raises(LinkLost) as err:
             upload(link, many_items(PARAMS, 40), TransferConfig(item_timeout_s=0.05, retries=1000))
     text = str(err.value)
-    assert "no heartbeat" in text and "stopped at item 1" in text and UPLOAD_FAILED_NOTE in text
+    assert "no message from it for" in text and "stopped at item 1" in text and UPLOAD_FAILED_NOTE in text
     assert compare_items(old, sim.sim_mission).ok
+
+
+def test_the_transfer_proves_the_link_when_heartbeats_are_lost(start_sim):
+    """A vehicle whose heartbeats stop coming (a lossy radio dropping them) while it answers the
+    transfer is not lost: its mission messages prove the link. The heartbeat is due every 30 s
+    here and the link's limit is 0.6 s, so a link that counted only heartbeats would be lost."""
+    sim = start_sim(heartbeat_interval_s=30.0, faults=LinkFaults(0.2, 0.2))
+    items = many_items(PARAMS, 300)
+    with link_to(sim, heartbeat_timeout_s=0.6) as link:
+        t0 = time.monotonic()
+        upload(link, items, TransferConfig(item_timeout_s=0.05, retries=50))
+        took_s = time.monotonic() - t0
+    assert compare_items(items, sim.sim_mission).ok
+    assert took_s > 1.5, f"the upload took {took_s:.2f} s, too short to outlast the 0.6 s limit"
 
 
 def test_no_vehicle_and_bad_urls(tmp_path):

@@ -39,3 +39,15 @@ def test_sim_vehicle_command(tmp_path):
         _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err.decode()
     assert '"shots": []' in truth.read_text()
+
+
+def test_sim_vehicle_options_out_of_range_are_usage_errors():
+    for args, message in [(["--loss", "2"], "'--loss': 2.0 is not in the range 0.0<=x<1.0"),
+                          (["--reorder", "-1"], "'--reorder': -1.0 is not in the range"),
+                          (["--time-scale", "0"], "'--time-scale': 0.0 is not in the range x>=1.0"),
+                          (["--connect", "tcp:127.0.0.1:5760"], "'tcp:127.0.0.1:5760': expected udpin:HOST:PORT"),
+                          (["--connect", "udpin:0.0.0.0:99999"], "(port 0..65535)"),
+                          (["--home", "95,0,0"], "latitude 95 / longitude 0 out of range")]:
+        result = CliRunner().invoke(main, ["sim", "vehicle", *args, "--duration", "0.1"])
+        assert result.exit_code == 2 and message in result.output and result.exception is not None \
+            and not isinstance(result.exception, (ValueError, OverflowError)), (args, result.output)
