@@ -8,7 +8,8 @@ import click
 
 from rig.cli.progress import StageProgress
 from rig.cli.exit_codes import on_interrupt, warn
-from rig.cli.reconstruct_summary import incomplete_stack, print_reconstruction
+from rig.cli.reconstruct_summary import failed_reconstruction, incomplete_stack, print_nothing_registered, \
+    print_reconstruction
 from rig.cli.root import main
 
 
@@ -77,12 +78,28 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
     mode = "priors" if pairs == "prior" else pairs
     from reconstruct.feature_store import STORE_FILE
 
-    with on_interrupt(f"the reconstruction of {input_path} stopped", _untouched(out), "run the same command again"), \
-            StageProgress("reconstruct") as progress, replaced_dir(out, force, (STORE_FILE,)) as tmp:
-        result = run_reconstruct(input_path, tmp, intrinsics_file, no_priors, max_px, workers, hand_eye, front_end,
-                                 mode, gps_priors, progress=progress if progress.enabled else None,
-                                 reuse_features=reuse_features, memory_budget_mb=memory_budget_mb)
+    earlier = out.is_dir() and any(out.iterdir())
+    # a fresh run starts its store over: the earlier one stays with the earlier output until the swap
+    carried = (STORE_FILE,) if reuse_features else ()
+    try:
+        with on_interrupt(f"the reconstruction of {input_path} stopped", _untouched(out), "run the same command again"), \
+                StageProgress("reconstruct") as progress, replaced_dir(out, force, carried) as tmp:
+            result = run_reconstruct(input_path, tmp, intrinsics_file, no_priors, max_px, workers, hand_eye, front_end,
+                                     mode, gps_priors, progress=progress if progress.enabled else None,
+                                     reuse_features=reuse_features, memory_budget_mb=memory_budget_mb)
+            if earlier and failed_reconstruction(result):  # an empty model must not replace a good one
+                raise _NothingRegistered(result)
+    except _NothingRegistered as failed:
+        print_nothing_registered(failed.result, out)
     print_reconstruction(result, tmp, out, incomplete)
+
+
+class _NothingRegistered(Exception):
+    """Raised inside the output swap to leave the earlier output in place (carries the run's result)."""
+
+    def __init__(self, result) -> None:
+        super().__init__("no image registered")
+        self.result = result
 
 
 def _untouched(out: Path) -> str:

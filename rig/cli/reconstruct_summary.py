@@ -74,6 +74,22 @@ def print_reconstruction(result, written_dir: Path, out: Path, incomplete: str |
                  + ("; the stack is incomplete" if incomplete else ""), details)
 
 
+def failed_reconstruction(result) -> bool:
+    """No image of `result` (a `reconstruct.pipeline.ReconstructionResult`) was registered."""
+    from reconstruct.outcome import FAILED, reconstruction_outcome
+
+    return reconstruction_outcome(result.report).status == FAILED
+
+
+def print_nothing_registered(result, out: Path) -> None:
+    """End a run that registered nothing and was not swapped in: `out` keeps its earlier output."""
+    from reconstruct.outcome import reconstruction_outcome
+
+    n_views = result.report.get("images", {}).get("num_images", len(result.model.image_names))
+    exit_error(f"no image registered of {n_views}; {out} keeps its earlier output (nothing was written)",
+               list(reconstruction_outcome(result.report).problems))
+
+
 def _moved(path: str, written_dir: Path, out: Path) -> Path:
     """`path` (under `written_dir`) as it is now, under `out`."""
     p = Path(path)

@@ -5,7 +5,8 @@ A stack job runs its steps in order into the attempt's work directory (which bec
 `STACK/reconstruction` when the worker commits it):
 
 1. `reconstruct_step`: structure from motion on the stack (`reconstruct_stack`, the one adapter to
-   the reconstruction's entry point);
+   the reconstruction's entry point); a run that registers no image fails the job for good, so
+   that an empty model never replaces the stack's earlier reconstruction;
 2. `analysis_step`: plant metrics for a plant's stack, the grass cut share for a survey
    (`rig.analysis.analyze.analyze_reconstruction`), written to `reconstruction/analysis/`; the
    nightly report reads them.
@@ -24,6 +25,7 @@ from typing import Any
 from capture.errors import StackError
 from capture.stack import COMPLETE, read_stack
 from reconstruct.errors import ReconstructError
+from reconstruct.outcome import FAILED, reconstruction_outcome
 from reconstruct.progress import ONE_CORE_STAGES
 from rig.analysis.analyze import analyze_reconstruction
 from rig.analysis.errors import AnalysisError
@@ -55,6 +57,10 @@ def reconstruct_stack(stack_dir: Path, out_dir: Path, max_image_px: int | None, 
     if beside_mb > 0:
         chosen["memory_budget_mb"] = max(StoreConfig().memory_budget_mb - beside_mb, MIN_BUDGET_MB)
     result = run_reconstruct(stack_dir, out_dir, progress=_one_core_marker(out_dir), **chosen)
+    outcome = reconstruction_outcome(result.report)
+    if outcome.status == FAILED:  # an empty model must not replace the stack's earlier reconstruction
+        raise PermanentJobError(f"reconstruction of {stack_dir}: no image registered of {len(result.model.image_names)}"
+                                + "".join(f"; {p}" for p in outcome.problems[:5]))
     files = {kind: str(Path(path).resolve().relative_to(out_dir.resolve())) for kind, path in result.files.items()}
     return {"registered": result.num_registered, "views": len(result.model.image_names), "files": files}
 

@@ -196,6 +196,41 @@ def test_ctrl_c_in_reconstruct_keeps_the_earlier_output(tmp_path, monkeypatch):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
 
 
+def test_ctrl_c_in_a_fresh_reconstruct_keeps_the_earlier_feature_store(tmp_path, monkeypatch):
+    """--fresh starts the store over in the new folder: the earlier one is not carried into it, so
+    an interrupted fresh run leaves it as it was (it was moved in, overwritten and moved back)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "features.db").write_bytes(b"earlier store")
+
+    def interrupted(input_path, out_dir, *args, progress=None, **kwargs):
+        assert kwargs["reuse_features"] is False
+        (Path(out_dir) / "features.db").write_bytes(b"a new store, two images in")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("reconstruct.pipeline.run_reconstruct", interrupted)
+    r = run("reconstruct", str(tmp_path), "--out", str(out), "--force", "--fresh", "--workers", "1")
+    assert r.exit_code == 130, r.output
+    assert (out / "features.db").read_bytes() == b"earlier store"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
+
+
+def test_a_reconstruct_that_registers_nothing_keeps_the_earlier_output(tmp_path):
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for k in range(3):
+        (photos / f"{k}.jpg").write_bytes(b"not a jpeg")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "points.ply").write_text("the earlier good model")
+    r = run("reconstruct", str(photos), "--out", str(out), "--force", "--workers", "1")
+    assert r.exit_code == 2, r.output
+    assert f"rig: error: no image registered of 3; {out} keeps its earlier output (nothing was written)" in r.output
+    assert "image 0.jpg skipped:" in r.output
+    assert [p.name for p in out.iterdir()] == ["points.ply"] and (out / "points.ply").read_text() == "the earlier good model"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
+
+
 def test_ctrl_c_in_any_other_command_is_130_with_a_line(tmp_path, monkeypatch):
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

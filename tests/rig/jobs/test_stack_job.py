@@ -74,3 +74,21 @@ def test_a_job_started_beside_others_takes_their_memory_off_its_budget(tmp_path,
     run_step(job, tmp_path, {**job.payload, BESIDE_MB: default + 100}, attempt=1)
     assert [options for options, _ in engine] == [{"memory_budget_mb": default - 400.0},
                                                   {"memory_budget_mb": pipeline.MIN_BUDGET_MB}]
+
+
+def test_a_run_that_registers_nothing_fails_the_job_for_good(tmp_path):
+    """The real reconstruction of a stack whose images are unreadable registers nothing: the job
+    fails for good (so the worker never commits the empty model over the stack's earlier
+    reconstruction), naming the images and why they were skipped."""
+    stack = complete_stack(tmp_path / "a")
+    writer_images = sorted((stack / "images").iterdir())
+    for image in writer_images:
+        image.write_bytes(b"not a png")
+    with JobQueue(tmp_path / "jobs.sqlite3") as q:
+        job, _ = pipeline.enqueue_stack(q, stack, workers=1)
+    work = tmp_path / "work"
+    work.mkdir()
+    with pytest.raises(pipeline.PermanentJobError) as err:
+        pipeline.reconstruct_step(job.payload, stack, work, {})
+    text = str(err.value)
+    assert text.startswith(f"reconstruction of {stack}: no image registered of 1; image ") and "skipped" in text, text
