@@ -20,6 +20,10 @@ from rig.core.configio import build, load_yaml, load_yaml_text
 from rig.core.errors import ConfigError
 
 
+MAX_SHOTS = 10_000  # shots a plan may have (circle15deg has 120; a stack of 1000 is a large one)
+MAX_RADIUS_M = 100.0
+
+
 @dataclass(frozen=True, slots=True)
 class PlanParams:
     """Parameters of a stacked plan around a plant.
@@ -42,10 +46,14 @@ class PlanParams:
             raise ValueError(f"sector_deg must be in (0, 180], got {self.sector_deg}")
         if not 0 < self.arc_deg <= 360:
             raise ValueError(f"arc_deg must be in (0, 360], got {self.arc_deg}")
-        if self.radius_m <= 0:
-            raise ValueError(f"radius_m must be > 0, got {self.radius_m}")
+        if not 0 < self.radius_m <= MAX_RADIUS_M:
+            raise ValueError(f"radius_m must be in (0, {MAX_RADIUS_M:g}] m, got {self.radius_m}")
         if not self.shots:
             raise ValueError("shots must list at least one [height_m, aim_height_m]")
+        n = round(self.arc_deg / self.sector_deg) * len(self.shots)
+        if n > MAX_SHOTS:  # a typo'd sector would plan (and check) millions of shots
+            raise ValueError(f"sector_deg {self.sector_deg:g} over arc_deg {self.arc_deg:g} with {len(self.shots)} "
+                             f"shots per stack makes about {n} shots, more than {MAX_SHOTS}")
 
 
 @dataclass(frozen=True, slots=True)

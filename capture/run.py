@@ -72,8 +72,18 @@ def sigterm_stops_capture() -> Iterator[None]:
 
 
 def _execute(rig: RigConfig, plan: Plan, writer: StackWriter, progress: Progress | None) -> CaptureResult:
-    with sigterm_stops_capture(), open_rig(rig) as (hardware, _sims):
-        return CaptureEngine(hardware, rig.capture, progress=progress).run(plan, writer)
+    """Open the devices and run the engine; a stack that ends before the engine marks it (an
+    interrupt or a fault while the devices connect or the plan is checked) is marked here, so
+    that it always says why it is incomplete."""
+    try:
+        with sigterm_stops_capture(), open_rig(rig) as (hardware, _sims):
+            return CaptureEngine(hardware, rig.capture, progress=progress).run(plan, writer)
+    except BaseException as exc:
+        if writer.manifest["status"] == "in_progress":
+            why = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+            writer.mark_incomplete(f"{why} before the first move ({len(writer.done_indices)} of "
+                                   f"{len(plan.shots)} shots present)")
+        raise
 
 
 def run_capture(rig: RigConfig, plan_name: str, plant_id: str, out_dir: Path, progress: Progress | None = None) -> CaptureResult:

@@ -29,6 +29,7 @@ VERSION = 1
 MANIFEST = "manifest.json"
 COMPLETE = "COMPLETE"
 IMAGES = "images"
+STATUSES = ("in_progress", "incomplete", "complete")
 
 
 def utc_now() -> str:
@@ -91,15 +92,50 @@ def read_json_file(path: Path, what: str, missing: str, error: type[Exception] =
         raise error(f"{path}: cannot read {what}: {exc}") from None
 
 
+def _kind(value: Any, kinds: tuple[type, ...], where: str, what: str) -> Any:
+    """`value` when it is one of `kinds` (a bool is no int), else a StackError naming `where`."""
+    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+        raise StackError(f"{where}: expected {what}, got {value!r}")
+    return value
+
+
+def _check_structure(manifest: dict, mpath: Path) -> None:
+    """The manifest's keys have the types every reader of a stack relies on (a hand-edited or
+    damaged manifest is a StackError naming the key, not a traceback in whichever command reads it)."""
+    for key in ("stack_id", "created_utc", "updated_utc"):
+        if key in manifest:
+            _kind(manifest[key], (str,), f"{mpath}: {key}", "a string")
+    if manifest.get("status") not in STATUSES:
+        raise StackError(f"{mpath}: status: expected one of {', '.join(STATUSES)}, got {manifest.get('status')!r}")
+    for key in ("plant_id", "incomplete_reason"):
+        _kind(manifest.get(key), (str, type(None)), f"{mpath}: {key}", "a string or null")
+    for key in ("rig", "camera"):
+        _kind(manifest.get(key), (dict, type(None)), f"{mpath}: {key}", "an object or null")
+    if manifest.get("pose_prior_sigmas") is not None:
+        check_prior_sigmas(manifest["pose_prior_sigmas"], str(mpath))
+    plan = _kind(manifest.get("plan", {}), (dict,), f"{mpath}: plan", "an object with the planned shots")
+    for name, records in (("plan.shots", _kind(plan.get("shots", []), (list,), f"{mpath}: plan.shots", "a list")),
+                          ("images", _kind(manifest.get("images", []), (list,), f"{mpath}: images", "a list"))):
+        for k, rec in enumerate(records):
+            where = f"{mpath}: {name}[{k}]"
+            _kind(rec, (dict,), where, "an object")
+            _kind(rec.get("index"), (int,), f"{where}.index", "an integer shot index")
+            if name == "images":
+                _kind(rec.get("file"), (str,), f"{where}.file", "a file name")
+
+
 def read_stack(path: str | Path) -> Stack:
     """Load and validate a stack directory. Raises StackError naming the file and entry."""
     path = Path(path)
     mpath = path / MANIFEST
     manifest = read_json_file(mpath, "manifest", f"{path}: not a stack (no {MANIFEST})")
+    if not isinstance(manifest, dict):
+        raise StackError(f"{mpath}: expected a JSON object, got {type(manifest).__name__}")
     if manifest.get("format") != FORMAT:
         raise StackError(f"{mpath}: format is {manifest.get('format')!r}, expected {FORMAT!r}")
     if manifest.get("version") != VERSION:
         raise StackError(f"{mpath}: version {manifest.get('version')!r} not supported (this rig reads {VERSION})")
+    _check_structure(manifest, mpath)
     images = []
     for k, rec in enumerate(manifest.get("images", [])):
         where = f"{mpath}: images[{k}]"

@@ -176,6 +176,24 @@ def test_interrupt_stops_motion_and_keeps_a_resumable_stack(fast_sim, small_plan
     assert [im.index for im in read_stack(out).images] == list(range(8))
 
 
+def test_a_ctrl_c_before_the_first_move_is_recorded_in_the_stack(fast_sim, small_plan_file, tmp_path, monkeypatch):
+    """A Ctrl-C while the devices connect or the plan is checked (circle15deg's check takes
+    seconds) left the stack in_progress with no reason, though the CLI said it was marked."""
+    def interrupted(self, plan):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(CaptureEngine, "check_plan", interrupted)
+    out = tmp_path / "s"
+    with pytest.raises(KeyboardInterrupt):
+        run_capture(fast_sim(), small_plan_file, "plant1", out)
+    stack = read_stack(out)
+    assert stack.status == "incomplete" and not stack.images
+    assert stack.manifest["incomplete_reason"] == "interrupted (Ctrl-C) before the first move (0 of 8 shots present)"
+    monkeypatch.undo()
+    resume_capture(out)
+    assert [im.index for im in read_stack(out).images] == list(range(8))
+
+
 def test_sigterm_stops_motion_and_keeps_a_resumable_stack(fast_sim, small_plan_file, tmp_path):
     """`systemctl stop` sends SIGTERM: the capture job turns it into a fault (safe stop, stack
     marked incomplete naming the shot) instead of dying with the winches' planner still running."""

@@ -95,3 +95,11 @@ def test_plan_file_errors(tmp_path):
         load_plan_params(str(p))
     with pytest.raises(PlanError, match="unknown plan 'circle16deg'.*presets: circle15deg"):
         load_plan_params("circle16deg")
+    # a typo'd sector planned (and checked) millions of shots without a word; a huge radius was a traceback
+    p.write_text("name: bad\nsector_deg: 0.0001\n")
+    with pytest.raises(PlanError, match=r"bad.yaml: sector_deg \(line 2\): sector_deg 0.0001 over arc_deg 360 with 5 "
+                                         r"shots per stack makes about 18000000 shots, more than 10000"):
+        load_plan_params(str(p))
+    p.write_text("name: bad\nradius_m: 1.0e308\n")
+    with pytest.raises(PlanError, match=r"radius_m \(line 2\): radius_m must be in \(0, 100\] m, got 1e\+308"):
+        load_plan_params(str(p))

@@ -76,7 +76,7 @@ def test_read_errors(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(StackError, match="version 2 not supported"):
         read_stack(tmp_path)
-    m = {"format": "rig-stack", "version": 1, "images": [{"index": 0, "file": "a", "world_T_cam": [[1, 0], [0, 1]]}]}
+    m = {"format": "rig-stack", "version": 1, "status": "in_progress", "images": [{"index": 0, "file": "a", "world_T_cam": [[1, 0], [0, 1]]}]}
     (tmp_path / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(StackError, match=r"images\[0\].world_T_cam: expected shape \(4, 4\)"):
         read_stack(tmp_path)
@@ -85,6 +85,28 @@ def test_read_errors(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(StackError, match=r"images\[0\]: pose_prior_sigmas.rotation_deg must be > 0, got -1"):
         read_stack(tmp_path)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda m: [], r"manifest.json: expected a JSON object, got list"),
+    (lambda m: {**m, "images": "x"}, r"manifest.json: images: expected a list, got 'x'"),
+    (lambda m: {**m, "images": [{**m["images"][0], "index": "two"}]}, r"images\[0\].index: expected an integer shot index, got 'two'"),
+    (lambda m: {**m, "images": [5]}, r"images\[0\]: expected an object, got 5"),
+    (lambda m: {**m, "plan": {**m["plan"], "shots": None}}, r"plan.shots: expected a list, got None"),
+    (lambda m: {**m, "rig": "x"}, r"manifest.json: rig: expected an object or null, got 'x'"),
+    (lambda m: {**m, "created_utc": 12345}, r"manifest.json: created_utc: expected a string, got 12345"),
+    (lambda m: {**m, "plant_id": ["a"]}, r"manifest.json: plant_id: expected a string or null, got \['a'\]"),
+    (lambda m: {**m, "status": "done"}, r"manifest.json: status: expected one of in_progress, incomplete, complete"),
+    (lambda m: {**m, "pose_prior_sigmas": {"position_m": "x", "rotation_deg": 1}}, r"pose_prior_sigmas.position_m must be > 0, got 'x'"),
+])
+def test_a_hand_edited_manifest_is_refused_by_key(tmp_path, change, message):
+    w = StackWriter.create(tmp_path / "s", header())
+    w.add_image(0, image(1), record())
+    manifest = json.loads((tmp_path / "s" / "manifest.json").read_text())
+    read_stack(tmp_path / "s")
+    (tmp_path / "s" / "manifest.json").write_text(json.dumps(change(manifest)))
+    with pytest.raises(StackError, match=message):
+        read_stack(tmp_path / "s")
 
 
 def test_an_images_own_prior_sigmas_are_read(tmp_path):
