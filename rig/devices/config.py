@@ -22,6 +22,7 @@ from rig.core.camera import Intrinsics
 from rig.core.configio import build, load_yaml, load_yaml_text
 from rig.core.errors import ConfigError
 from rig.core.ids import check_id
+from rig.devices.cable.kinematics import CableRobotGeometry, within_anchor_footprint
 
 Vec3 = tuple[float, float, float]
 
@@ -147,6 +148,24 @@ class CableConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0 <= self.min_tension_n < self.max_tension_n:
             raise ValueError(f"need 0 <= min_tension_n < max_tension_n, got {self.min_tension_n}, {self.max_tension_n}")
+        geometry = cable_geometry(self)  # its own checks: the anchors' footprint, the margin, the tilt
+        if not within_anchor_footprint(geometry, np.array(self.home_xyz_m)):
+            raise ValueError(f"home_xyz_m {list(self.home_xyz_m)} is outside the anchors' footprint: the base could "
+                             "not be parked there with every cable taut")
+
+
+def cable_geometry(cable: CableConfig) -> CableRobotGeometry:
+    """The cable robot's geometry and static limits from its rig-file section."""
+    return CableRobotGeometry(
+        anchors_m=np.array(cable.anchors_m, dtype=np.float64),
+        attachments_m=np.array(cable.attachments_m, dtype=np.float64),
+        base_mass_kg=cable.base_mass_kg,
+        min_tension_n=cable.min_tension_n,
+        max_tension_n=cable.max_tension_n,
+        margin_m=cable.margin_m,
+        com_m=np.array(cable.body.com_xyz_m, dtype=np.float64),
+        max_tilt_deg=cable.body.max_tilt_deg,
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,6 +229,12 @@ class CameraConfig:
             raise ValueError(f"width_px/height_px must be > 0, got {self.width_px}x{self.height_px}")
         if self.K is None and self.intrinsics_file is None:
             raise ValueError("camera needs either 'K' or 'intrinsics_file'")
+        if self.K is not None and self.intrinsics_file is not None:
+            raise ValueError("camera: give 'K' (and 'dist') or 'intrinsics_file', not both: which one would be used?")
+        if self.K is not None:
+            (fx, _, cx), (r10, fy, cy), last = self.K
+            if not (fx > 0 and fy > 0) or r10 != 0 or tuple(last) != (0.0, 0.0, 1.0):
+                raise ValueError(f"K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {[list(r) for r in self.K]}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -267,6 +292,15 @@ class CaptureSettings:
     jpeg_quality: int = 95
     pose_prior_position_m: float = 0.005  # sigmas written into the stack for the reconstruction
     pose_prior_rotation_deg: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.settle_s >= 0:
+            raise ValueError(f"settle_s must be >= 0 s, got {self.settle_s}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ValueError(f"jpeg_quality must be 1..100, got {self.jpeg_quality}")
+        if not (self.pose_prior_position_m > 0 and self.pose_prior_rotation_deg > 0):
+            raise ValueError(f"pose_prior_position_m and pose_prior_rotation_deg must be > 0, got "
+                             f"{self.pose_prior_position_m} and {self.pose_prior_rotation_deg}")
 
 
 @dataclass(frozen=True, slots=True)

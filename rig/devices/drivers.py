@@ -18,7 +18,7 @@ from rig.devices.camera import Camera
 from rig.devices.camera.opencv_camera import OpenCVCamera
 from rig.devices.config import ArmConfig, CableConfig, CameraConfig, ImuConfig
 from rig.devices.dynamixel.driver import DynamixelBus
-from rig.devices.model import cable_geometry
+from rig.devices.config import cable_geometry
 from rig.devices.imu.witmotion import WitMotionInclinometer
 from rig.devices.transport import SerialTransport
 

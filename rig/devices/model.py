@@ -30,7 +30,7 @@ from rig.devices.cable.kinematics import (
     require_reachable,
     within_anchor_footprint,
 )
-from rig.devices.config import ArmConfig, CableConfig
+from rig.devices.config import ArmConfig, CableConfig, cable_geometry
 from rig.devices.dynamixel.control_table import COUNTS_PER_REV, counts_to_rad
 from rig.core.errors import LimitError
 
@@ -43,20 +43,6 @@ def servo_range(limits_rad: tuple[float, float]) -> tuple[float, float]:
     """Joint limits intersected with the servo's position-mode range (0..4095 counts): a
     full-turn joint such as [-180, 180] deg ends one count short of +180 deg."""
     return max(limits_rad[0], _SERVO_MIN_RAD), min(limits_rad[1], _SERVO_MAX_RAD)
-
-
-def cable_geometry(cable: CableConfig) -> CableRobotGeometry:
-    """The cable robot's geometry and static limits from its rig-file section."""
-    return CableRobotGeometry(
-        anchors_m=np.array(cable.anchors_m, dtype=np.float64),
-        attachments_m=np.array(cable.attachments_m, dtype=np.float64),
-        base_mass_kg=cable.base_mass_kg,
-        min_tension_n=cable.min_tension_n,
-        max_tension_n=cable.max_tension_n,
-        margin_m=cable.margin_m,
-        com_m=np.array(cable.body.com_xyz_m, dtype=np.float64),
-        max_tilt_deg=cable.body.max_tilt_deg,
-    )
 
 
 def level_to_measured(world_R_base: np.ndarray, tilt_rad: tuple[float, float]) -> np.ndarray:

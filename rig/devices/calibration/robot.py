@@ -23,7 +23,6 @@ Pure computation on arrays; `load_observations` reads the JSON files (no reconst
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,11 +34,13 @@ from scipy.optimize import least_squares
 from rig.core.atomic import atomic_write_text
 from rig.core.configio import to_plain
 from rig.core.errors import CalibrationError
+from rig.core.jsonfile import read_json_object
 from rig.core.geometry import TOOL_R_CAM, rot_rpy_deg, rotation_from_rotvec, rotvec_from_rotation
 from rig.devices.cable import statics
 from rig.devices.cable.kinematics import cable_lengths_m, level_start_m
 from rig.devices.config import RigConfig
-from rig.devices.model import RigModel, cable_geometry
+from rig.devices.config import cable_geometry
+from rig.devices.model import RigModel
 
 logger = logging.getLogger(__name__)
 
@@ -61,11 +62,20 @@ class Observations:
     recon_index: np.ndarray
 
 
+def _entries(doc: dict, key: str, path: Path) -> list[dict]:
+    """`doc[key]`, a list of objects; CalibrationError naming the file and the key otherwise."""
+    entries = doc.get(key)
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise CalibrationError(f"{path}: {key} must be a list of objects, got {entries!r:.80}")
+    return entries
+
+
 def _stack_dir(recon_dir: Path) -> Path:
     report = recon_dir / "report.json"
     if report.is_file():
-        source = json.loads(report.read_text()).get("input", {}).get("source")
-        if source and (Path(source) / "manifest.json").is_file():
+        inputs = read_json_object(report, "the reconstruction's report", CalibrationError).get("input")
+        source = inputs.get("source") if isinstance(inputs, dict) else None
+        if isinstance(source, str) and source and (Path(source) / "manifest.json").is_file():
             return Path(source)
     if (recon_dir.parent / "manifest.json").is_file():
         return recon_dir.parent
@@ -80,19 +90,31 @@ def load_observations(recon_dirs: list[Path]) -> Observations:
         path = recon / "cameras.json"
         if not path.is_file():
             raise CalibrationError(f"{recon}: no cameras.json (is it a reconstruction's output directory?)")
-        cameras = json.loads(path.read_text())["cameras"]
+        cameras = _entries(read_json_object(path, "the cameras", CalibrationError), "cameras", path)
         stack = _stack_dir(recon)
-        manifest = json.loads((stack / "manifest.json").read_text())
-        by_name = {Path(rec["file"]).name: rec for rec in manifest["images"]}
+        mpath = stack / "manifest.json"
+        by_name = {Path(str(rec.get("file"))).name: rec for rec in _entries(read_json_object(mpath, "the stack's manifest", CalibrationError),
+                                                                          "images", mpath)}
         for k, cam in enumerate(cameras):
             if not cam.get("registered"):
                 continue
-            rec = by_name.get(Path(cam["name"]).name)
+            rec = by_name.get(Path(str(cam.get("name"))).name)
             if rec is None or "cable_lengths_m" not in rec or "joints_rad" not in rec:
-                raise CalibrationError(f"{path}: cameras[{k}] {cam['name']!r}: no encoder readings in {stack / 'manifest.json'}")
-            poses.append(np.array(cam["world_T_cam"], dtype=np.float64))
-            lengths.append(rec["cable_lengths_m"])
-            joints.append(rec["joints_rad"])
+                raise CalibrationError(f"{path}: cameras[{k}] {cam.get('name')!r}: no encoder readings in {mpath}")
+            try:
+                pose = np.array(cam.get("world_T_cam"), dtype=np.float64).reshape(4, 4)
+                length, joint = (np.array(rec[key], dtype=np.float64).ravel() for key in ("cable_lengths_m", "joints_rad"))
+            except (TypeError, ValueError):
+                raise CalibrationError(f"{path}: cameras[{k}] {cam.get('name')!r}: its world_T_cam (4x4) or the "
+                                       f"manifest's cable_lengths_m / joints_rad are not numeric") from None
+            if not (np.isfinite(pose).all() and np.isfinite(length).all() and np.isfinite(joint).all()):
+                raise CalibrationError(f"{path}: cameras[{k}] {cam.get('name')!r}: pose or encoder readings are not finite")
+            if lengths and (length.shape != lengths[0].shape or joint.shape != joints[0].shape):
+                raise CalibrationError(f"{path}: cameras[{k}] {cam.get('name')!r}: {length.size} cable lengths and "
+                                       f"{joint.size} joints, where {names[0]} has {lengths[0].size} and {joints[0].size}")
+            poses.append(pose)
+            lengths.append(length)
+            joints.append(joint)
             names.append(f"{recon}:{cam['name']}")
             which.append(r)
     if len(poses) < 12:

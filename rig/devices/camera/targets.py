@@ -38,6 +38,15 @@ class TargetSpec:
                              f"{self.cols}x{self.rows}, {self.spacing_mm} mm")
         if self.pattern == "charuco" and not (self.marker_mm and 0 < self.marker_mm < self.spacing_mm):
             raise ValueError(f"a charuco board's marker size must be in (0, {self.spacing_mm}) mm, got {self.marker_mm}")
+        if self.pattern == "charuco":
+            known = sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_") and isinstance(getattr(cv2.aruco, n), int))
+            if self.dictionary not in known:
+                raise ValueError(f"unknown ChArUco dictionary {self.dictionary!r} (cv2.aruco's: {', '.join(known)})")
+            size = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList.shape[0]
+            needed = self.cols * self.rows // 2
+            if needed > size:
+                raise ValueError(f"a {self.cols}x{self.rows} charuco board has {needed} markers; {self.dictionary} "
+                                 f"has only {size}: choose a larger dictionary")
 
     def grid_points_m(self) -> np.ndarray:
         """(cols * rows, 3) float32 board points in metres (z = 0), in OpenCV's detection order."""

@@ -58,7 +58,7 @@ def test_missing_required_key(tmp_path):
     text = textwrap.dedent(
         """\
         name: x
-        cable: {anchors_m: [[0,0,1],[1,0,1],[1,1,1],[0,1,1]], attachments_m: [[0,0,0],[0,0,0],[0,0,0],[0,0,0]]}
+        cable: {anchors_m: [[0,0,1],[1,0,1],[1,1,1],[0,1,1]], attachments_m: [[0,0,0],[0,0,0],[0,0,0],[0,0,0]], home_xyz_m: [0.5, 0.5, 0.5]}
         camera: {K: [[1,0,0],[0,1,0],[0,0,1]]}
         plants: [{id: a, xyz_m: [0, 0, 0]}]
         """
@@ -97,4 +97,46 @@ def test_winch_firmware_block_and_feed_hold_stopping_distance_within_the_margin(
     line = text.splitlines().index("  firmware:") + 1  # the error points at the block it names
     with pytest.raises(ConfigError, match=rf"cable.firmware \(line {line}\): firmware.accel_mm_s2 50: a feed hold at "
                                           r"max_speed_m_s 0.1 runs on 100.0 mm, more than margin_m 0.05 m"):
+        load_rig_config(write(tmp_path, text))
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("settle_s: 0.2", "settle_s: -5", r"capture.settle_s \(line \d+\): settle_s must be >= 0 s, got -5.0"),
+    ("- [560.0, 0.0, 319.5]", "- [0.0, 0.0, 319.5]", r"camera.K \(line \d+\): K must be \[\[fx, s, cx\], \[0, fy, cy\], \[0, 0, 1\]\] with fx, fy > 0"),
+    ("- [0.0, 0.0, 1.0]", "- [0.0, 0.0, 2.0]", r"camera.K \(line \d+\): K must be"),
+])
+def test_capture_and_camera_values_that_would_fail_a_capture_are_refused(tmp_path, old, new, message):
+    """A negative settle time passed `rig config check` and ended the capture in a traceback
+    (time.sleep), fx = 0 in the renderer's NaN pixels: both are refused where they are written."""
+    text = sim_rig_text()
+    assert old in text
+    with pytest.raises(ConfigError, match=message):
+        load_rig_config(write(tmp_path, text.replace(old, new, 1)))
+
+
+def test_both_intrinsics_sources_are_refused(tmp_path):
+    text = sim_rig_text().replace("  K:\n", "  intrinsics_file: cam.yaml\n  K:\n", 1)
+    with pytest.raises(ConfigError, match=r"camera: give 'K' \(and 'dist'\) or 'intrinsics_file', not both"):
+        load_rig_config(write(tmp_path, text))
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("anchors_m:", None, r"cable.anchors_m \(line \d+\): anchors_m must span a horizontal footprint"),
+    ("home_xyz_m: [1.2, 0.7, 0.6]", "home_xyz_m: [9.0, 0.7, 0.6]",
+     r"cable.home_xyz_m \(line \d+\): home_xyz_m \[9.0, 0.7, 0.6\] is outside the anchors' footprint"),
+])
+def test_cable_geometry_that_no_capture_could_use_is_refused_by_key(tmp_path, old, new, message):
+    """Anchors on one line were a ValueError traceback in every command; a parking position outside
+    the frame passed `rig config check` and failed the capture with a slack cable."""
+    text = sim_rig_text()
+    if new is None:  # every anchor at x = 0: collinear in plan
+        import yaml
+
+        data = yaml.safe_load(text)
+        data["cable"]["anchors_m"] = [[0.0, y, 1.2] for y in (0.0, 0.5, 1.0, 1.4)]
+        text = yaml.safe_dump(data, sort_keys=False)
+    else:
+        assert old in text
+        text = text.replace(old, new, 1)
+    with pytest.raises(ConfigError, match=message):
         load_rig_config(write(tmp_path, text))

@@ -10,7 +10,7 @@ from rig.core.errors import LimitError
 from rig.devices.cable import statics
 from rig.devices.cable.kinematics import base_pose_from_lengths, cable_lengths_m, check_workspace
 from rig.devices.config import default_rig_config
-from rig.devices.model import cable_geometry
+from rig.devices.config import cable_geometry
 
 GEOM = cable_geometry(default_rig_config().cable)  # centre of mass 15 cm below the attachments
 POINTS = np.array([[1.2, 0.7, 0.6], [1.5, 0.7, 0.6], [1.2, 1.0, 0.6], [0.9, 0.4, 0.7], [1.6, 1.0, 0.5]])

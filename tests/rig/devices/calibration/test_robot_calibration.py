@@ -11,6 +11,7 @@ of noise, which is what the bundle adjustment leaves.
 
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -22,7 +23,8 @@ from rig.core.geometry import make_transform, rot_rpy_deg, rotation_from_rotvec,
 from rig.devices.cable.kinematics import cable_lengths_m
 from rig.devices.calibration.robot import CalibrationProblem, Observations, calibrate_robot, load_observations
 from rig.devices.config import default_rig_config, load_rig_config
-from rig.devices.model import RigModel, cable_geometry
+from rig.devices.config import cable_geometry
+from rig.devices.model import RigModel
 from rig.devices.sim import true_rig_model
 
 ANCHOR_OFFSET = (0.006, -0.008, 0.0)
@@ -118,6 +120,20 @@ def test_missing_encoder_readings_are_named(tmp_path):
     (tmp_path / "plant1" / "manifest.json").write_text(json.dumps(manifest))
     r = CliRunner().invoke(main, ["calibrate", "robot", str(dirs[0])])
     assert r.exit_code == 2 and "cameras[3] '0003.png': no encoder readings" in r.output, r.output
+
+
+@pytest.mark.parametrize("text, message", [
+    ("{bad", r"cameras.json: cannot read the cameras: Expecting property name"),
+    ("[1, 2]", r"cameras.json: the cameras must be a JSON object at the top level, got list"),
+    ('{"cameras": 5}', r"cameras.json: cameras must be a list of objects, got 5"),
+    ('{"cameras": [{"name": "0000.png", "registered": true, "world_T_cam": "x"}]}',
+     r"cameras\[0\] '0000.png': its world_T_cam \(4x4\) or the manifest's cable_lengths_m / joints_rad are not numeric"),
+])
+def test_a_damaged_cameras_file_is_named(tmp_path, text, message):
+    dirs = _write_reconstructions(tmp_path, default_rig_config(), shots_per_plant=4)
+    (dirs[0] / "cameras.json").write_text(text)
+    r = CliRunner().invoke(main, ["calibrate", "robot", str(dirs[0])])
+    assert r.exit_code == 2 and re.search(message, r.output), r.output
 
 
 

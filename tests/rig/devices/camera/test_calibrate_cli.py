@@ -82,3 +82,8 @@ def test_bad_target_names_the_option(tmp_path):
     r = CliRunner().invoke(main, ["calibrate", str(tmp_path / "a.png"), "--board", "7x5", "--square-mm", "30",
                                   "--pattern", "charuco", "--marker-mm", "40"])
     assert r.exit_code == 2 and "marker size must be in (0, 30.0) mm" in r.output
+    for args, message in ((["--dictionary", "NOPE"], "unknown ChArUco dictionary 'NOPE' (cv2.aruco's: DICT_4X4_100"),
+                          (["--board", "20x20"], "a 20x20 charuco board has 200 markers; DICT_4X4_50 has only 50")):
+        r = CliRunner().invoke(main, ["calibrate", str(tmp_path / "a.png"), "--board", "7x5", "--square-mm", "30",
+                                      "--pattern", "charuco", *args])
+        assert r.exit_code == 2 and message in r.output, r.output
