@@ -132,6 +132,24 @@ def _write_outputs(recon: Reconstruction, plant: PlantResult | None, grass: Gras
     return files
 
 
+def _keep_other_kinds(doc: dict, path: Path, kinds) -> dict:
+    """`doc` with the sections (and pictures) of the kinds not analysed now taken from the
+    analysis.json at `path`, so that `rig analyze grass` on a plant's reconstruction adds its
+    grass share instead of erasing the plant's metrics."""
+    try:
+        earlier = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return doc
+    if not isinstance(earlier, dict):
+        return doc
+    for kind in ("plant", "grass"):
+        if kind not in kinds and isinstance(earlier.get(kind), dict):
+            doc[kind] = earlier[kind]
+    kept = earlier.get("files") if isinstance(earlier.get("files"), dict) else {}
+    doc["files"] = {**{k: v for k, v in kept.items() if isinstance(v, str) and Path(v).is_file()}, **doc["files"]}
+    return doc
+
+
 def analyze_reconstruction(recon_dir: str | Path, kinds: Sequence[Kind] | None = None, *, grass_method: Method = "rgb",
                            grass_profile_name: str | None = None, profiles_file: str | Path | None = None,
                            out_dir: str | Path | None = None, write: bool = True,
@@ -154,7 +172,8 @@ def analyze_reconstruction(recon_dir: str | Path, kinds: Sequence[Kind] | None =
     result = AnalysisResult(recon.recon_dir, out if write else None, recon.scale, recon.plant_id, recon.stack_id,
                             recon.created_utc, recon.bed_name, plant, grass, recon.problems, seconds, files)
     if write:
-        atomic_write_text(out / "analysis.json", json.dumps(to_plain(result.to_json(), finite=True), indent=1, allow_nan=False))
+        doc = _keep_other_kinds(to_plain(result.to_json(), finite=True), out / "analysis.json", kinds)
+        atomic_write_text(out / "analysis.json", json.dumps(doc, indent=1, allow_nan=False))
         files["analysis"] = str(out / "analysis.json")
     for r in (plant, grass):
         if r is not None and r.reason:

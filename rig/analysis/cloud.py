@@ -9,7 +9,6 @@ is "arbitrary" and every length it yields is unitless.
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 from plyfile import PlyData
 
 from rig.analysis.errors import AnalysisError
+from rig.core.jsonfile import read_json_object
 from rig.core.arrays import check_array
 
 logger = logging.getLogger(__name__)
@@ -118,15 +118,7 @@ def read_ply_cloud(path: str | Path) -> Cloud:
 
 
 def _read_json(path: Path) -> dict | None:
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise AnalysisError(f"{path}: not readable JSON: {exc}") from None
-    if not isinstance(data, dict):
-        raise AnalysisError(f"{path}: expected a JSON object at the top level")
-    return data
+    return read_json_object(path, "the file", AnalysisError) if path.is_file() else None
 
 
 def _camera_centres(cameras: dict | None, path: Path) -> np.ndarray:
@@ -176,7 +168,9 @@ def load_reconstruction(recon_dir: str | Path) -> Reconstruction:
     centres = _camera_centres(cameras, cameras_path)
     report = _read_json(recon_dir / "report.json") or {}
     inp = report.get("input") or {}
-    source = inp.get("source")
+    if not isinstance(inp, dict):
+        raise AnalysisError(f"{recon_dir / 'report.json'}: input must be an object, got {inp!r:.60}")
+    source = inp.get("source") if isinstance(inp.get("source"), str) else None
     priors = bool(inp.get("priors", False))
     manifest = None
     if source and inp.get("kind") == "stack":

@@ -59,12 +59,15 @@ def _page_name(night: dt.date | None) -> str:
 def build_report(data_dir: str | Path, out_dir: str | Path, night: dt.date | None = None,
                  bands_file: str | Path | None = None, reanalyse: bool = False) -> ReportResult:
     """Write OUT/index.html (growth overview) and one page per night (only `night` when given;
-    the overview always covers every night)."""
+    the overview always covers every night). Without any scan nothing is written (num_scans 0),
+    so that a wrong or unmounted data folder does not blank an earlier report's overview."""
     out = Path(out_dir)
     assets = out / "assets"
-    assets.mkdir(parents=True, exist_ok=True)
     bands = load_growth_bands(bands_file)
     scans = find_scans(data_dir, bands.night_starts_utc_hour, reanalyse)
+    if not scans:
+        return ReportResult(out / "index.html", {}, 0, 0)
+    assets.mkdir(parents=True, exist_ok=True)
     ids = plant_ids(scans)
     nights = sorted({s.night for s in scans if s.night is not None})
     if night is not None and night not in nights:

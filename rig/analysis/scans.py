@@ -1,8 +1,9 @@
 """The scans of a data directory (DATA/STACK/manifest.json, DATA/STACK/reconstruction/) and their
 analyses, one `Scan` per stack or stand-alone reconstruction, for the growth series and the
 report. A stack that is incomplete, was never reconstructed or whose reconstruction has no points
-is a failed scan with its reason; a reconstruction not yet analysed is analysed here (once: the
-result is kept in RECON/analysis/analysis.json).
+is a failed scan with its reason, and so is a stack whose manifest or an analysis whose JSON is
+damaged (one bad file never ends the report); a reconstruction not yet analysed is analysed here
+(once: the result is kept in RECON/analysis/analysis.json).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from capture.errors import StackError
+from capture.stack import read_stack
 from rig.analysis.analyze import analyze_reconstruction
 from rig.analysis.errors import AnalysisError
 from rig.core.errors import RigError
@@ -92,21 +95,51 @@ def _analysis_of(recon_dir: Path, reanalyse: bool) -> tuple[dict | None, str | N
     return _read_json(path), None
 
 
+def _number(value, where: str) -> float | None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+        raise ValueError(f"{where}: expected a number or null, got {value!r}")
+    return value
+
+
+def _results(data: dict) -> tuple[dict[str, float | None], dict[str, str], str | None]:
+    """An analysis JSON's metrics, their units and its failure reason; ValueError naming the key
+    whose type is wrong."""
+    metrics, units, reason = {}, {}, None
+    plant, grass = data.get("plant"), data.get("grass")
+    for name, section in (("plant", plant), ("grass", grass)):
+        if section is not None and not isinstance(section, dict):
+            raise ValueError(f"{name}: expected an object or null, got {section!r}")
+    if plant is not None:
+        reason = plant.get("reason")
+        found = plant.get("metrics") or {}
+        if not isinstance(found, dict):
+            raise ValueError(f"plant.metrics: expected an object, got {found!r}")
+        for name, m in found.items():
+            if isinstance(m, dict) and "value" in m:
+                if not isinstance(m.get("unit"), str):
+                    raise ValueError(f"plant.metrics.{name}.unit: expected a unit, got {m.get('unit')!r}")
+                metrics[name], units[name] = _number(m["value"], f"plant.metrics.{name}.value"), m["unit"]
+    if grass is not None:
+        reason = reason or grass.get("reason")
+        metrics["percent_cut"], units["percent_cut"] = _number(grass.get("percent_cut"), "grass.percent_cut"), "%"
+    if reason is not None and not isinstance(reason, str):
+        raise ValueError(f"reason: expected a text, got {reason!r}")
+    return metrics, units, reason
+
+
 def _scan_from_analysis(key: str, stack_dir: Path | None, recon_dir: Path, data: dict, manifest: dict,
                         start_hour: int) -> Scan:
     created = manifest.get("created_utc") or data.get("created_utc")
     plant_id = manifest.get("plant_id") or data.get("plant_id")
     bed = (manifest.get("rig") or {}).get("name") or data.get("bed")
-    metrics, units, reason = {}, {}, None
-    plant, grass = data.get("plant"), data.get("grass")
-    if plant is not None:
-        reason = plant.get("reason")
-        for name, m in (plant.get("metrics") or {}).items():
-            if isinstance(m, dict) and "value" in m:
-                metrics[name], units[name] = m["value"], m["unit"]
-    if grass is not None:
-        reason = reason or grass.get("reason")
-        metrics["percent_cut"], units["percent_cut"] = grass.get("percent_cut"), "%"
+    created = created if isinstance(created, str) else None
+    plant_id = plant_id if isinstance(plant_id, str) else None
+    bed = bed if isinstance(bed, str) else None
+    try:
+        metrics, units, reason = _results(data)
+    except ValueError as exc:
+        return Scan(key, plant_id, created, night_of(created, start_hour), bed, "failed",
+                    f"damaged analysis {recon_dir / 'analysis' / 'analysis.json'}: {exc}", stack_dir, recon_dir)
     return Scan(key, plant_id, created, night_of(created, start_hour), bed, "failed" if reason else "ok", reason,
                 stack_dir, recon_dir, metrics, units, data)
 
@@ -118,17 +151,26 @@ def find_scans(data_dir: str | Path, night_starts_utc_hour: int = 12, reanalyse:
         raise AnalysisError(f"{root}: no such data directory")
     stacks: dict[Path, dict] = {}
     recons: list[Path] = []
+    scans: list[Scan] = []
+    damaged: set[Path] = set()
     for d in _walk(root):
         manifest = _read_json(d / "manifest.json") if (d / "manifest.json").is_file() else None
         if manifest is not None and manifest.get("format") == "rig-stack":
-            stacks[d.resolve()] = manifest
+            try:
+                stacks[d.resolve()] = read_stack(d).manifest
+            except StackError as exc:
+                damaged.add(d.resolve())
+                scans.append(Scan(str(d.resolve()), None, None, None, None, "failed", f"damaged stack: {exc}",
+                                  d.resolve(), None))
         if (d / "report.json").is_file() or (d / "points.ply").is_file():
             recons.append(d)
-    scans: list[Scan] = []
     recon_of_stack: dict[Path, Path] = {}
     for r in recons:
-        source = ((_read_json(r / "report.json") or {}).get("input") or {}).get("source")
-        stack = Path(source).resolve() if source else r.parent.resolve()
+        inputs = (_read_json(r / "report.json") or {}).get("input")
+        source = inputs.get("source") if isinstance(inputs, dict) else None
+        stack = Path(source).resolve() if isinstance(source, str) and source else r.parent.resolve()
+        if stack in damaged:
+            continue  # listed once, as the damaged stack
         if stack in stacks:
             recon_of_stack.setdefault(stack, r)
         else:

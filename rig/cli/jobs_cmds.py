@@ -57,7 +57,7 @@ def queue_group() -> None:
 
 
 @queue_group.command("add", short_help="Queue the reconstruction of stacks.")
-@click.argument("stacks", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False))
+@click.argument("stacks", nargs=-1, required=True, type=click.Path())
 @click.option("--requeue", is_flag=True, help="Put an already queued stack back to queued (e.g. after a repair).")
 @config_option
 @json_option
@@ -73,6 +73,9 @@ def queue_add(stacks, requeue, config_file, as_json) -> None:
     added, refused = [], []
     with _queue(config_file) as q:
         for s in stacks:
+            if not Path(s).is_dir():  # refused on its own, as a corrupt stack is: the others are queued
+                refused.append(f"cannot queue {s}: {'not a folder' if Path(s).exists() else 'no such folder'}")
+                continue
             try:
                 added.append(enqueue_stack(q, s, requeue=requeue))
             except NotQueueable as exc:

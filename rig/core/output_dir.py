@@ -26,6 +26,11 @@ class OutputExistsError(FileExistsError, RigError):
     """An output folder already holds files and replacing it was not asked for."""
 
 
+class OutputSwapError(OSError, RigError):
+    """The finished output could not be renamed into place (the target is a mount point, on
+    another file system, or immutable); the message says where the output is."""
+
+
 def is_nonempty_dir(path: Path) -> bool:
     """True when `path` is a directory with at least one entry."""
     return path.is_dir() and any(path.iterdir())
@@ -65,10 +70,18 @@ def replaced_dir(target: str | os.PathLike[str], force: bool = False,
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     old = None
-    if path.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
-        os.rename(path, old / path.name)
-    os.rename(tmp, path)
+    try:
+        if path.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
+            os.rename(path, old / path.name)
+        os.rename(tmp, path)
+    except OSError as exc:
+        if old is not None and (old / path.name).exists() and not path.exists():
+            os.rename(old / path.name, path)  # the earlier output back in place
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        raise OutputSwapError(f"the finished output could not replace {path} ({exc.strerror or exc}: a mount point, "
+                              f"another file system or an immutable folder cannot be swapped); it is in {tmp}") from None
     fsync_directory(path.parent)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)

@@ -75,6 +75,7 @@ class _ChildRun:
             self.outcome = Outcome(False, error=f"job process killed by {signal.Signals(-code).name}")
         else:
             self.outcome = Outcome(False, error=f"job process exited with status {code} without an outcome")
+        self._signal_group(signal.SIGKILL)  # what a crashed body left running (its pool, forkserver)
         return self.outcome
 
     def resident_mb(self) -> float | None:
@@ -92,22 +93,34 @@ class _ChildRun:
         return held / 2**20
 
     def cancel(self) -> None:
+        """Stop the body and every process it started: its process group (the reconstruction's
+        forkserver and pool workers would otherwise outlive it, holding their memory)."""
         if self.proc.poll() is None:
-            self.proc.terminate()
+            self._signal_group(signal.SIGTERM)
             try:
                 self.proc.wait(10)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        self._signal_group(signal.SIGKILL)
         if self.proc.stdout is not None:
             self.proc.stdout.close()
+
+    def _signal_group(self, sig: signal.Signals) -> None:
+        try:
+            os.killpg(self.proc.pid, sig)
+        except (ProcessLookupError, PermissionError):  # the group has ended
+            pass
 
 
 class LocalExecutor:
     """Each body in a fresh `python -m rig.jobs.child` process: a crash in native code (OpenCV,
     GTSAM) fails one attempt instead of the worker, and the worker stays responsive to its
     watchdog and to SIGTERM while a reconstruction runs. The child inherits the worker's low
-    CPU and I/O priority."""
+    CPU and I/O priority. It leads a session of its own, so that a Ctrl-C at the worker's
+    terminal reaches only the worker (which finishes or gives back the job, as for SIGTERM)
+    instead of killing the body mid-job and costing the job an attempt, and so that a cancel can
+    stop the processes the body started with it."""
 
     name = "local"
 
@@ -115,7 +128,7 @@ class LocalExecutor:
         request = {"ref": ref, "payload": payload, "work_dir": str(work_dir), "parent_pid": os.getpid(),
                    "sys_path": [p for p in sys.path if p], "log_level": logging.getLogger().getEffectiveLevel()}
         proc = subprocess.Popen([sys.executable, "-m", "rig.jobs.child"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, close_fds=True)
+                                stdout=subprocess.PIPE, close_fds=True, start_new_session=True)
         with proc.stdin:  # type: ignore[union-attr]  (stdin=PIPE always sets it)
             proc.stdin.write(json.dumps(request).encode())  # type: ignore[union-attr]
         return _ChildRun(proc)

@@ -9,6 +9,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,7 +45,7 @@ def data_dir(tmp_path_factory):
     # night 4: plant3's capture stopped on a fault, night 5: its reconstruction came out empty
     bad = data / "stacks" / "20261204T020000Z-plant3-circle15deg"
     bad.mkdir(parents=True)
-    (bad / "manifest.json").write_text(json.dumps({"format": "rig-stack", "plant_id": "plant3", "status": "incomplete",
+    (bad / "manifest.json").write_text(json.dumps({"format": "rig-stack", "version": 1, "plant_id": "plant3", "status": "incomplete",
                                                    "incomplete_reason": "winch Y timed out at shot 17",
                                                    "created_utc": "2026-12-04T02:00:00Z", "rig": {"name": "sim-bed-1"}}))
     write_recon(data / "stacks" / "20261205T020000Z-plant3-circle15deg", np.zeros((0, 3)), np.zeros((0, 3), np.uint8),
@@ -154,3 +155,53 @@ def test_report_opens_in_headless_chromium(data_dir, tmp_path):
         assert len(imgs) >= (1 if page == result.index else 3), dom[:500]
         assert all('data-loaded="1"' in tag for tag in imgs), [t for t in imgs if 'data-loaded="1"' not in t]
         assert f'data-images="{len(imgs)}/{len(imgs)}"' in dom
+
+
+def test_damaged_manifests_and_analyses_are_failed_scans_not_a_failed_report(tmp_path):
+    """One hand-edited or damaged file is that scan's failure with its reason; it ended the whole
+    nightly report in a traceback (a manifest's rig "x", an analysis' metrics [1] or value "abc")."""
+    data = tmp_path / "data"
+    good = _stack(data, "plant1", 0, 0.04, 0.05, 10).parent  # the stack (its reconstruction is returned)
+    edits = {
+        "rig-x": ("manifest.json", lambda m: {**m, "rig": "x"}, "damaged stack: .*rig: expected an object or null"),
+        "created": ("manifest.json", lambda m: {**m, "created_utc": 12345}, "created_utc: expected a string, got 12345"),
+        "plant-list": ("analysis/analysis.json", lambda a: {**a, "plant": [1, 2]}, r"damaged analysis .*: plant: expected an object"),
+        "metrics-list": ("analysis/analysis.json", lambda a: {**a, "plant": {**a["plant"], "metrics": [1]}},
+                         r"plant.metrics: expected an object, got \[1\]"),
+        "value-text": ("analysis/analysis.json",
+                       lambda a: {**a, "plant": {**a["plant"], "metrics": {"height": {"value": "abc", "unit": "m"}}}},
+                       r"plant.metrics.height.value: expected a number or null, got 'abc'"),
+        "no-unit": ("analysis/analysis.json",
+                    lambda a: {**a, "plant": {**a["plant"], "metrics": {"height": {"value": 0.1}}}},
+                    r"plant.metrics.height.unit: expected a unit, got None"),
+    }
+    find_scans(data)  # analyses the good stack once (analysis.json written)
+    for k, (name, (file, change, _)) in enumerate(edits.items()):
+        copy = data / "stacks" / f"{good.name}-{name}"
+        shutil.copytree(good, copy)
+        where = copy / file if file == "manifest.json" else copy / "reconstruction" / file
+        where.write_text(json.dumps(change(json.loads(where.read_text()))))
+        report = copy / "reconstruction" / "report.json"
+        if report.is_file():
+            report.write_text(json.dumps({**json.loads(report.read_text()), "input": {"source": str(copy)}}))
+    scans = {Path(s.key).name if s.stack_dir is not None else s.key: s for s in find_scans(data)}
+    assert scans[good.name].status == "ok"
+    for name, (_, _, message) in edits.items():
+        scan = scans[f"{good.name}-{name}"]
+        assert scan.status == "failed" and re.search(message, scan.reason), (name, scan.reason)
+    assert build_report(data, tmp_path / "html").num_scans == len(edits) + 1
+
+
+def test_a_grass_analysis_of_a_plant_reconstruction_keeps_the_plant_metrics(tmp_path):
+    """`rig analyze grass` on a plant's reconstruction rewrote analysis.json with plant: null, and
+    the night's growth point went n/a."""
+    recon = _stack(tmp_path / "data", "plant1", 0, 0.04, 0.05, 10)
+    r = CliRunner().invoke(main, ["analyze", "plant", str(recon)])
+    assert r.exit_code == 0, r.output
+    plant = json.loads((recon / "analysis" / "analysis.json").read_text())["plant"]
+    assert plant["metrics"]["height"]["value"] > 0
+    r = CliRunner().invoke(main, ["analyze", "grass", str(recon)])
+    doc = json.loads((recon / "analysis" / "analysis.json").read_text())
+    assert doc["plant"] == plant and doc["grass"] is not None, r.output
+    (scan,) = find_scans(tmp_path / "data")
+    assert scan.metrics["height"] == plant["metrics"]["height"]["value"]

@@ -60,6 +60,9 @@ def test_queue_add_queues_what_it_can_and_worker_drain_lists_failed_jobs(tmp_pat
     assert "rig: partial: 1 of 2 stacks not queued" in r.output and f"cannot queue {cut}: no COMPLETE marker" in r.output
     r = run("queue", "add", str(cut))
     assert r.exit_code == 2 and f"rig: error: cannot queue {cut}" in r.output
+    r = run("queue", "add", str(good), str(tmp_path / "nope"))  # a typo'd path refused alone, not the batch
+    assert r.exit_code == 3 and f"already queued: job 1 (queued) {good}" in r.output, r.output
+    assert f"cannot queue {tmp_path / 'nope'}: no such folder" in r.output
 
     (good / "images" / "0001.png").unlink()  # the job finds the stack corrupt: dead at once
     r = run("worker", "--drain", "--nice", "0")
@@ -168,11 +171,16 @@ def test_sim_vehicle_ctrl_c_is_130(tmp_path):
 # ----------------------------------------------------------------------------- analysis
 
 
-def test_report_without_scans_is_an_error(tmp_path):
+def test_report_without_scans_is_an_error_that_keeps_an_earlier_report(tmp_path):
     (tmp_path / "empty").mkdir()
     r = run("report", "-o", str(tmp_path / "html"), "--data-dir", str(tmp_path / "empty"))
     assert r.exit_code == 2, r.output
     assert f"rig: error: no scans in {tmp_path / 'empty'}: nothing to report" in r.output
+    assert not (tmp_path / "html").exists()
+    (tmp_path / "html").mkdir()
+    (tmp_path / "html" / "index.html").write_text("last night's overview")
+    r = run("report", "-o", str(tmp_path / "html"), "--data-dir", str(tmp_path / "empty"))
+    assert r.exit_code == 2 and (tmp_path / "html" / "index.html").read_text() == "last night's overview"
 
 
 # ----------------------------------------------------------------------------- Ctrl-C in long commands

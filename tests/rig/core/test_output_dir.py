@@ -1,6 +1,9 @@
 """Output folders swapped in whole: a carried file (the feature store) moves into the new folder
 and survives the swap, and goes back to the old folder when the run fails."""
 
+import os
+from pathlib import Path
+
 import pytest
 
 from rig.core.output_dir import OutputExistsError, replaced_dir
@@ -25,3 +28,31 @@ def test_carried_files_move_in_and_back_on_failure(tmp_path):
         (tmp / "report.json").write_text("new")
     assert (out / "features.db").read_bytes() == b"store 2" and (out / "report.json").read_text() == "new"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_a_swap_the_file_system_refuses_keeps_the_earlier_output_and_says_where_the_new_one_is(tmp_path, monkeypatch):
+    """An --out that is a mount point (EBUSY) or on another file system (EXDEV) cannot be renamed:
+    the whole run's result was left in a hidden folder beside an empty one, with only the errno."""
+    import errno
+
+    import rig.core.output_dir as output_dir
+
+    target = tmp_path / "out"
+    target.mkdir()
+    (target / "old.txt").write_text("earlier")
+    real_rename = os.rename
+
+    def busy(src, dst):
+        if Path(dst) == target and Path(src).name.startswith(".out.new-"):  # the new output's rename only
+            raise OSError(errno.EBUSY, "Device or resource busy")
+        real_rename(src, dst)
+
+    monkeypatch.setattr(output_dir.os, "rename", busy)
+    with pytest.raises(output_dir.OutputSwapError) as err:
+        with output_dir.replaced_dir(target, force=True) as tmp:
+            (tmp / "new.txt").write_text("new")
+    assert f"could not replace {target} (Device or resource busy" in str(err.value)
+    kept = Path(str(err.value).rsplit("it is in ", 1)[1])
+    assert (kept / "new.txt").read_text() == "new"
+    assert [p.name for p in target.iterdir()] == ["old.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["out", kept.name])  # no empty .out.old-* left

@@ -4,7 +4,8 @@
 SHA-256 (a reader can tell a half-written output), optionally pausing between the two files so
 that kills land mid-job, and can be told to fail (`fail_until_attempt`, `permanent`, `enospc`).
 For the overlap tests it notes its start and end in a `timeline` file, can mark that its rest
-keeps one core busy (`mark_one_core`) and stay until another job's body has started (`wait_for`).
+keeps one core busy (`mark_one_core`), stay until another job's body has started (`wait_for`), and
+start a process of its own (`sleeper_pid_file`).
 `log_completion` (the kind's on_commit) appends the job's name to a side log with one O_APPEND
 write, so the test can count how often each job was committed.
 """
@@ -15,6 +16,7 @@ import errno
 import hashlib
 import os
 import random
+import subprocess
 import time
 from pathlib import Path
 
@@ -45,6 +47,9 @@ def write_output(payload: dict, work_dir: Path) -> dict:
     timeline = payload.get("timeline")
     if timeline:
         note(timeline, payload["name"], "start")
+    sleeper = payload.get("sleeper_pid_file")
+    if sleeper:  # a process of the body's own, as a reconstruction starts its pool
+        atomic_write_text(Path(sleeper), str(subprocess.Popen(["sleep", "120"]).pid))
     data = random.Random(payload["seed"]).randbytes(payload["size"])
     atomic_write_bytes(work_dir / "data.bin", data)
     if payload.get("mark_one_core"):

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 
 import jobs_synthetic as syn
@@ -166,6 +167,59 @@ def test_sigterm_gives_the_running_job_back(tmp_path):
         assert q.events(job.id)[-1]["event"] == "given-back"
         assert "not finished within 1 s" in q.events(job.id)[-1]["detail"]
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
+
+
+def _gone(pid: int, within_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        try:
+            if psutil.Process(pid).status() == psutil.STATUS_ZOMBIE:
+                return True
+        except psutil.NoSuchProcess:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_a_job_given_back_takes_the_processes_its_body_started_with_it(tmp_path):
+    """The body's own processes (a reconstruction's pool and forkserver) end with a cancelled body:
+    a worker stopped by SIGTERM left them holding their memory under init."""
+    db, pid_file = tmp_path / "jobs.sqlite3", tmp_path / "sleeper.pid"
+    with JobQueue(db) as q:
+        (job,) = syn.add_jobs(q, tmp_path, 1, tmp_path / "side.log", sleep_s=60, sleeper_pid_file=str(pid_file))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), str(Path(__file__).parent)]))
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).parent / "crash_worker.py"), str(db), "forever", "0.5"],
+                            env=env, stderr=subprocess.PIPE, text=True)
+    while not pid_file.is_file():
+        time.sleep(0.05)
+    sleeper = int(pid_file.read_text())
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    with JobQueue(db) as q:
+        assert q.get(job.id).state == "queued" and q.events(job.id)[-1]["event"] == "given-back"
+    assert _gone(sleeper), f"the body's process {sleeper} outlived the cancelled body"
+
+
+def test_ctrl_c_at_the_workers_terminal_lets_the_running_job_finish(tmp_path):
+    """A terminal's Ctrl-C signals its whole foreground process group. The job's process leads a
+    session of its own, so only the worker hears it and finishes the job within its grace: the
+    body killed by SIGINT mid-job cost the job an attempt."""
+    db = tmp_path / "jobs.sqlite3"
+    with JobQueue(db) as q:
+        (job,) = syn.add_jobs(q, tmp_path, 1, tmp_path / "side.log", sleep_s=2)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), str(Path(__file__).parent)]))
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).parent / "crash_worker.py"), str(db), "forever", "30"],
+                            env=env, stderr=subprocess.PIPE, text=True, start_new_session=True)  # as a shell's job
+    with JobQueue(db) as q:
+        while q.get(job.id).state != "running" or not list((tmp_path / "out").glob(".job-000.tmp-*/data.bin")):
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)  # what the terminal does
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        done = q.get(job.id)
+        assert done.state == "done" and done.attempts == 1, (done, err)
+    syn.check_output(tmp_path / "out" / "job-000", 0, 4096)
 
 
 def test_a_stop_signal_that_lands_while_the_main_thread_holds_the_stop_lock_still_stops(tmp_path):
