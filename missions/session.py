@@ -1,6 +1,6 @@
 """Mission transfers over a live link: run one `missions.transfer` machine against a `MavLink`
-(receive, feed, send, check the heartbeat) and the four operations built on it: upload, download,
-verify and clear.
+(receive, feed, send, check the heartbeat) and the operations built on it: upload, download,
+verify and clear (of the mission or, by its mission type, the geofence) and `put_fence`.
 
 A failed or interrupted upload always raises with a note saying what the vehicle may now hold, so
 a mission is never left half-uploaded without the caller being told.
@@ -12,16 +12,18 @@ import logging
 from collections.abc import Callable
 
 from missions.errors import LinkLost, MissionError
-from missions.items import MissionItem
+from missions.items import MAV_MISSION_TYPE_FENCE, MAV_MISSION_TYPE_MISSION, MissionItem
 from missions.link import MavLink
-from missions.transfer import (ClearMachine, DownloadMachine, MissionRejected, TransferConfig, UploadMachine,
-                               TransferMachine)
+from missions.transfer import (ClearMachine, DownloadMachine, MissionRejected, MissionResult, TransferConfig,
+                               TransferMachine, UploadMachine)
 from missions.verify import VerifyReport, compare_items
 
 logger = logging.getLogger(__name__)
 
 Progress = Callable[[int, int], None]
 
+FENCE_FAILED_NOTE = ("the mission is on the vehicle but the geofence it was planned with is not: do not fly it "
+                     "before the geofence is uploaded (or the vehicle's own fence is set)")
 UPLOAD_FAILED_NOTE = ("the vehicle did not confirm the new mission: it may hold its previous mission or a partly "
                       "overwritten one (autopilots differ); do not fly it: upload again, or clear it")
 
@@ -90,22 +92,44 @@ def upload(link: MavLink, items: list[MissionItem] | tuple[MissionItem, ...], co
     return machine.resends
 
 
-def download(link: MavLink, config: TransferConfig = TransferConfig(), progress: Progress | None = None
-             ) -> list[MissionItem]:
-    """The vehicle's mission, item by item."""
-    machine = DownloadMachine(link.target, config)
+def put_fence(link: MavLink, fence: list[MissionItem] | tuple[MissionItem, ...], config: TransferConfig = TransferConfig(),
+              progress: Progress | None = None) -> str:
+    """Make the vehicle's geofence `fence` (MAV_MISSION_TYPE_FENCE items), as QGroundControl sends a
+    plan's fence after its mission; an empty `fence` clears the vehicle's, so that a fence left
+    from another field cannot stop this mission. Returns what was done, for the user."""
+    if fence:
+        machine = UploadMachine(fence, link.target, config)
+        run_transfer(link, machine, progress, failure_note=FENCE_FAILED_NOTE)
+        logger.info("uploaded a geofence of %d items", len(fence))
+        return f"geofence of {len(fence)} vertices uploaded"
+    try:
+        clear(link, config, MAV_MISSION_TYPE_FENCE)
+    except MissionRejected as exc:
+        if exc.result != MissionResult.UNSUPPORTED:
+            raise
+        return "the vehicle keeps no geofence (nothing to clear)"
+    return "the vehicle's geofence cleared (the mission has none)"
+
+
+def download(link: MavLink, config: TransferConfig = TransferConfig(), progress: Progress | None = None,
+             mission_type: int = MAV_MISSION_TYPE_MISSION) -> list[MissionItem]:
+    """The vehicle's mission (or its geofence, with MAV_MISSION_TYPE_FENCE), item by item."""
+    machine = DownloadMachine(link.target, config, mission_type)
     run_transfer(link, machine, progress)
     return list(machine.items)
 
 
-def clear(link: MavLink, config: TransferConfig = TransferConfig()) -> None:
-    """Remove the vehicle's mission."""
-    run_transfer(link, ClearMachine(link.target, config))
+def clear(link: MavLink, config: TransferConfig = TransferConfig(), mission_type: int = MAV_MISSION_TYPE_MISSION) -> None:
+    """Remove the vehicle's mission (or its geofence, with MAV_MISSION_TYPE_FENCE)."""
+    run_transfer(link, ClearMachine(link.target, config, mission_type))
 
 
 def verify(link: MavLink, expected: list[MissionItem] | tuple[MissionItem, ...],
-           config: TransferConfig = TransferConfig(), progress: Progress | None = None) -> VerifyReport:
-    """Download the vehicle's mission and compare it with `expected` (see `missions.verify`)."""
-    actual = download(link, config, progress)
+           config: TransferConfig = TransferConfig(), progress: Progress | None = None,
+           mission_type: int = MAV_MISSION_TYPE_MISSION) -> VerifyReport:
+    """Download the vehicle's mission (or geofence) and compare it with `expected` (see
+    `missions.verify`); ArduPilot rewrites a mission's item 0 with its home, not a fence's."""
+    actual = download(link, config, progress, mission_type)
     vehicle = link.vehicle
-    return compare_items(expected, actual, home_set_by_vehicle=bool(vehicle and vehicle.is_ardupilot))
+    home_set = mission_type == MAV_MISSION_TYPE_MISSION and bool(vehicle and vehicle.is_ardupilot)
+    return compare_items(expected, actual, home_set_by_vehicle=home_set)

@@ -150,6 +150,11 @@ class SimVehicle:
         with self._lock:
             return self.server.mission
 
+    @property
+    def sim_fence(self) -> tuple[MissionItem, ...]:
+        with self._lock:
+            return self.server.fence
+
     # -- datagrams -------------------------------------------------------------------------------
     def _send(self, msg) -> None:
         self._mav.send(msg)

@@ -16,7 +16,7 @@ import logging
 from dataclasses import dataclass
 
 from missions.errors import LinkTimeout, MissionError
-from missions.items import MAV_MISSION_TYPE_MISSION, MissionItem, check_sequence
+from missions.items import MAV_MISSION_TYPE_FENCE, MAV_MISSION_TYPE_MISSION, MissionItem, check_sequence
 from missions.link import mavlink
 
 logger = logging.getLogger(__name__)
@@ -147,6 +147,8 @@ class TransferMachine:
         self.target = target
         self.config = config
         self.mission_type = mission_type
+        if mission_type == MAV_MISSION_TYPE_FENCE:  # its messages name what is transferred
+            self.kind = self.kind.replace("mission", "geofence")
         self.step: Step | None = None
         self.error: MissionError | None = None
         self.retries_left = config.retries
@@ -254,7 +256,7 @@ class UploadMachine(TransferMachine):
             seq = msg.seq
             if not 0 <= seq < len(self.items):
                 return self._fail(MissionRejected(
-                    f"mission upload: the vehicle requested item {seq} of a {len(self.items)}-item mission",
+                    f"{self.kind}: the vehicle requested item {seq} of a {len(self.items)}-item mission",
                     MissionResult.INVALID_SEQUENCE, seq), cancel=True)
             progressed = seq > self.highest_sent
             self.highest_sent = max(self.highest_sent, seq)
@@ -271,12 +273,12 @@ class UploadMachine(TransferMachine):
                     self.step = Step.DONE
                     return []
                 return self._fail(MissionRejected(
-                    f"mission upload: the vehicle acknowledged after {self.highest_sent + 1} of {len(self.items)} "
+                    f"{self.kind}: the vehicle acknowledged after {self.highest_sent + 1} of {len(self.items)} "
                     "items (it may hold a partial mission)", MissionResult.ERROR, self.highest_sent + 1), cancel=False)
             seq = self.last_sent
             at = f"item {seq} (command {self.items[seq].command})" if seq is not None else "MISSION_COUNT"
             return self._fail(MissionRejected(
-                f"mission upload rejected at {at}: {result.name}: {RESULT_TEXT[result]}", result, seq), cancel=False)
+                f"{self.kind} rejected at {at}: {result.name}: {RESULT_TEXT[result]}", result, seq), cancel=False)
         return []
 
 
@@ -355,7 +357,7 @@ class DownloadMachine(TransferMachine):
             if result == MissionResult.ACCEPTED:
                 return []  # a late ACK of an earlier transfer
             return self._fail(MissionRejected(
-                f"mission download refused at {self.where()}: {result.name}: {RESULT_TEXT[result]}", result,
+                f"{self.kind} refused at {self.where()}: {result.name}: {RESULT_TEXT[result]}", result,
                 None), cancel=False)
         return []
 
@@ -389,5 +391,5 @@ class ClearMachine(TransferMachine):
         if result == MissionResult.ACCEPTED:
             self.step = Step.DONE
             return []
-        return self._fail(MissionRejected(f"mission clear refused: {result.name}: {RESULT_TEXT[result]}", result,
+        return self._fail(MissionRejected(f"{self.kind} refused: {result.name}: {RESULT_TEXT[result]}", result,
                                           None), cancel=False)

@@ -65,22 +65,26 @@ class _Bar:
 @click.argument("mission_file", type=click.Path(exists=True, dir_okay=False))
 @_link_options
 def upload_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heartbeat):
-    """Upload MISSION_FILE (a mission YAML, planned here, or a WPL file) to the vehicle."""
-    from missions.session import upload
+    """Upload MISSION_FILE (a mission YAML, planned here, a .plan, or a WPL file) to the vehicle.
 
-    from missions.session import UPLOAD_FAILED_NOTE
+    A mission file's geofence follows the mission, as QGroundControl sends it; a mission without
+    one clears the vehicle's geofence. A WPL file leaves the geofence as it is.
+    """
+    from missions.session import UPLOAD_FAILED_NOTE, put_fence, upload
 
-    items = _items_to_send(mission_file)  # validated before the link is opened
+    items, fence = _items_to_send(mission_file)  # validated before the link is opened
     link = _open(url, signing_key, wait_heartbeat)
     bar = _Bar("upload")
     t0 = time.monotonic()
     try:
         with on_interrupt("the upload was cut short", UPLOAD_FAILED_NOTE):
             resends = upload(link, items, _config(item_timeout, retries), bar)
+            fenced = None if fence is None else put_fence(link, fence, _config(item_timeout, retries))
     finally:
         bar.close()
         link.close()
-    click.echo(f"uploaded {len(items)} items in {time.monotonic() - t0:.2f} s ({resends} resends)")
+    click.echo(f"uploaded {len(items)} items in {time.monotonic() - t0:.2f} s ({resends} resends)"
+               + (f"; {fenced}" if fenced else ""))
 
 
 @mission_group.command("download", short_help="Download the vehicle's mission (WPL).")
@@ -109,51 +113,65 @@ def download_cmd(out, url, signing_key, item_timeout, retries, wait_heartbeat):
 @click.argument("mission_file", type=click.Path(exists=True, dir_okay=False))
 @_link_options
 def verify_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heartbeat):
-    """Download the vehicle's mission and compare it with MISSION_FILE item by item."""
+    """Download the vehicle's mission (and the geofence, when MISSION_FILE has one) and compare them
+    with MISSION_FILE item by item."""
     from missions.errors import MissionError
-    from missions.mission_source import load_items
+    from missions.mission_source import load_uploads
     from missions.session import verify
 
-    items = load_items(mission_file)
+    items, fence = load_uploads(mission_file)
     link = _open(url, signing_key, wait_heartbeat)
     bar = _Bar("verify")
     try:
         with on_interrupt("the verify was cut short", "nothing was compared; the vehicle's mission is unchanged"):
             report = verify(link, items, _config(item_timeout, retries), bar)
+            fenced = _verify_fence(link, fence, _config(item_timeout, retries))
     finally:
         bar.close()
         link.close()
     if not report.ok:
         raise MissionError(f"the vehicle's mission differs from {mission_file}: {report.summary()}")
-    click.echo(f"verified: {report.summary()}")
+    if fenced is not None and not fenced.ok:
+        raise MissionError(f"the vehicle's geofence differs from {mission_file}'s: {fenced.summary()}")
+    click.echo(f"verified: {report.summary()}" + ("" if fenced is None else f"; geofence: {fenced.summary()}"))
 
 
-@mission_group.command("clear", short_help="Remove the vehicle's mission.")
+def _verify_fence(link, fence, config):
+    """The geofence's verify report, or None when the mission file has no geofence to compare."""
+    from missions.items import MAV_MISSION_TYPE_FENCE
+    from missions.session import verify
+
+    return verify(link, fence, config, mission_type=MAV_MISSION_TYPE_FENCE) if fence else None
+
+
+@mission_group.command("clear", short_help="Remove the vehicle's mission and geofence.")
 @_link_options
 def clear_cmd(url, signing_key, item_timeout, retries, wait_heartbeat):
-    """Remove the vehicle's mission."""
-    from missions.session import clear
+    """Remove the vehicle's mission and its geofence (as QGroundControl's clear does)."""
+    from missions.session import clear, put_fence
 
     link = _open(url, signing_key, wait_heartbeat)
     try:
         with on_interrupt("the clear was cut short", "the vehicle may still hold its mission: run `rig mission clear` "
                             "again, or `rig mission download` to see"):
             clear(link, _config(item_timeout, retries))
+            fenced = put_fence(link, (), _config(item_timeout, retries))
     finally:
         link.close()
-    click.echo("mission cleared")
+    click.echo(f"mission cleared; {fenced}")
 
 
 def _items_to_send(mission_file: str) -> tuple:
-    """The items of `mission_file` for an upload, refusing an empty mission: uploading nothing
-    clears the vehicle's mission, which `rig mission clear` does when that is what is meant."""
-    from missions.mission_source import load_items
+    """The mission and geofence items of `mission_file` for an upload (`load_uploads`), refusing an
+    empty mission: uploading nothing clears the vehicle's mission, which `rig mission clear` does
+    when that is what is meant."""
+    from missions.mission_source import load_uploads
 
-    items = load_items(mission_file)
+    items, fence = load_uploads(mission_file)
     if not items:
         raise click.BadParameter(f"{mission_file} holds no mission items; `rig mission clear` removes the "
                                  "vehicle's mission", param_hint="MISSION_FILE")
-    return items
+    return items, fence
 
 
 @mission_group.command("fly", short_help="Fly a mission and geotag its photos.")
@@ -173,13 +191,13 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, it
     from missions.errors import MissionError
     from missions.flight import FlightConfig, fly
     from missions.geotag import write_geotagged_stack
-    from missions.session import upload, verify
+    from missions.session import put_fence, upload, verify
 
     target = Path(out)
     if target.exists() and (not target.is_dir() or any(target.iterdir())):  # before take-off, not after the flight
         raise click.BadParameter(f"{out} already exists and is not empty: the flight's stack needs a new folder",
                                  param_hint="--out")
-    items = _items_to_send(mission_file)
+    items, fence = _items_to_send(mission_file)
     link = _open(url, signing_key, wait_heartbeat)
     try:
         config = _config(item_timeout, retries)
@@ -187,8 +205,13 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, it
                             "uploaded: `rig mission verify` before flying it"):
             upload(link, items, config)
             report = verify(link, items, config)
+            if fence is not None:
+                put_fence(link, fence, config)
+            fenced = _verify_fence(link, fence, config)
         if not report.ok:
             raise MissionError(f"not flying: the vehicle's mission differs from {mission_file}: {report.summary()}")
+        if fenced is not None and not fenced.ok:
+            raise MissionError(f"not flying: the vehicle's geofence differs from {mission_file}'s: {fenced.summary()}")
         with on_interrupt("during the flight, the ground link is closed",
                             "the vehicle goes on with its mission under its own failsafe (take over with the RC or a "
                             f"ground station); its photos stay on its card, nothing was written to {out}"):

@@ -8,8 +8,10 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from missions.mission_source import load_items
+from missions.items import MAV_MISSION_TYPE_FENCE
+from missions.mission_source import load_items, load_uploads
 from missions.sim_vehicle import LinkFaults
+from missions.transfer import MissionResult
 from missions.verify import compare_items
 from missions.wpl import read_wpl
 from rig.cli import main
@@ -25,14 +27,17 @@ def rig(*args: str):
 def test_upload_and_verify_grass(start_sim, loss, tmp_path):
     sim = start_sim(faults=LinkFaults(loss, loss))
     link = ["--connect", f"udpout:127.0.0.1:{sim.port}", "--item-timeout", "0.05", "--retries", "20"]
-    items = load_items(GRASS)
+    items, fence = load_uploads(GRASS)
+    assert len(fence) >= 3 and all(f.mission_type == MAV_MISSION_TYPE_FENCE for f in fence)
     result = rig("mission", "upload", str(GRASS), *link)
     assert result.exit_code == 0, result.output
-    assert f"uploaded {len(items)} items" in result.output
+    assert f"uploaded {len(items)} items" in result.output and f"geofence of {len(fence)} vertices uploaded" in result.output
     assert compare_items(items, sim.sim_mission).ok
+    assert compare_items(fence, sim.sim_fence).ok  # the planned geofence is on the vehicle, not only in the plan
     result = rig("mission", "verify", str(GRASS), *link)
     assert result.exit_code == 0, result.output
     assert f"verified: all {len(items)} items match" in result.output
+    assert f"; geofence: all {len(fence)} items match" in result.output
     out = tmp_path / "down.waypoints"
     assert rig("mission", "download", "-o", str(out), *link).exit_code == 0
     down = read_wpl(out)
@@ -43,9 +48,45 @@ def test_verify_reports_a_different_mission_and_clear(start_sim, tmp_path):
     sim = start_sim()
     link = ["--connect", f"udpout:127.0.0.1:{sim.port}", "--item-timeout", "0.05"]
     assert rig("mission", "upload", str(GRASS), *link).exit_code == 0
-    assert rig("mission", "clear", *link).exit_code == 0
+    assert sim.sim_fence
+    result = rig("mission", "clear", *link)
+    assert result.exit_code == 0 and "mission cleared; the vehicle's geofence cleared" in result.output, result.output
+    assert sim.sim_mission == () and sim.sim_fence == ()
     result = rig("mission", "verify", str(GRASS), *link)
     assert result.exit_code == 2 and "differs" in result.output and "item count" in result.output
+
+
+def test_a_mission_without_a_geofence_clears_the_vehicles_and_a_wpl_file_leaves_it(start_sim, tmp_path):
+    """A fence left from another field would stop this mission: QGroundControl sends the plan's
+    (empty) fence too. A WPL file cannot say whether it has one, so it leaves the vehicle's."""
+    from missions.planner import plan_mission
+    from missions.mission_file import load_mission
+    from missions.wpl import wpl_text
+
+    sim = start_sim()
+    link = ["--connect", f"udpout:127.0.0.1:{sim.port}", "--item-timeout", "0.05"]
+    assert rig("mission", "upload", str(GRASS), *link).exit_code == 0
+    fence = sim.sim_fence
+    (tmp_path / "grass.waypoints").write_text(wpl_text(plan_mission(load_mission(GRASS)).items))
+    result = rig("mission", "upload", str(tmp_path / "grass.waypoints"), *link)
+    assert result.exit_code == 0 and "geofence" not in result.output and sim.sim_fence == fence, result.output
+    unfenced = tmp_path / "nofence.yaml"
+    unfenced.write_text("\n".join(line for line in GRASS.read_text().splitlines()
+                                  if not line.startswith(("geofence", "  margin_m"))))
+    result = rig("mission", "upload", str(unfenced), *link)
+    assert result.exit_code == 0 and "the vehicle's geofence cleared (the mission has none)" in result.output, result.output
+    assert sim.sim_fence == ()
+
+
+def test_a_geofence_the_vehicle_refuses_is_an_error_saying_the_mission_is_up_without_it(start_sim):
+    sim = start_sim()
+    sim.server.sim_reject, sim.server.sim_reject_type = {2: MissionResult.INVALID_PARAM1}, MAV_MISSION_TYPE_FENCE
+    link = ["--connect", f"udpout:127.0.0.1:{sim.port}", "--item-timeout", "0.05"]
+    result = rig("mission", "upload", str(GRASS), *link)
+    assert result.exit_code == 2, result.output
+    assert "geofence upload" in result.output and "INVALID_PARAM1" in result.output
+    assert "the mission is on the vehicle but the geofence it was planned with is not" in result.output
+    assert compare_items(load_items(GRASS), sim.sim_mission).ok and sim.sim_fence == ()
 
 
 def test_upload_errors_are_one_line(start_sim, tmp_path):
@@ -77,7 +118,7 @@ def test_upload_plan_and_wpl_exports_of_grass(start_sim, tmp_path):
         result = rig("mission", "upload", str(tmp_path / name), *link)
         assert result.exit_code == 0, result.output
         assert compare_items(plan.items, sim.sim_mission).ok, name
-        assert rig("mission", "verify", str(GRASS), *link).exit_code == 0
+        assert rig("mission", "verify", str(tmp_path / name), *link).exit_code == 0  # a WPL compares no geofence
         assert rig("mission", "clear", *link).exit_code == 0
 
 
