@@ -12,6 +12,7 @@ import numpy as np
 from missions import items as it
 from missions.errors import MissionFileError
 from missions.files import read_text
+from missions.geodesy import LocalFrame
 from missions.item_import import ImportedMission
 from missions.kml import parse_kml_polygon
 from missions.mission_file import MissionFile, dump_mission_yaml, load_mission, resolve
@@ -20,6 +21,10 @@ from missions.qgc_plan import parse_plan
 from missions.wpl import parse_wpl
 from rig.core import configio
 from rig.core.errors import ConfigError
+
+#: Farthest a KML polygon may be from its template's home: a survey drone's flight from take-off
+#: on one battery is a few kilometres.
+MAX_HOME_DISTANCE_M = 10_000.0
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -64,6 +69,7 @@ def import_mission(
         load_mission(template)  # the template must be a valid mission itself
         spec_t = configio.build(MissionFile, configio.load_yaml(template), str(template))
         spec = dataclasses.replace(spec_t, polygon_latlon=polygon, polygon_file=None)
+        _check_home_near(spec, polygon, path, template)
         skipped: list[str] = []
         header = f"Imported by rig mission import from {path.name} (polygon) and {Path(template).name} (parameters)."
     else:
@@ -92,8 +98,19 @@ def import_mission(
                 header += f"\nNote: {note}"
         if skipped:
             header += "\nSkipped (no mission-file key):\n" + "\n".join(f"  {s}" for s in skipped)
-    resolve(spec, source)  # the same checks `rig mission plan` makes, before anything is written
+    plan_mission(resolve(spec, source))  # the checks `rig mission plan` makes, before anything is written
     return Imported(spec=spec, yaml_text=dump_mission_yaml(spec, header), skipped=tuple(skipped), notes=tuple(notes))
+
+
+def _check_home_near(spec: MissionFile, polygon, path: Path, template) -> None:
+    """The template's home must be where this field's flights take off: a template written for
+    another field planned a 13 000 km survey without a word."""
+    offsets = LocalFrame(*spec.home_latlon).to_local(np.array(polygon, dtype=np.float64))
+    distance_m = float(np.min(np.linalg.norm(offsets, axis=1)))
+    if distance_m > MAX_HOME_DISTANCE_M:
+        raise MissionFileError(f"{path}: the polygon is {distance_m / 1000:.1f} km from the home_latlon "
+                               f"{list(spec.home_latlon)} of the template {template} (more than "
+                               f"{MAX_HOME_DISTANCE_M / 1000:g} km): give a template whose home is at this field")
 
 
 def _match_stored_survey(spec: MissionFile, source: str, stored: tuple) -> tuple[MissionFile, str | None]:

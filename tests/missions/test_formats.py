@@ -173,6 +173,12 @@ def test_kml_import_takes_the_template_parameters(tmp_path):
     result = import_mission(kml, template=GRASS)
     assert result.spec.polygon_latlon == ((1.3483, 103.6831), (1.34831, 103.6833), (1.34843, 103.68329), (1.34842, 103.68309))
     assert (result.spec.spacing_m, result.spec.altitude_m) == (3.0, 3.0)
+    # a field in Germany with the Singapore template's home: a 13 000 km survey was imported with exit 0
+    far = tmp_path / "far.kml"
+    far.write_text(kml.read_text().replace("103.683", "8.683").replace("1.348", "50.348"))
+    with pytest.raises(MissionFileError, match=r"far.kml: the polygon is \d+\.\d km from the home_latlon \[1.3482638, "
+                                               r"103.6830641\] of the template .*grass.yaml \(more than 10 km\)"):
+        import_mission(far, template=GRASS)
 
 
 def mavsdk_ardupilot_system():
