@@ -13,6 +13,7 @@ import click
 
 from rig.cli.exit_codes import Interrupted, exit_partial, on_interrupt
 from rig.cli.mission_cmds import mission_group
+from rig.cli.progress import StageProgress
 from rig.cli.root import main
 
 
@@ -45,20 +46,18 @@ def _config(item_timeout: float, retries: int):
 
 
 class _Bar:
-    """A tqdm bar fed with the library's (done, total) progress."""
+    """A transfer's (done, total) progress as a `StageProgress` stage: a bar on a terminal, a few
+    lines otherwise, nothing with -q (a tqdm bar of its own wrote its frames to a log, and with -q)."""
 
     def __init__(self, desc: str) -> None:
-        from tqdm import tqdm
-
-        self.bar = tqdm(desc=desc, unit="item", leave=False)
+        self.stage = desc
+        self.progress = StageProgress("mission", unit="item")
 
     def __call__(self, done: int, total: int) -> None:
-        self.bar.total = total
-        self.bar.n = done
-        self.bar.refresh()
+        self.progress(self.stage, done, total)
 
     def close(self) -> None:
-        self.bar.close()
+        self.progress.close()
 
 
 @mission_group.command("upload", short_help="Upload a mission to the vehicle.")

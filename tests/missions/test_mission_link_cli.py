@@ -137,3 +137,13 @@ def test_refusals_before_the_link_opens(tmp_path):
     assert result.exit_code == 2 and "already exists and is not empty: the flight's stack needs a new folder" \
         in result.output, result.output
     assert (taken / "manifest.json").read_text() == "{}"
+
+
+def test_progress_is_lines_off_a_terminal_and_nothing_with_q(start_sim):
+    """A tqdm bar of its own wrote its \\r frames into logs and ignored -q."""
+    sim = start_sim()
+    link = ["--connect", f"udpout:127.0.0.1:{sim.port}", "--item-timeout", "0.05"]
+    loud = rig("mission", "upload", str(GRASS), *link)
+    assert loud.exit_code == 0 and "\r" not in loud.output and "upload (53 items) ..." in loud.output, loud.output
+    quiet = rig("-q", "mission", "upload", str(GRASS), *link)
+    assert quiet.exit_code == 0 and "upload" in quiet.output and "items) ..." not in quiet.output, quiet.output
