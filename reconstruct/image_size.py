@@ -15,6 +15,9 @@ DEFAULT_MAX_IMAGE_PX = 2000
 FULL_SIZE_WORDS = ("0", "full")
 
 
+MIN_IMAGE_PX = 16  # a smaller image leaves SIFT no octave to work in
+
+
 def parse_max_image_px(text: str | int | None) -> int | None:
     """A user's max-image-px setting: absent -> the library default (DEFAULT_MAX_IMAGE_PX),
     "0" or "full" -> None (full size), else a positive pixel count."""
@@ -29,4 +32,6 @@ def parse_max_image_px(text: str | int | None) -> int | None:
         raise InputError(f"max-image-px must be a positive pixel count, 0 or 'full', got {text!r}") from None
     if value < 0:
         raise InputError(f"max-image-px must be a positive pixel count, 0 or 'full', got {text!r}")
+    if 0 < value < MIN_IMAGE_PX:
+        raise InputError(f"max-image-px must be at least {MIN_IMAGE_PX} pixels (or 0 / 'full'), got {text!r}")
     return value or None

@@ -32,6 +32,7 @@ import numpy as np
 
 from reconstruct.errors import InputError
 from reconstruct.geotags import EXIF_GPS_SIGMA_M, exif_gps, position_priors
+from reconstruct.image_size import MIN_IMAGE_PX
 from reconstruct.types import ViewInput
 from rig.core.camera import Intrinsics
 from rig.core.errors import ConfigError
@@ -332,8 +333,8 @@ def downscale_factor(width_px: int, height_px: int, max_image_px: int | None) ->
     """Scale that brings max(w, h) down to `max_image_px` (1.0 when already small enough)."""
     if max_image_px is None or max(width_px, height_px) <= max_image_px:
         return 1.0
-    if max_image_px < 16:
-        raise InputError(f"max_image_px must be >= 16, got {max_image_px}")
+    if max_image_px < MIN_IMAGE_PX:
+        raise InputError(f"max_image_px must be >= {MIN_IMAGE_PX}, got {max_image_px}")
     return max_image_px / max(width_px, height_px)
 
 

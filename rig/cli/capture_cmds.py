@@ -119,9 +119,27 @@ def _incomplete_reason(stack_dir: Path) -> str:
         return "the manifest could not be read"
 
 
-def _captured(run, stack_dir: Path, label: str, show_progress: bool):
+def _remove_if_shotless(stack_dir: Path) -> bool:
+    """Remove the stack this command created when it holds no shot (a plan refused before any
+    motion): it has nothing to keep, and it would make the same --out refused as not empty."""
+    import shutil
+
+    from capture.errors import StackError
+    from capture.stack import read_stack
+
+    try:
+        if read_stack(stack_dir).images:
+            return False
+    except StackError:
+        return False
+    shutil.rmtree(stack_dir)
+    return True
+
+
+def _captured(run, stack_dir: Path, label: str, show_progress: bool, created: bool = False):
     """Run one capture (`run(progress)`); a fault or an interrupt ends the command naming the
-    shot and the resume command (exit status 2 or 130)."""
+    shot and the resume command (exit status 2 or 130). A stack the command `created` that a
+    refused plan left without a shot is removed."""
     from capture.engine import CaptureFault
 
     progress = StageProgress("capture", enabled=show_progress and not quiet(), unit="shot")
@@ -131,7 +149,9 @@ def _captured(run, stack_dir: Path, label: str, show_progress: bool):
             return run(shot_progress(progress, label))
     except CaptureFault as exc:
         if exc.shot_index is None and "plan refused" in str(exc):
-            exit_error(str(exc), ["no shot was taken: fix the plan or the plant (see `rig plan show`)"])
+            removed = created and _remove_if_shotless(stack_dir)
+            exit_error(str(exc), ["no shot was taken: fix the plan or the plant (see `rig plan show`)"]
+                       + ([f"{stack_dir} was removed: it held no shot"] if removed else []))
         exit_error(str(exc), [resume])
 
 
@@ -175,7 +195,7 @@ def capture_cmd(plan_name, config_file, plant, out_dir, resume_dir, no_progress)
             base = Path(out_dir) if out_dir else cfg.data_root() / "stacks"
             target = base / f"{stamp}-{p.id}-{Path(plan_name).stem}"
         result = _captured(lambda bar, p=p, target=target: run_capture(cfg, plan_name, p.id, target, progress=bar),
-                           target, p.id, not no_progress)
+                           target, p.id, not no_progress, created=True)
         _done(result)
         stacks.append(result.stack_path)
     for path in stacks:

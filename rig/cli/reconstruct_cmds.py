@@ -24,7 +24,8 @@ from rig.cli.root import main
 @click.option("--no-priors", is_flag=True, help="Ignore the pose tags of a stack.")
 @click.option("--max-image-px", metavar="N|full",
               help="Downscale images so that their longer side is at most N px (default: 2000; 0 or 'full': full size).")
-@click.option("--workers", type=int, default=2, show_default=True, help="Processes for features and matching.")
+@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
+              help="Processes for features and matching (1: in this process).")
 @click.option("--hand-eye/--no-hand-eye", default=None,
               help="Estimate a shared camera-mount offset against the pose tags (default: when the stack asks for it, e.g. a ROMI import).")
 @click.option("--front-end", type=click.Choice(["sift", "klt"]), default="sift", show_default=True,

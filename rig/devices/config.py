@@ -141,11 +141,11 @@ class CableConfig:
             )
         if not 0.5 < self.drum_scale < 2.0:
             raise ValueError(f"drum_scale must be in (0.5, 2), got {self.drum_scale}")
-        if self.body.arm_mass_kg >= self.base_mass_kg:
-            raise ValueError(f"body.arm_mass_kg {self.body.arm_mass_kg} must be below base_mass_kg {self.base_mass_kg}")
         for name in ("drum_radius_m", "counts_per_m", "base_mass_kg", "max_speed_m_s", "max_accel_m_s2", "segment_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.body.arm_mass_kg >= self.base_mass_kg:
+            raise ValueError(f"body.arm_mass_kg {self.body.arm_mass_kg} must be below base_mass_kg {self.base_mass_kg}")
         if not 0 <= self.min_tension_n < self.max_tension_n:
             raise ValueError(f"need 0 <= min_tension_n < max_tension_n, got {self.min_tension_n}, {self.max_tension_n}")
         geometry = cable_geometry(self)  # its own checks: the anchors' footprint, the margin, the tilt
@@ -378,8 +378,9 @@ class RigConfig:
             if not path.is_absolute() and self.source not in ("<built-in>",):
                 path = Path(self.source).parent / path
             if not path.is_file():
+                what = "a folder, not an intrinsics file" if path.is_dir() else "which does not exist"
                 raise ConfigError(f"{self._key_where('camera', 'intrinsics_file')}: {cam.intrinsics_file!r} is {path}, "
-                                  "which does not exist: write it with `rig calibrate ... --out FILE` or fix the path")
+                                  f"{what}: write it with `rig calibrate ... --out FILE` or fix the path")
             try:
                 intr = read_intrinsics_file(path)
             except ConfigError as exc:

@@ -104,3 +104,14 @@ def test_builtin_rig_named_by_its_path():
     r = run("capture", "--plan", "circle15deg", "--plant", "plant9")
     assert r.exit_code == 2
     assert "the built-in simulated rig (rig/devices/presets/sim_rig.yaml; give --config FILE for yours): no plant" in r.output
+
+
+def test_a_capture_whose_plan_is_refused_leaves_no_stack_behind(tmp_path, rig_text, small_plan):
+    """The refused plan left an empty stack stub, and the same --out was then refused as not empty."""
+    far = tmp_path / "far.yaml"
+    far.write_text(rig_text.replace("{id: plant1, xyz_m: [1.2, 0.7, 0.0]}", "{id: plant1, xyz_m: [5.0, 0.7, 0.0]}"))
+    out = tmp_path / "stack"
+    for _ in range(2):  # the second run gets the same refusal, not 'not empty'
+        r = run("capture", "--plan", str(small_plan), "--config", str(far), "--plant", "plant1", "--out", str(out))
+        assert r.exit_code == 2 and "plan refused before any motion" in r.output, r.output
+        assert f"{out} was removed: it held no shot" in r.output and not out.exists()

@@ -62,6 +62,11 @@ def test_max_image_px(tmp_path, calls, args, expected):
 def test_bad_max_image_px_names_the_option(tmp_path, calls):
     result = CliRunner().invoke(main, ["reconstruct", str(tmp_path), "--workers", "1", "--max-image-px", "big"])
     assert result.exit_code == 2 and "--max-image-px" in result.output and "'big'" in result.output
+    # checked before the dataset loads, by the option's name (not PipelineConfig's field)
+    result = CliRunner().invoke(main, ["reconstruct", str(tmp_path), "--workers", "1", "--max-image-px", "8"])
+    assert result.exit_code == 2 and "max-image-px must be at least 16 pixels" in result.output, result.output
+    result = CliRunner().invoke(main, ["reconstruct", str(tmp_path), "--workers", "0"])
+    assert result.exit_code == 2 and "'--workers': 0 is not in the range x>=1" in result.output, result.output
     assert calls == []
 
 

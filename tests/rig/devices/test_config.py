@@ -140,3 +140,10 @@ def test_cable_geometry_that_no_capture_could_use_is_refused_by_key(tmp_path, ol
         text = text.replace(old, new, 1)
     with pytest.raises(ConfigError, match=message):
         load_rig_config(write(tmp_path, text))
+
+
+def test_a_negative_base_mass_is_named_before_the_arm_comparison(tmp_path):
+    text = sim_rig_text()
+    assert "base_mass_kg: 2.0" in text
+    with pytest.raises(ConfigError, match=r"cable.base_mass_kg \(line \d+\): base_mass_kg must be > 0, got -2.0"):
+        load_rig_config(write(tmp_path, text.replace("base_mass_kg: 2.0", "base_mass_kg: -2.0", 1)))
