@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import signal
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from multiprocessing import forkserver
@@ -32,7 +34,25 @@ def start_forkserver() -> None:
         return
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(PRELOAD)
-    forkserver.ensure_running()
+    if threading.current_thread() is not threading.main_thread():  # signal dispositions are the main thread's
+        forkserver.ensure_running()
+        return
+    # The server inherits an ignored Ctrl-C, so that its imports run as its loop then does (a
+    # Ctrl-C in the first seconds printed the interrupted import's traceback; the command's own
+    # process reports the interrupt). Its workers take the default handler back (`_start_worker`).
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
+
+
+def _start_worker(initializer: Callable | None, initargs: tuple) -> None:
+    """A pool worker's start: Ctrl-C raises KeyboardInterrupt again (the forkserver it was forked
+    from ignores it), then the pool's own initializer."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    if initializer is not None:
+        initializer(*initargs)
 
 
 class WorkerPool:
@@ -51,8 +71,8 @@ class WorkerPool:
         if self._executor is None:
             start_forkserver()
             ctx = multiprocessing.get_context("forkserver")
-            self._executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
-                                                 initializer=self._initializer, initargs=self._initargs)
+            self._executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_start_worker,
+                                                 initargs=(self._initializer, self._initargs))
         return self._executor
 
     def map(self, fn: Callable, args: Sequence[tuple], on_done: Callable[[int], None] | None = None) -> list:

@@ -69,6 +69,22 @@ class _Group(click.Group):
         except KeyboardInterrupt:
             click.secho("rig: interrupted (Ctrl-C)", err=True, fg="yellow")
             ctx.exit(INTERRUPTED)
+        except ImportError as exc:  # a Ctrl-C in a native module's import (gtsam's) arrives as its ImportError
+            if not _caused_by_interrupt(exc):
+                raise
+            click.secho("rig: interrupted (Ctrl-C)", err=True, fg="yellow")
+            ctx.exit(INTERRUPTED)
+
+
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """A KeyboardInterrupt is among the exceptions that led to `exc`."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
