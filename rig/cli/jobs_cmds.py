@@ -284,9 +284,11 @@ def stack_show(stack, config_file, as_json) -> None:
         s = summarise(path, q)
     if as_json:
         _echo_json(s.to_json())
-        return
-    for key, value in s.to_json().items():
-        click.echo(f"{key}: {value}")
+    else:
+        for key, value in s.to_json().items():
+            click.echo(f"{key}: {value}")
+    if s.status == "unreadable":  # shown as the listing shows it, and an error: there is no stack to show
+        exit_error(s.reason or f"{path}: the manifest cannot be read")
 
 
 @stack_group.command("verify", short_help="Check a stack's images against its manifest.")

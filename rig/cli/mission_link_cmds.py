@@ -22,11 +22,11 @@ def _link_options(f):
                      help="pymavlink address: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyX,BAUD.")(f)
     f = click.option("--signing-key", type=click.Path(dir_okay=False), default=None,
                      help="MAVLink 2 signing key file (32 bytes or 64 hex digits).")(f)
-    f = click.option("--item-timeout", type=float, default=1.0, show_default=True,
+    f = click.option("--item-timeout", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
                      help="Seconds to wait for the vehicle's next message before resending.")(f)
-    f = click.option("--retries", type=int, default=10, show_default=True,
+    f = click.option("--retries", type=click.IntRange(min=0), default=10, show_default=True,
                      help="Resends in a row without progress before giving up.")(f)
-    f = click.option("--wait-heartbeat", type=float, default=10.0, show_default=True,
+    f = click.option("--wait-heartbeat", type=click.FloatRange(min=0, min_open=True), default=10.0, show_default=True,
                      help="Seconds to wait for the vehicle's heartbeat.")(f)
     return f
 
@@ -96,6 +96,7 @@ def download_cmd(out, url, signing_key, item_timeout, retries, wait_heartbeat):
     from missions.wpl import wpl_text
     from rig.core.atomic import atomic_write_text
 
+    _check_writable(out)  # before the transfer, not after it
     link = _open(url, signing_key, wait_heartbeat)
     bar = _Bar("download")
     try:
@@ -158,6 +159,17 @@ def clear_cmd(url, signing_key, item_timeout, retries, wait_heartbeat):
     finally:
         link.close()
     click.echo(f"mission cleared; {fenced}")
+
+
+def _check_writable(out: str) -> None:
+    """Refuse an output file whose folder cannot be written (or is a file), naming the file."""
+    import os
+
+    folder = Path(out).absolute().parent
+    while not folder.exists():  # atomic_write_text creates the missing folders
+        folder = folder.parent
+    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+        raise click.BadParameter(f"cannot write {out}: {folder} is not a writable folder", param_hint="--out")
 
 
 def _items_to_send(mission_file: str) -> tuple:

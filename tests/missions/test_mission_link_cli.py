@@ -147,3 +147,12 @@ def test_progress_is_lines_off_a_terminal_and_nothing_with_q(start_sim):
     assert loud.exit_code == 0 and "\r" not in loud.output and "upload (53 items) ..." in loud.output, loud.output
     quiet = rig("-q", "mission", "upload", str(GRASS), *link)
     assert quiet.exit_code == 0 and "upload" in quiet.output and "items) ..." not in quiet.output, quiet.output
+
+
+def test_link_options_and_the_download_target_are_checked_before_the_link_opens(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    r = rig("mission", "download", "-o", str(tmp_path / "afile" / "m.waypoints"), "--connect", "udpout:127.0.0.1:9")
+    assert r.exit_code == 2 and f"cannot write {tmp_path / 'afile' / 'm.waypoints'}: {tmp_path / 'afile'} is not a " \
+        "writable folder" in r.output, r.output
+    r = rig("mission", "clear", "--wait-heartbeat", "-1", "--connect", "udpout:127.0.0.1:9")
+    assert r.exit_code == 2 and "'--wait-heartbeat': -1.0 is not in the range x>0" in r.output, r.output

@@ -82,6 +82,15 @@ def test_stack_ls_and_show(captured):
     assert shown == stacks["cut"]
     r = rig("stack", "ls")
     assert "cut  incomplete  1/6 images  not queued  (PortLost at shot 1)" in r.stdout
+    # a hand-edited manifest: listed as unreadable with the reason (the other stacks still listed), shown as an error
+    bad = data / "stacks" / "bad"
+    bad.mkdir()
+    (bad / "manifest.json").write_text(json.dumps({**json.loads((cut / "manifest.json").read_text()), "images": "x"}))
+    r = rig("stack", "ls")
+    assert r.exit_code == 0 and "cut  incomplete" in r.stdout and "bad  unreadable" in r.stdout, r.output
+    assert "images: expected a list, got 'x'" in r.stdout
+    r = rig("stack", "show", "bad")
+    assert r.exit_code == 2 and "rig: error:" in r.output and "images: expected a list, got 'x'" in r.output
 
 
 def test_verify_names_missing_and_corrupt_images_and_repair_reshoots_only_those(captured):
