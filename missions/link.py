@@ -108,6 +108,7 @@ class MavLink:
         self.vehicle: VehicleInfo | None = None
         self._conn = None
         self._last_heard = -float("inf")
+        self.vehicle_signs = False  # a message of the vehicle's came signed (MAVLink 2 signing)
         self._next_heartbeat_tx = -float("inf")
 
     # -- lifetime --------------------------------------------------------------------------------
@@ -176,10 +177,20 @@ class MavLink:
                 if self.vehicle is None or msg.get_srcSystem() == self.vehicle.system_id:
                     if self.vehicle is not None:
                         self._last_heard = self.clock()
+                    header = getattr(msg, "_header", None)
+                    if header is not None and getattr(header, "incompat_flags", 0) & mavlink.MAVLINK_IFLAG_SIGNED:
+                        self.vehicle_signs = True
                     logger.debug("rx %s", msg)
                     return msg
             if self.clock() >= deadline:
                 return None
+
+    def signing_hint(self) -> str | None:
+        """Why the vehicle may be ignoring us: it signs its messages and this link does not."""
+        if self.vehicle_signs and self.signing_key is None:
+            return ("the vehicle signs its messages (MAVLink 2 signing) and ignores unsigned ones: "
+                    "give --signing-key with its key")
+        return None
 
     def check_alive(self) -> None:
         """Raise LinkLost if nothing has come from the vehicle for `heartbeat_timeout_s`."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 
-from missions.errors import LinkLost, MissionError
+from missions.errors import LinkLost, LinkTimeout, MissionError
 from missions.items import MAV_MISSION_TYPE_FENCE, MAV_MISSION_TYPE_MISSION, MissionItem
 from missions.link import MavLink
 from missions.transfer import (ClearMachine, DownloadMachine, MissionRejected, MissionResult, TransferConfig,
@@ -70,7 +70,10 @@ def run_transfer(link: MavLink, machine: TransferMachine, progress: Progress | N
         _best_effort_cancel(link, machine)
         raise
     if machine.error is not None:
-        raise _with_note(machine.error, failure_note) if failure_note else machine.error
+        error = machine.error
+        if isinstance(error, LinkTimeout) and link.signing_hint():
+            error = _with_note(error, link.signing_hint())
+        raise _with_note(error, failure_note) if failure_note else error
     logger.info("%s done after %d resends", machine.kind, machine.resends)
     return machine
 

@@ -137,8 +137,15 @@ def test_signed_link(start_sim, tmp_path):
     with link_to(sim, signing_key=read_signing_key(tmp_path / "key.hex")) as link:
         upload(link, items, TransferConfig(**FAST))
         assert verify(link, items, TransferConfig(**FAST)).ok
-    with link_to(sim) as unsigned, pytest.raises(LinkTimeout):  # the vehicle drops unsigned messages
+    with link_to(sim) as unsigned, pytest.raises(LinkTimeout) as err:  # the vehicle drops unsigned messages
         upload(unsigned, items, TransferConfig(item_timeout_s=0.05, retries=2))
+    assert "the vehicle signs its messages (MAVLink 2 signing) and ignores unsigned ones: give --signing-key" \
+        in str(err.value), err.value  # it said only 'stopped answering at MISSION_COUNT'
+    silent = start_sim()
+    silent.server.sim_ignore_protocol = True
+    with link_to(silent) as plain, pytest.raises(LinkTimeout) as err:  # unsigned and silent: no signing hint
+        upload(plain, items, TransferConfig(item_timeout_s=0.05, retries=2))
+    assert "stopped answering" in str(err.value) and "signs" not in str(err.value)
     with pytest.raises(LinkTimeout, match="is the key right"):  # its heartbeats fail our signature check
         MavLink(f"udpout:127.0.0.1:{sim.port}", signing_key=os.urandom(32)).open(0.5)
 
