@@ -18,23 +18,31 @@ from rig.core.atomic import atomic_write_bytes
 
 
 def _draw(ax, summaries, three_d: bool, cmap) -> None:
-    """The shots of `summaries` on `ax` (x-y only unless `three_d`)."""
+    """The shots of `summaries` on `ax` (x-y only unless `three_d`). The path segments and the
+    optical-axis ticks are one line collection each, the shots one scatter per kind: drawn as an
+    artist per segment and per shot, a 120-shot plan took 7 s of the preview's 9."""
+    from matplotlib.collections import LineCollection
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
     dims = 3 if three_d else 2
+    lines, add = (Line3DCollection, ax.add_collection3d) if three_d else (LineCollection, ax.add_collection)
     for summary in summaries:
         checks = summary.checks
-        centres = np.array([c.shot.camera_centre_m for c in checks])
-        order = np.linspace(0.0, 1.0, len(checks)) if len(checks) > 1 else np.zeros(1)
-        for k in range(len(checks) - 1):  # the path in shot order, coloured by progress
-            seg = centres[k:k + 2, :dims].T
-            ax.plot(*seg, color=cmap(order[k]), linewidth=1.2)
-        for c, t in zip(checks, order):
-            centre, target = c.shot.camera_centre_m, c.shot.target_m
-            axis = (target - centre) / np.linalg.norm(target - centre) * 0.035
-            if c.reachable:
-                ax.scatter(*centre[:dims], color=cmap(t), s=10, zorder=3)
-                ax.plot(*np.array([centre, centre + axis])[:, :dims].T, color=cmap(t), linewidth=0.6, alpha=0.7)
-            else:
-                ax.scatter(*centre[:dims], color="red", marker="x", s=30, zorder=4)
+        centres = np.array([c.shot.camera_centre_m for c in checks], dtype=np.float64).reshape(-1, 3)
+        targets = np.array([c.shot.target_m for c in checks], dtype=np.float64).reshape(-1, 3)
+        order = np.linspace(0.0, 1.0, len(checks)) if len(checks) > 1 else np.zeros(len(checks))
+        if len(checks) > 1:  # the path in shot order, coloured by progress
+            add(lines(np.stack([centres[:-1, :dims], centres[1:, :dims]], axis=1), colors=cmap(order[:-1]),
+                      linewidths=1.2))
+        ok = np.array([c.reachable for c in checks], dtype=bool)
+        if ok.any():
+            axis = targets[ok] - centres[ok]
+            tips = centres[ok] + axis / np.linalg.norm(axis, axis=1, keepdims=True) * 0.035
+            ax.scatter(*centres[ok, :dims].T, color=cmap(order[ok]), s=10, zorder=3)
+            add(lines(np.stack([centres[ok, :dims], tips[:, :dims]], axis=1), colors=cmap(order[ok]), linewidths=0.6,
+                      alpha=0.7))
+        if not ok.all():
+            ax.scatter(*centres[~ok, :dims].T, color="red", marker="x", s=30, zorder=4)
         firsts = [c for c in checks if c.shot.shot_in_stack == 0]
         step = max(1, len(firsts) // 12)  # at most ~12 labels per plant: readable
         for c in firsts[::step]:
