@@ -10,6 +10,7 @@ the process umask), not mkstemp's private 0600, so other users can read the stac
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -48,8 +49,14 @@ def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     """Yield a binary file; on a clean exit it replaces `path` durably, on an exception it is removed
     and `path` is left as it was."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except (FileExistsError, NotADirectoryError):  # a part of the folder's path is a file
+        blocker = next((p for p in reversed(path.parents) if p.exists() and not p.is_dir()), path.parent)
+        raise NotADirectoryError(errno.ENOTDIR, f"cannot write {path}: {blocker} is a file, not a folder") from None
+    except PermissionError as exc:  # named by the file asked for, not by the temporary one beside it
+        raise PermissionError(exc.errno, f"cannot write {path}: {exc.strerror} in {path.parent}") from None
     try:
         os.fchmod(fd, umask_mode())
         with os.fdopen(fd, "wb") as f:
