@@ -105,6 +105,8 @@ def import_mission(
 def _check_home_near(spec: MissionFile, polygon, path: Path, template) -> None:
     """The template's home must be where this field's flights take off: a template written for
     another field planned a 13 000 km survey without a word."""
+    if spec.home_latlon is None:  # home is then the polygon's first vertex
+        return
     offsets = LocalFrame(*spec.home_latlon).to_local(np.array(polygon, dtype=np.float64))
     distance_m = float(np.min(np.linalg.norm(offsets, axis=1)))
     if distance_m > MAX_HOME_DISTANCE_M:

@@ -152,10 +152,11 @@ def _simple_item(obj: dict, where: str, source: str) -> MissionItem:
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
         raise MissionFileError(f"{source}: {where}.params: latitude {lat!r} / longitude {lon!r} out of range "
                                "(-90..90 and -180..180 degrees)")
+    command = int(_get(obj, "command", int, where, source))
+    autocontinue = int(bool(_get(obj, "autoContinue", bool, where, source, True)))
     try:
         return MissionItem(
-            seq=0, command=int(_get(obj, "command", int, where, source)), frame=FROM_PLAN_FRAME.get(frame, frame),
-            autocontinue=int(bool(_get(obj, "autoContinue", bool, where, source, True))),
+            seq=0, command=command, frame=FROM_PLAN_FRAME.get(frame, frame), autocontinue=autocontinue,
             param1=p[0], param2=p[1], param3=p[2], param4=p[3],
             x=it.deg_to_e7(lat), y=it.deg_to_e7(lon), z=0.0 if math.isnan(p[6]) else p[6],
         )

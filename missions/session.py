@@ -97,21 +97,26 @@ def upload(link: MavLink, items: list[MissionItem] | tuple[MissionItem, ...], co
 
 def put_fence(link: MavLink, fence: list[MissionItem] | tuple[MissionItem, ...], config: TransferConfig = TransferConfig(),
               progress: Progress | None = None) -> str:
-    """Make the vehicle's geofence `fence` (MAV_MISSION_TYPE_FENCE items), as QGroundControl sends a
-    plan's fence after its mission; an empty `fence` clears the vehicle's, so that a fence left
-    from another field cannot stop this mission. Returns what was done, for the user."""
-    if fence:
-        machine = UploadMachine(fence, link.target, config)
-        run_transfer(link, machine, progress, failure_note=FENCE_FAILED_NOTE)
-        logger.info("uploaded a geofence of %d items", len(fence))
-        return f"geofence of {len(fence)} vertices uploaded"
+    """Upload the geofence `fence` (MAV_MISSION_TYPE_FENCE items), as QGroundControl sends a plan's
+    fence after its mission. Returns what was done, for the user."""
+    machine = UploadMachine(fence, link.target, config)
+    run_transfer(link, machine, progress, failure_note=FENCE_FAILED_NOTE)
+    logger.info("uploaded a geofence of %d items", len(fence))
+    return f"geofence of {len(fence)} vertices uploaded"
+
+
+def clear_fence(link: MavLink, config: TransferConfig = TransferConfig()) -> str:
+    """Remove the vehicle's geofence; a vehicle that keeps none (it refuses the fence's mission
+    type, or does not answer for it) is told apart, not an error. Returns what was done."""
     try:
         clear(link, config, MAV_MISSION_TYPE_FENCE)
     except MissionRejected as exc:
         if exc.result != MissionResult.UNSUPPORTED:
             raise
-        return "the vehicle keeps no geofence (nothing to clear)"
-    return "the vehicle's geofence cleared (the mission has none)"
+        return "the vehicle keeps no geofence"
+    except LinkTimeout:
+        return "the vehicle did not answer for its geofence (it may keep none)"
+    return "geofence cleared"
 
 
 def download(link: MavLink, config: TransferConfig = TransferConfig(), progress: Progress | None = None,

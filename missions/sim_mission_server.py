@@ -3,7 +3,8 @@ requesting each item (re-requesting on its own timeout), stages them and replace
 when the last one arrived (PX4's all-or-nothing upload), answers downloads and clears, and checks
 each item's frame and command as an autopilot would. It keeps a mission and a geofence, each
 transferred with its own MAV_MISSION_TYPE as ArduPilot 4 and PX4 do (rally points are refused
-as unsupported); a fence's polygon vertices must agree on their count (param1) as ArduPilot's do.
+as unsupported); a fence's polygon vertices must agree on their count (param1) as ArduPilot's do,
+and a fence downloads as ArduPilot's does: count and position only (autocontinue 0).
 
 Like ArduPilot it keeps item 0 of the mission as the home position and rewrites it on download. Test hooks
 (`sim_reject` with `sim_reject_type`, `sim_ignore_protocol`, `sim_on_item`) make it reject an item, stay silent, or trigger
@@ -150,6 +151,9 @@ class MissionServer:
             self._ack(peer, MissionResult.INVALID_SEQUENCE, mtype)
             return
         item = self.home_item() if seq == 0 and mtype == MAV_MISSION_TYPE_MISSION else items[seq]
+        if mtype == MAV_MISSION_TYPE_FENCE:  # ArduPilot keeps a vertex's count and position only, and sends those
+            item = MissionItem(seq=item.seq, command=item.command, frame=0, current=0, autocontinue=0,
+                               param1=item.param1, x=item.x, y=item.y, mission_type=mtype)
         self.send(item_to_msg(item, peer))
 
     # -- internals -------------------------------------------------------------------------------

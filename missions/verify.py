@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from missions.items import MissionItem
+from missions.items import MAV_MISSION_TYPE_FENCE, MAV_MISSION_TYPE_MISSION, MissionItem
 
 PARAM_TOLERANCE_REL = 1e-6
 Z_TOLERANCE_M = 0.01
@@ -69,11 +69,21 @@ def compare_items(expected, actual, home_set_by_vehicle: bool = False) -> Verify
     for e, a in zip(expected, actual):
         e: MissionItem
         a: MissionItem
-        home = home_set_by_vehicle and e.seq == 0
-        for name in ("command", "mission_type") if home else ("command", "frame", "autocontinue", "mission_type"):
+        home = home_set_by_vehicle and e.seq == 0 and e.mission_type == MAV_MISSION_TYPE_MISSION
+        fence = e.mission_type == MAV_MISSION_TYPE_FENCE
+        names = ("command", "mission_type") if home else ("command", "mission_type") if fence else \
+            ("command", "frame", "autocontinue", "mission_type")
+        for name in names:
             if getattr(e, name) != getattr(a, name):
                 out.append(Mismatch(e.seq, name, getattr(e, name), getattr(a, name)))
         if home:
+            continue
+        if fence:  # an autopilot keeps a vertex's count and position only (ArduPilot's and PX4's fence downloads)
+            if not _param_close(e.param1, a.param1):
+                out.append(Mismatch(e.seq, "param1", e.param1, a.param1))
+            for name in ("x", "y"):
+                if abs(getattr(e, name) - getattr(a, name)) > XY_TOLERANCE_E7:
+                    out.append(Mismatch(e.seq, name, getattr(e, name), getattr(a, name)))
             continue
         for name in ("param1", "param2", "param3", "param4"):
             if not _param_close(getattr(e, name), getattr(a, name)):

@@ -194,8 +194,9 @@ def capture_cmd(plan_name, config_file, plant, out_dir, resume_dir, no_progress)
         else:
             base = Path(out_dir) if out_dir else cfg.data_root() / "stacks"
             target = base / f"{stamp}-{p.id}-{Path(plan_name).stem}"
+        new = not target.exists()  # an empty folder the user made (a mount point, say) is never removed
         result = _captured(lambda bar, p=p, target=target: run_capture(cfg, plan_name, p.id, target, progress=bar),
-                           target, p.id, not no_progress, created=True)
+                           target, p.id, not no_progress, created=new)
         _done(result)
         stacks.append(result.stack_path)
     for path in stacks:

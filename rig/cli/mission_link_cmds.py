@@ -66,19 +66,22 @@ class _Bar:
 def upload_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heartbeat):
     """Upload MISSION_FILE (a mission YAML, planned here, a .plan, or a WPL file) to the vehicle.
 
-    A mission file's geofence follows the mission, as QGroundControl sends it; a mission without
-    one clears the vehicle's geofence. A WPL file leaves the geofence as it is.
+    A mission file's geofence follows the mission, as QGroundControl sends it. A mission without
+    one, and a WPL file, leave the vehicle's geofence as it is (`rig mission clear` removes it).
     """
-    from missions.session import UPLOAD_FAILED_NOTE, put_fence, upload
+    from missions.session import FENCE_FAILED_NOTE, UPLOAD_FAILED_NOTE, put_fence, upload
 
     items, fence = _items_to_send(mission_file)  # validated before the link is opened
     link = _open(url, signing_key, wait_heartbeat)
     bar = _Bar("upload")
     t0 = time.monotonic()
+    fenced = None if fence is None else "the vehicle's geofence is left as it is (the mission has none)"
     try:
         with on_interrupt("the upload was cut short", UPLOAD_FAILED_NOTE):
             resends = upload(link, items, _config(item_timeout, retries), bar)
-            fenced = None if fence is None else put_fence(link, fence, _config(item_timeout, retries))
+        if fence:
+            with on_interrupt("the geofence upload was cut short", FENCE_FAILED_NOTE):
+                fenced = put_fence(link, fence, _config(item_timeout, retries))
     finally:
         bar.close()
         link.close()
@@ -148,14 +151,14 @@ def _verify_fence(link, fence, config):
 @_link_options
 def clear_cmd(url, signing_key, item_timeout, retries, wait_heartbeat):
     """Remove the vehicle's mission and its geofence (as QGroundControl's clear does)."""
-    from missions.session import clear, put_fence
+    from missions.session import clear, clear_fence
 
     link = _open(url, signing_key, wait_heartbeat)
     try:
         with on_interrupt("the clear was cut short", "the vehicle may still hold its mission: run `rig mission clear` "
                             "again, or `rig mission download` to see"):
             clear(link, _config(item_timeout, retries))
-            fenced = put_fence(link, (), _config(item_timeout, retries))
+            fenced = clear_fence(link, _config(item_timeout, retries))
     finally:
         link.close()
     click.echo(f"mission cleared; {fenced}")
@@ -216,7 +219,7 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, it
                             "uploaded: `rig mission verify` before flying it"):
             upload(link, items, config)
             report = verify(link, items, config)
-            if fence is not None:
+            if fence:
                 put_fence(link, fence, config)
             fenced = _verify_fence(link, fence, config)
         if not report.ok:

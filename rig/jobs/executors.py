@@ -65,6 +65,7 @@ class _ChildRun:
             code = self.proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
             return None
+        self._signal_group(signal.SIGKILL)  # at once after the reap: what a crashed body left running
         text = ""
         if self.proc.stdout is not None:
             with self.proc.stdout:
@@ -75,7 +76,6 @@ class _ChildRun:
             self.outcome = Outcome(False, error=f"job process killed by {signal.Signals(-code).name}")
         else:
             self.outcome = Outcome(False, error=f"job process exited with status {code} without an outcome")
-        self._signal_group(signal.SIGKILL)  # what a crashed body left running (its pool, forkserver)
         return self.outcome
 
     def resident_mb(self) -> float | None:
@@ -95,18 +95,21 @@ class _ChildRun:
     def cancel(self) -> None:
         """Stop the body and every process it started: its process group (the reconstruction's
         forkserver and pool workers would otherwise outlive it, holding their memory)."""
-        if self.proc.poll() is None:
-            self._signal_group(signal.SIGTERM)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._signal_group(signal.SIGKILL)
+        if self.outcome is None:  # not reaped by `wait` yet (which swept the group then)
+            if self.proc.poll() is None:
+                self._signal_group(signal.SIGTERM)
+                try:
+                    self.proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait()
+            self._signal_group(signal.SIGKILL)
         if self.proc.stdout is not None:
             self.proc.stdout.close()
 
     def _signal_group(self, sig: signal.Signals) -> None:
+        """Signal the body's process group. Called only while the body lives or right after it was
+        reaped, never later: once its group is empty, its id may be taken by a new session."""
         try:
             os.killpg(self.proc.pid, sig)
         except (ProcessLookupError, PermissionError):  # the group has ended

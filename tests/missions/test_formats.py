@@ -147,6 +147,8 @@ def test_plan_values_json_has_not_and_malformed_sections_are_errors(grass_plan):
     cases.append((json.dumps(d), r"geoFence.polygons\[0\]: expected a polygon object, got \[1, 2, 3\]"))
     d = json.loads(text); d["geoFence"]["polygons"] = [{"inclusion": True, "polygon": [[1, 2, 3]], "version": 1}]
     cases.append((json.dumps(d), r"geoFence.polygons\[0\].polygon: expected \[lat, lon\] pairs"))
+    d = json.loads(text); d["mission"]["items"][waypoint]["command"] = "x"
+    cases.append((json.dumps(d), rf"mission.items\[{waypoint}\].command: expected int, got 'x'$"))  # prefixed once
     d = json.loads(text); d["geoFence"]["circles"] = 5
     cases.append((json.dumps(d), r"geoFence.circles: expected list, got 5"))
     d = json.loads(text); d["rallyPoints"]["points"] = 5
@@ -179,6 +181,9 @@ def test_kml_import_takes_the_template_parameters(tmp_path):
     with pytest.raises(MissionFileError, match=r"far.kml: the polygon is \d+\.\d km from the home_latlon \[1.3482638, "
                                                r"103.6830641\] of the template .*grass.yaml \(more than 10 km\)"):
         import_mission(far, template=GRASS)
+    homeless = tmp_path / "homeless.yaml"  # home is then the polygon's first vertex: nothing to measure
+    homeless.write_text("\n".join(ln for ln in GRASS.read_text().splitlines() if not ln.startswith("home_latlon")))
+    assert import_mission(far, template=homeless).spec.home_latlon is None
 
 
 def mavsdk_ardupilot_system():

@@ -50,15 +50,16 @@ def test_verify_reports_a_different_mission_and_clear(start_sim, tmp_path):
     assert rig("mission", "upload", str(GRASS), *link).exit_code == 0
     assert sim.sim_fence
     result = rig("mission", "clear", *link)
-    assert result.exit_code == 0 and "mission cleared; the vehicle's geofence cleared" in result.output, result.output
+    assert result.exit_code == 0 and "mission cleared; geofence cleared" in result.output, result.output
     assert sim.sim_mission == () and sim.sim_fence == ()
     result = rig("mission", "verify", str(GRASS), *link)
     assert result.exit_code == 2 and "differs" in result.output and "item count" in result.output
 
 
-def test_a_mission_without_a_geofence_clears_the_vehicles_and_a_wpl_file_leaves_it(start_sim, tmp_path):
-    """A fence left from another field would stop this mission: QGroundControl sends the plan's
-    (empty) fence too. A WPL file cannot say whether it has one, so it leaves the vehicle's."""
+def test_a_mission_without_a_geofence_and_a_wpl_file_leave_the_vehicles(start_sim, tmp_path):
+    """Only `rig mission clear` removes a geofence: clearing it for a fence-less upload would, on
+    ArduPilot before 4.0 (whose MISSION_CLEAR_ALL ignores the mission type), clear the mission just
+    uploaded. The fence downloads as ArduPilot's does (count and position only) and still verifies."""
     from missions.planner import plan_mission
     from missions.mission_file import load_mission
     from missions.wpl import wpl_text
@@ -74,8 +75,10 @@ def test_a_mission_without_a_geofence_clears_the_vehicles_and_a_wpl_file_leaves_
     unfenced.write_text("\n".join(line for line in GRASS.read_text().splitlines()
                                   if not line.startswith(("geofence", "  margin_m"))))
     result = rig("mission", "upload", str(unfenced), *link)
-    assert result.exit_code == 0 and "the vehicle's geofence cleared (the mission has none)" in result.output, result.output
-    assert sim.sim_fence == ()
+    assert result.exit_code == 0 and "the vehicle's geofence is left as it is (the mission has none)" in result.output, \
+        result.output
+    assert sim.sim_fence == fence and sim.sim_mission
+    assert rig("mission", "verify", str(unfenced), *link).exit_code == 0
 
 
 def test_a_geofence_the_vehicle_refuses_is_an_error_saying_the_mission_is_up_without_it(start_sim):

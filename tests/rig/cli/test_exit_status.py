@@ -115,3 +115,7 @@ def test_a_capture_whose_plan_is_refused_leaves_no_stack_behind(tmp_path, rig_te
         r = run("capture", "--plan", str(small_plan), "--config", str(far), "--plant", "plant1", "--out", str(out))
         assert r.exit_code == 2 and "plan refused before any motion" in r.output, r.output
         assert f"{out} was removed: it held no shot" in r.output and not out.exists()
+    made = tmp_path / "made"  # a folder the user made (a mount point, say) is never removed
+    made.mkdir()
+    r = run("capture", "--plan", str(small_plan), "--config", str(far), "--plant", "plant1", "--out", str(made))
+    assert r.exit_code == 2 and "was removed" not in r.output and made.is_dir(), r.output
