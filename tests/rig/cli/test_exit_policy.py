@@ -137,7 +137,8 @@ def test_mission_import_skipping_items_is_partial_and_os_errors_are_one_line(tmp
     assert f"rig: partial: {out}: 1 items of {plan} left out" in r.output and "skipped: " in r.output
     assert "MAV_CMD_DO_JUMP" in r.output and out.is_file()
     r = run("mission", "export", GRASS, "--format", "wpl", "-o", str(plan / "g.txt"))  # under a file
-    assert r.exit_code == 2 and f"rig: error: [Errno 17] File exists: {str(plan)!r}" in r.output
+    assert r.exit_code == 2 and f"rig: error: [Errno 20] cannot write {plan / 'g.txt'}: {plan} is a file, not a folder" \
+        in r.output, r.output
     assert "Traceback" not in r.output
 
 
