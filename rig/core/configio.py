@@ -136,9 +136,13 @@ def _convert(tp: Any, value: Any, source: str, key_path: str, parent: Any, key: 
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where()}: expected a number, got {value!r}")
-        if not math.isfinite(value):
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond every float
+            raise ConfigError(f"{where()}: expected a finite number, got {value!r:.40}") from None
+        if not math.isfinite(number):
             raise ConfigError(f"{where()}: expected a finite number, got {value!r}")
-        return float(value)
+        return number
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where()}: expected a string, got {value!r}")
@@ -146,7 +150,7 @@ def _convert(tp: Any, value: Any, source: str, key_path: str, parent: Any, key: 
     if tp is np.ndarray:
         try:
             arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ConfigError(f"{where()}: expected a numeric array, got {value!r}") from None
         if arr.dtype == object:
             raise ConfigError(f"{where()}: expected a rectangular numeric array, got {value!r}")

@@ -64,3 +64,10 @@ def test_an_optional_section_is_refused_with_its_own_reason():
     assert str(err.value) == "f.yaml: camera.width_mm (line 2): width_mm must be > 0, got -1.0", err.value
     assert _load("camera: null\n").camera is None
     assert _load("camera:\n  width_mm: 4\n").camera == _Camera(4.0)
+
+
+def test_an_integer_beyond_every_float_is_refused():
+    with pytest.raises(ConfigError, match=r"f.yaml: altitude_m \(line 1\): expected a finite number"):
+        _load("altitude_m: " + "9" * 400 + "\n")
+    with pytest.raises(ConfigError, match=r"f.yaml: K \(line 1\): expected a numeric array"):
+        _load("K: [[" + "9" * 400 + ", 0], [0, 1]]\n")
