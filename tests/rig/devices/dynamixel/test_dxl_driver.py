@@ -146,7 +146,7 @@ def test_corrupt_reply_retried_then_checksum_error(sim, bus):
         bus.ping_all()
     sim.sim_wait_replies_written()
     assert bus.ping_all() == {1: 1020, 2: 1020, 3: 1020}
-    no_retry = DynamixelBus(sim.port_name, 1_000_000, IDS, timeout_s=0.02, read_retries=0)
+    no_retry = DynamixelBus(sim.port_name, 1_000_000, IDS, timeout_s=0.25, read_retries=0)  # the fixture's: 20 ms timed out under load
     bus.close()
     with no_retry:
         sim.sim_corrupt_next_replies(1)
