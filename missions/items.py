@@ -33,6 +33,11 @@ MAV_MISSION_TYPE_MISSION = 0
 MAV_MISSION_TYPE_FENCE = 1
 
 
+def valid_latlon_deg(lat_deg: float, lon_deg: float) -> bool:
+    """A latitude in [-90, 90] and a longitude in [-180, 180] degrees (NaN is neither)."""
+    return -90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 180.0
+
+
 def deg_to_e7(value_deg: float) -> int:
     """Degrees to MAVLink's int32 degrees x 1e7 (rounded to nearest)."""
     return int(round(value_deg * 1e7))

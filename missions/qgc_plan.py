@@ -149,7 +149,7 @@ def _simple_item(obj: dict, where: str, source: str) -> MissionItem:
     frame = int(_get(obj, "frame", int, where, source))
     positional = frame != it.MAV_FRAME_MISSION
     lat, lon = (0.0 if math.isnan(v) or not positional else v for v in p[4:6])
-    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+    if not it.valid_latlon_deg(lat, lon):
         raise MissionFileError(f"{source}: {where}.params: latitude {lat!r} / longitude {lon!r} out of range "
                                "(-90..90 and -180..180 degrees)")
     command = int(_get(obj, "command", int, where, source))

@@ -82,7 +82,7 @@ def _check_coordinates(lat: float, lon: float, alt: float, positional: bool, com
     a number in range (NaN compares false with every limit), a local coordinate that is not finite,
     and a navigation command (MAV_CMD_NAV_*, but return-to-launch, which has no position) without a
     finite altitude."""
-    if positional and not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+    if positional and not it.valid_latlon_deg(lat, lon):
         raise MissionFileError(f"{where}: latitude {lat!r} / longitude {lon!r} out of range "
                                "(-90..90 and -180..180 degrees)")
     if not positional and not (math.isfinite(lat) and math.isfinite(lon)):

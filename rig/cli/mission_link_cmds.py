@@ -288,13 +288,14 @@ def sim_vehicle_cmd(url, home, time_scale, loss, duplicate, reorder, seed, photo
     from missions.link import read_signing_key
     from missions.sim_autopilot import SimVehicleParams
     from missions.sim_field import make_grass_field
+    from missions.items import valid_latlon_deg
     from missions.sim_vehicle import LinkFaults, SimVehicle, parse_sim_url
     from rig.core.atomic import atomic_write_text
 
     params = SimVehicleParams()
     if home is not None:
         lat, lon, alt = _floats(home, 3, "--home")
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+        if not (valid_latlon_deg(lat, lon) and math.isfinite(alt)):
             raise click.BadParameter(f"latitude {lat:g} / longitude {lon:g} out of range (-90..90, -180..180 degrees) "
                                      f"or altitude {alt:g} not finite", param_hint="--home")
         params = SimVehicleParams(home_lat_deg=lat, home_lon_deg=lon, home_alt_msl_m=alt)
