@@ -8,6 +8,7 @@ from pathlib import Path
 
 from missions.errors import MissionFileError
 from missions.files import read_text
+from missions.items import valid_latlon_deg
 
 _KML_NS = "{http://www.opengis.net/kml/2.2}"
 
@@ -39,7 +40,7 @@ def parse_kml_polygon(text: bytes | str, source: str) -> tuple[tuple[float, floa
             lon, lat = float(parts[0]), float(parts[1])
         except (IndexError, ValueError):
             raise MissionFileError(f"{source}: polygon coordinate {i} is {token!r}, expected 'lon,lat[,alt]'") from None
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        if not valid_latlon_deg(lat, lon):
             raise MissionFileError(f"{source}: polygon coordinate {i} ({token}) is out of range for lon,lat degrees")
         points.append((lat, lon))
     if len(points) > 1 and points[0] == points[-1]:

@@ -12,6 +12,7 @@ import pytest
 from missions import items as it
 from missions.convert import import_mission
 from missions.errors import MissionFileError, PlanningError
+from missions.kml import parse_kml_polygon
 from missions.mission_file import load_mission
 from missions.planner import plan_mission
 from missions.qgc_plan import parse_plan, plan_document, plan_json
@@ -184,6 +185,15 @@ def test_kml_import_takes_the_template_parameters(tmp_path):
     homeless = tmp_path / "homeless.yaml"  # home is then the polygon's first vertex: nothing to measure
     homeless.write_text("\n".join(ln for ln in GRASS.read_text().splitlines() if not ln.startswith("home_latlon")))
     assert import_mission(far, template=homeless).spec.home_latlon is None
+
+
+@pytest.mark.parametrize("token", ["nan,1.348", "103.68,inf", "200,1.348", "103.68,-91"])
+def test_kml_coordinates_out_of_range_are_refused_by_index(token):
+    ring = f"103.68310,1.34830 {token} 103.68329,1.34843 103.68309,1.34842"
+    text = (f'<kml xmlns="http://www.opengis.net/kml/2.2"><Placemark><Polygon><outerBoundaryIs><LinearRing>'
+            f"<coordinates>{ring}</coordinates></LinearRing></outerBoundaryIs></Polygon></Placemark></kml>")
+    with pytest.raises(MissionFileError, match=rf"f.kml: polygon coordinate 1 \({token}\) is out of range"):
+        parse_kml_polygon(text, "f.kml")
 
 
 def mavsdk_ardupilot_system():
