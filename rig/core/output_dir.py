@@ -6,11 +6,13 @@ folder in the target's parent (same file system, so the swap is a rename), and o
 an existing target aside, renames the new folder into place, fsyncs the parent and deletes the
 old one. On an error or an interrupt the temporary folder is deleted and the target is untouched.
 `carried` names files of the old target the new run keeps working on (a feature store): they are
-moved into the temporary folder first and moved back if the run fails.
+moved into the temporary folder first and moved back if the run fails. While the block runs,
+log messages that name the temporary folder name the target instead, where the files will be.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import tempfile
@@ -48,6 +50,34 @@ def check_output_dir(target: str | os.PathLike[str], force: bool) -> Path:
     return path
 
 
+class _NamedAsTarget(logging.Filter):
+    """Rewrites a record's message so that the temporary folder's path reads as the target's."""
+
+    def __init__(self, tmp: Path, target: Path):
+        super().__init__()
+        self.tmp, self.target = str(tmp), str(target)
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if self.tmp in message:
+            record.msg, record.args = message.replace(self.tmp, self.target), None
+        return True
+
+
+@contextmanager
+def _naming_target(tmp: Path, target: Path) -> Iterator[None]:
+    """Install `_NamedAsTarget` on the root logger's handlers for the block."""
+    handlers = list(logging.getLogger().handlers)
+    named = _NamedAsTarget(tmp, target)
+    for handler in handlers:
+        handler.addFilter(named)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            handler.removeFilter(named)
+
+
 @contextmanager
 def replaced_dir(target: str | os.PathLike[str], force: bool = False,
                  carried: Sequence[str] = ()) -> Iterator[Path]:
@@ -62,7 +92,8 @@ def replaced_dir(target: str | os.PathLike[str], force: bool = False,
     for f in moved:
         os.rename(f, tmp / f.name)
     try:
-        yield tmp
+        with _naming_target(tmp, path):
+            yield tmp
     except BaseException:
         for f in moved:
             if (tmp / f.name).exists() and path.is_dir():

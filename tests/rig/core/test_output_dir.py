@@ -56,3 +56,17 @@ def test_a_swap_the_file_system_refuses_keeps_the_earlier_output_and_says_where_
     assert (kept / "new.txt").read_text() == "new"
     assert [p.name for p in target.iterdir()] == ["old.txt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["out", kept.name])  # no empty .out.old-* left
+
+
+def test_messages_during_the_run_name_the_target_not_the_temporary_folder(tmp_path, caplog):
+    """A damaged feature store was reported as '<parent>/.out.new-x1y2/features.db', a folder
+    that is gone when the user reads the message."""
+    import logging
+
+    out = (tmp_path / "out").absolute()
+    log = logging.getLogger("rig.test")
+    with caplog.at_level(logging.INFO), replaced_dir(out, force=True) as tmp:
+        log.warning("feature store %s is damaged: moved to %s", tmp / "features.db", tmp / "features.db.corrupt")
+    log.warning("after the run: %s", tmp)
+    assert caplog.messages == [f"feature store {out}/features.db is damaged: moved to {out}/features.db.corrupt",
+                               f"after the run: {tmp}"]
