@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from rig.cli.exit_codes import exit_error, exit_partial
+from rig.cli.params import FiniteFloat
 from rig.cli.root import load_config, main
 
 _DATA_DIR_HELP = "Data directory with the stacks (default: $RIG_DATA_DIR, else the rig file's data_dir, else ~/rig-data)."
@@ -129,7 +130,7 @@ def _rgb_triplet(ctx, param, value):
               help="A photo of long grass only, to check the range (repeat for more).")
 @click.option("--reference", default="72,111,56", show_default=True, callback=_rgb_triplet,
               help="The profile's reference colour R,G,B (the paper's RAL 6010).")
-@click.option("--coverage", type=float, default=0.99, show_default=True,
+@click.option("--coverage", type=FiniteFloat(0.0, 1.0, min_open=True), default=0.99, show_default=True,
               help="Share of the cut sample the range must hold on each chromaticity axis.")
 @click.option("--name", default="my_lawn", show_default=True, help="Profile name in the printed YAML.")
 def grass_profile_cmd(cut_photos, long_photos, reference, coverage, name) -> None:

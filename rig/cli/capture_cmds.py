@@ -10,6 +10,7 @@ import click
 
 from rig.cli.exit_codes import exit_error, exit_partial, on_interrupt, warn
 from rig.cli.progress import StageProgress, quiet, shot_progress
+from rig.cli.params import FiniteFloat
 from rig.cli.root import load_config, main
 
 
@@ -228,10 +229,10 @@ def calibrate_group() -> None:
 @click.argument("images", nargs=-1, required=True, type=click.Path(exists=True))
 @click.option("--board", required=True, help="COLSxROWS: inner corners (chessboard), circles (circles, acircles: "
               "circles per row) or squares (charuco), e.g. 9x6.")
-@click.option("--square-mm", required=True, type=float, help="Side of one board square (or circle spacing) in mm.")
+@click.option("--square-mm", required=True, type=FiniteFloat(min=0, min_open=True), metavar="FLOAT", help="Side of one board square (or circle spacing) in mm.")
 @click.option("--pattern", type=click.Choice(["chessboard", "acircles", "circles", "charuco"]), default="chessboard",
               show_default=True, help="The printed target.")
-@click.option("--marker-mm", type=float, help="ChArUco marker side in mm (default: 0.75 of --square-mm).")
+@click.option("--marker-mm", type=FiniteFloat(min=0, min_open=True), metavar="FLOAT", help="ChArUco marker side in mm (default: 0.75 of --square-mm).")
 @click.option("--dictionary", default="DICT_4X4_50", show_default=True, help="ChArUco marker dictionary (cv2.aruco name).")
 @click.option("--k3", "fit_k3", is_flag=True, help="Also fit the third radial term (wide-angle lenses); fixed at 0 otherwise.")
 @click.option("--out", "out_file", default="intrinsics.yaml", show_default=True, type=click.Path(dir_okay=False),

@@ -17,6 +17,7 @@ import click
 from rig.cli.exit_codes import ERROR, PARTIAL, exit_error, exit_interrupted, exit_partial, on_interrupt
 from rig.cli.progress import StageProgress, quiet
 from rig.cli.reconstruct_cmds import stack_group
+from rig.cli.params import FiniteFloat
 from rig.cli.root import load_config, main
 
 config_option = click.option("--config", "config_file", envvar="RIG_CONFIG", type=click.Path(dir_okay=False),
@@ -174,9 +175,9 @@ def queue_purge(include_dead, config_file, as_json) -> None:
 @click.option("--overlap/--no-overlap", default=True, show_default=True,
               help="Start the next job beside one whose rest keeps one core busy (a reconstruction's bundle "
                    "adjustment), its memory budget less what the running job holds.")
-@click.option("--lease-s", type=click.FloatRange(min=1.0), default=60.0, show_default=True,
+@click.option("--lease-s", type=FiniteFloat(min=1.0), default=60.0, show_default=True,
               help="Lease length; a dead worker's job is taken again after it.")
-@click.option("--stop-grace-s", type=click.FloatRange(min=0.0), default=20.0, show_default=True,
+@click.option("--stop-grace-s", type=FiniteFloat(min=0.0), default=20.0, show_default=True,
               help="On SIGTERM, how long a running job may take to finish before it is given back.")
 @click.option("--nice", type=click.IntRange(0, 19), default=10, show_default=True, help="CPU niceness (I/O runs idle-class).")
 @config_option

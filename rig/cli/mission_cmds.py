@@ -6,6 +6,7 @@ from __future__ import annotations
 import click
 
 from rig.cli.exit_codes import exit_partial
+from rig.cli.params import FiniteFloat
 from rig.cli.root import main
 
 
@@ -69,7 +70,7 @@ def export_cmd(mission_file: str, fmt: str, output: str) -> None:
 @click.argument("input_file", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Mission file (YAML) to write.")
 @click.option("--template", type=click.Path(dir_okay=False), help="For a KML polygon: the mission file giving the other keys.")
-@click.option("--speed-m-s", type=float, help="Flight speed when the file gives none (WPL without DO_CHANGE_SPEED).")
+@click.option("--speed-m-s", type=FiniteFloat(min=0, min_open=True), help="Flight speed when the file gives none (WPL without DO_CHANGE_SPEED).")
 @click.option("--skip-unsupported", is_flag=True, help="Import what fits and list (in the file header) what does not.")
 def import_cmd(input_file: str, output: str, template: str | None, speed_m_s: float | None, skip_unsupported: bool) -> None:
     """Read a QGroundControl .plan, a WPL file or a KML polygon into a mission file.

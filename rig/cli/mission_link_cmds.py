@@ -14,6 +14,7 @@ import click
 from rig.cli.exit_codes import Interrupted, exit_partial, on_interrupt
 from rig.cli.mission_cmds import mission_group
 from rig.cli.progress import StageProgress
+from rig.cli.params import FiniteFloat, POSITIVE_S
 from rig.cli.root import main
 
 
@@ -22,19 +23,23 @@ def _link_options(f):
                      help="pymavlink address: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyX,BAUD.")(f)
     f = click.option("--signing-key", type=click.Path(dir_okay=False), default=None,
                      help="MAVLink 2 signing key file (32 bytes or 64 hex digits).")(f)
-    f = click.option("--item-timeout", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
+    f = click.option("--item-timeout", type=POSITIVE_S, default=1.0, show_default=True,
                      help="Seconds to wait for the vehicle's next message before resending.")(f)
     f = click.option("--retries", type=click.IntRange(min=0), default=10, show_default=True,
                      help="Resends in a row without progress before giving up.")(f)
-    f = click.option("--wait-heartbeat", type=click.FloatRange(min=0, min_open=True), default=10.0, show_default=True,
+    f = click.option("--wait-heartbeat", type=POSITIVE_S, default=10.0, show_default=True,
                      help="Seconds to wait for the vehicle's heartbeat.")(f)
+    f = click.option("--link-timeout", type=POSITIVE_S, default=3.0, show_default=True,
+                     help="Seconds without any message from the vehicle before the link counts as lost "
+                          "(a radio that drops bursts of packets may need more).")(f)
     return f
 
 
-def _open(url: str, signing_key: str | None, wait_heartbeat: float):
+def _open(url: str, signing_key: str | None, wait_heartbeat: float, link_timeout: float):
     from missions.link import MavLink, read_signing_key
 
-    link = MavLink(url, signing_key=read_signing_key(signing_key) if signing_key else None)
+    link = MavLink(url, signing_key=read_signing_key(signing_key) if signing_key else None,
+                   heartbeat_timeout_s=link_timeout)
     link.open(wait_heartbeat)
     return link
 
@@ -63,7 +68,7 @@ class _Bar:
 @mission_group.command("upload", short_help="Upload a mission to the vehicle.")
 @click.argument("mission_file", type=click.Path(exists=True, dir_okay=False))
 @_link_options
-def upload_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heartbeat):
+def upload_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heartbeat, link_timeout):
     """Upload MISSION_FILE (a mission YAML, planned here, a .plan, or a WPL file) to the vehicle.
 
     A mission file's geofence follows the mission, as QGroundControl sends it. A mission without
@@ -72,7 +77,7 @@ def upload_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heart
     from missions.session import FENCE_FAILED_NOTE, UPLOAD_FAILED_NOTE, put_fence, upload
 
     items, fence = _items_to_send(mission_file)  # validated before the link is opened
-    link = _open(url, signing_key, wait_heartbeat)
+    link = _open(url, signing_key, wait_heartbeat, link_timeout)
     bar = _Bar("upload")
     t0 = time.monotonic()
     fenced = None if fence is None else "the vehicle's geofence is left as it is (the mission has none)"
@@ -93,14 +98,14 @@ def upload_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heart
 @click.option("-o", "--out", "out", type=click.Path(dir_okay=False), required=True,
               help="Write the vehicle's mission here as a QGroundControl WPL file.")
 @_link_options
-def download_cmd(out, url, signing_key, item_timeout, retries, wait_heartbeat):
+def download_cmd(out, url, signing_key, item_timeout, retries, wait_heartbeat, link_timeout):
     """Download the vehicle's mission into a WPL file."""
     from missions.session import download
     from missions.wpl import wpl_text
     from rig.core.atomic import atomic_write_text
 
     _check_writable(out)  # before the transfer, not after it
-    link = _open(url, signing_key, wait_heartbeat)
+    link = _open(url, signing_key, wait_heartbeat, link_timeout)
     bar = _Bar("download")
     try:
         with on_interrupt("the download was cut short", f"nothing was written to {out}; the vehicle's mission is unchanged"):
@@ -115,7 +120,7 @@ def download_cmd(out, url, signing_key, item_timeout, retries, wait_heartbeat):
 @mission_group.command("verify", short_help="Compare the vehicle's mission with a file.")
 @click.argument("mission_file", type=click.Path(exists=True, dir_okay=False))
 @_link_options
-def verify_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heartbeat):
+def verify_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heartbeat, link_timeout):
     """Download the vehicle's mission (and the geofence, when MISSION_FILE has one) and compare them
     with MISSION_FILE item by item."""
     from missions.errors import MissionError
@@ -123,7 +128,7 @@ def verify_cmd(mission_file, url, signing_key, item_timeout, retries, wait_heart
     from missions.session import verify
 
     items, fence = load_uploads(mission_file)
-    link = _open(url, signing_key, wait_heartbeat)
+    link = _open(url, signing_key, wait_heartbeat, link_timeout)
     bar = _Bar("verify")
     try:
         with on_interrupt("the verify was cut short", "nothing was compared; the vehicle's mission is unchanged"):
@@ -149,11 +154,11 @@ def _verify_fence(link, fence, config):
 
 @mission_group.command("clear", short_help="Remove the vehicle's mission and geofence.")
 @_link_options
-def clear_cmd(url, signing_key, item_timeout, retries, wait_heartbeat):
+def clear_cmd(url, signing_key, item_timeout, retries, wait_heartbeat, link_timeout):
     """Remove the vehicle's mission and its geofence (as QGroundControl's clear does)."""
     from missions.session import clear, clear_fence
 
-    link = _open(url, signing_key, wait_heartbeat)
+    link = _open(url, signing_key, wait_heartbeat, link_timeout)
     try:
         with on_interrupt("the clear was cut short", "the vehicle may still hold its mission: run `rig mission clear` "
                             "again, or `rig mission download` to see"):
@@ -195,9 +200,10 @@ def _items_to_send(mission_file: str) -> tuple:
               help="Where the camera's photos are after the flight (its card).")
 @click.option("--end", type=click.Choice(["rtl", "land"]), default="rtl", show_default=True,
               help="What the vehicle does after the last item, unless the mission ends with RTL or LAND.")
-@click.option("--flight-timeout", type=float, default=3600.0, show_default=True)
+@click.option("--flight-timeout", type=POSITIVE_S, default=3600.0, show_default=True,
+              help="Seconds from take-off to the end of the flight before rig gives up on it.")
 @_link_options
-def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, item_timeout, retries, wait_heartbeat):
+def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, item_timeout, retries, wait_heartbeat, link_timeout):
     """Upload and verify MISSION_FILE, fly it, and geotag the photos into the stack OUT.
 
     Exit status 3 when photos and triggers do not all match (each unmatched one is listed).
@@ -212,7 +218,7 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, it
         raise click.BadParameter(f"{out} already exists and is not empty: the flight's stack needs a new folder",
                                  param_hint="--out")
     items, fence = _items_to_send(mission_file)
-    link = _open(url, signing_key, wait_heartbeat)
+    link = _open(url, signing_key, wait_heartbeat, link_timeout)
     try:
         config = _config(item_timeout, retries)
         with on_interrupt("before take-off", "the vehicle was not armed; its mission may be the new one, partly "
@@ -267,12 +273,12 @@ def _floats(text: str | None, n: int, name: str) -> tuple[float, ...] | None:
 @click.option("--connect", "url", default="udpout:127.0.0.1:14550", show_default=True,
               help="udpin:HOST:PORT (listen) or udpout:HOST:PORT (send to the ground station).")
 @click.option("--home", default=None, help="LAT,LON,ALT_MSL of the vehicle's home (default: the sim's).")
-@click.option("--time-scale", type=click.FloatRange(min=1.0), default=1.0, show_default=True,
+@click.option("--time-scale", type=FiniteFloat(min=1.0), default=1.0, show_default=True,
               help="Simulated seconds per real second (>= 1).")
-@click.option("--loss", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0, show_default=True,
+@click.option("--loss", type=FiniteFloat(0.0, 1.0, max_open=True), default=0.0, show_default=True,
               help="Datagram loss in both directions, a probability in [0, 1).")
-@click.option("--duplicate", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0, show_default=True)
-@click.option("--reorder", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.0, show_default=True)
+@click.option("--duplicate", type=FiniteFloat(0.0, 1.0, max_open=True), default=0.0, show_default=True)
+@click.option("--reorder", type=FiniteFloat(0.0, 1.0, max_open=True), default=0.0, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--photos", type=click.Path(file_okay=False), default=None, help="The camera card: photos go here.")
 @click.option("--field", "field_m", default="-10,-10,40,30", show_default=True,
@@ -280,7 +286,7 @@ def _floats(text: str | None, n: int, name: str) -> tuple[float, ...] | None:
 @click.option("--truth", type=click.Path(dir_okay=False), default=None,
               help="On exit, write the true exposures and the field's cut fraction here (JSON).")
 @click.option("--signing-key", type=click.Path(dir_okay=False), default=None)
-@click.option("--duration", type=float, default=None, help="Stop after this many real seconds.")
+@click.option("--duration", type=POSITIVE_S, default=None, help="Stop after this many real seconds.")
 def sim_vehicle_cmd(url, home, time_scale, loss, duplicate, reorder, seed, photos, field_m, truth, signing_key, duration):
     """Run the simulated drone until Ctrl-C (exit status 130) or --duration (0)."""
     import numpy as np

@@ -10,6 +10,7 @@ from rig.cli.progress import StageProgress
 from rig.cli.exit_codes import on_interrupt, warn
 from rig.cli.reconstruct_summary import failed_reconstruction, incomplete_stack, print_nothing_registered, \
     print_reconstruction
+from rig.cli.params import FiniteFloat
 from rig.cli.root import main
 
 
@@ -41,7 +42,7 @@ from rig.cli.root import main
 @click.option("--reuse-features/--fresh", default=True, show_default=True,
               help="Reuse the keypoints, descriptors and matches kept in the output folder's features.db by an "
                    "earlier run with the same front-end settings (with --force), or start the store over.")
-@click.option("--memory-budget", "memory_budget_mb", type=click.FloatRange(min=1, min_open=False), metavar="MB",
+@click.option("--memory-budget", "memory_budget_mb", type=FiniteFloat(min=1), metavar="MB",
               help="Run only as many feature extractions at once as fit in this much memory (default: 1536, "
                    "for a 2 GB board).")
 @click.option("--force", is_flag=True, help="Replace a non-empty output folder (atomically, when the run is done).")
@@ -143,8 +144,8 @@ def stack_import_romi(scan_dir, out_dir) -> None:
 
 @main.command("frames", short_help="Still frames from a video.")
 @click.argument("video", type=click.Path(dir_okay=False))
-@click.option("--overlap", type=float, help="Keep a frame when the overlap with the last kept one falls to this (0..1).")
-@click.option("--rate", "rate_hz", type=float, help="Keep this many frames per second of video instead.")
+@click.option("--overlap", type=FiniteFloat(0.0, 1.0, min_open=True, max_open=True), help="Keep a frame when the overlap with the last kept one falls to this (0..1).")
+@click.option("--rate", "rate_hz", type=FiniteFloat(min=0, min_open=True), help="Keep this many frames per second of video instead.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Folder for the frames.")
 @click.option("--format", "image_format", type=click.Choice(["png", "jpg"]), default="png", show_default=True)
 @click.option("--force", is_flag=True, help="Replace a non-empty output folder (atomically, when done).")
@@ -156,10 +157,6 @@ def frames_cmd(video, overlap, rate_hz, out_dir, image_format, force) -> None:
     check_output_dir(out_dir, force)
     if (overlap is None) == (rate_hz is None):
         raise click.UsageError("give exactly one of --overlap and --rate")
-    if overlap is not None and not 0 < overlap < 1:
-        raise click.BadParameter(f"must be between 0 and 1, got {overlap}", param_hint="--overlap")
-    if rate_hz is not None and not rate_hz > 0:
-        raise click.BadParameter(f"must be > 0, got {rate_hz}", param_hint="--rate")
     with on_interrupt(f"the frames of {video} stopped", _untouched(Path(out_dir)), "run the same command again"), \
             StageProgress("frames", unit="frame") as progress, replaced_dir(out_dir, force) as tmp:
         written = select_frames(video, tmp, overlap=overlap, rate_hz=rate_hz,

@@ -159,3 +159,23 @@ def test_link_options_and_the_download_target_are_checked_before_the_link_opens(
         "writable folder" in r.output, r.output
     r = rig("mission", "clear", "--wait-heartbeat", "-1", "--connect", "udpout:127.0.0.1:9")
     assert r.exit_code == 2 and "'--wait-heartbeat': -1.0 is not in the range x>0" in r.output, r.output
+
+
+@pytest.mark.parametrize("option", ["--item-timeout", "--wait-heartbeat", "--link-timeout"])
+@pytest.mark.parametrize("value", ["nan", "inf"])
+def test_a_time_that_is_not_a_finite_number_is_refused_by_its_option(option, value):
+    """click's FloatRange compares, and NaN fails no comparison: --item-timeout nan was accepted."""
+    r = rig("mission", "clear", option, value, "--connect", "udpout:127.0.0.1:9")
+    assert r.exit_code == 2 and f"Invalid value for '{option}': '{value}' is not a finite number" in r.output, r.output
+
+
+def test_the_link_timeout_option_sets_when_a_silent_vehicle_counts_as_lost(start_sim):
+    """The vehicle stops answering at item 12 of 40: with --link-timeout 0.6 the upload ends after
+    0.6 s of silence (the default limit is 3 s), naming how long the vehicle was silent."""
+    sim = start_sim()
+    sim.sim_drop_link_after_item = 12
+    r = rig("mission", "upload", str(GRASS), "--connect", f"udpout:127.0.0.1:{sim.port}", "--item-timeout", "0.05",
+            "--retries", "1000", "--link-timeout", "0.6")
+    assert r.exit_code == 2, r.output
+    silent_s = float(r.output.split("no message from it for ")[1].split(" s")[0])
+    assert 0.6 <= silent_s < 3.0, r.output

@@ -40,7 +40,7 @@ def test_required_options_are_marked():
     r = run("capture", "--help")
     assert "[required unless --resume]" in r.output
     r = run("calibrate", "camera", "-h")
-    assert re.search(r"--square-mm FLOAT\s+Side of one board square \(or circle spacing\)\s+in mm.\s+\[required\]", r.output), r.output
+    assert re.search(r"--square-mm FLOAT\s+Side of one board square \(or circle spacing\)\s+in mm.\s+\[x>0; required\]", r.output), r.output
 
 
 def test_verbosity_levels(tmp_path, monkeypatch):
