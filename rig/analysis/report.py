@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,14 +58,16 @@ def _page_name(night: dt.date | None) -> str:
 
 
 def build_report(data_dir: str | Path, out_dir: str | Path, night: dt.date | None = None,
-                 bands_file: str | Path | None = None, reanalyse: bool = False) -> ReportResult:
+                 bands_file: str | Path | None = None, reanalyse: bool = False,
+                 job_notes: Mapping[Path, str] | None = None) -> ReportResult:
     """Write OUT/index.html (growth overview) and one page per night (only `night` when given;
     the overview always covers every night). Without any scan nothing is written (num_scans 0),
-    so that a wrong or unmounted data folder does not blank an earlier report's overview."""
+    so that a wrong or unmounted data folder does not blank an earlier report's overview.
+    `job_notes` are the queue's words on stacks not yet reconstructed (`find_scans`)."""
     out = Path(out_dir)
     assets = out / "assets"
     bands = load_growth_bands(bands_file)
-    scans = find_scans(data_dir, bands.night_starts_utc_hour, reanalyse)
+    scans = find_scans(data_dir, bands.night_starts_utc_hour, reanalyse, job_notes)
     if not scans:
         return ReportResult(out / "index.html", {}, 0, 0)
     assets.mkdir(parents=True, exist_ok=True)

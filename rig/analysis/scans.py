@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -144,8 +145,10 @@ def _scan_from_analysis(key: str, stack_dir: Path | None, recon_dir: Path, data:
                 stack_dir, recon_dir, metrics, units, data)
 
 
-def find_scans(data_dir: str | Path, night_starts_utc_hour: int = 12, reanalyse: bool = False) -> list[Scan]:
-    """Every stack and reconstruction under `data_dir`, oldest first."""
+def find_scans(data_dir: str | Path, night_starts_utc_hour: int = 12, reanalyse: bool = False,
+               job_notes: Mapping[Path, str] | None = None) -> list[Scan]:
+    """Every stack and reconstruction under `data_dir`, oldest first; `job_notes` (resolved stack
+    path -> what the job queue says of it) is the reason given for a stack without a reconstruction."""
     root = Path(data_dir)
     if not root.is_dir():
         raise AnalysisError(f"{root}: no such data directory")
@@ -189,7 +192,7 @@ def find_scans(data_dir: str | Path, night_starts_utc_hour: int = 12, reanalyse:
             status = manifest.get("status")
             why = (f"the capture is incomplete: {manifest.get('incomplete_reason') or 'no reason recorded'}"
                    if status == "incomplete" else "the capture is still in progress" if status == "in_progress"
-                   else "the stack was not reconstructed")
+                   else (job_notes or {}).get(stack, "the stack was not reconstructed"))
             scans.append(Scan(**base, status="failed", reason=why, recon_dir=None))
             continue
         data, err = _analysis_of(r, reanalyse)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from rig.cli.exit_codes import exit_error, exit_partial
+from rig.cli.exit_codes import exit_error, exit_partial, warn
 from rig.cli.params import FiniteFloat
 from rig.cli.root import load_config, main
 
@@ -123,6 +123,25 @@ def _rgb_triplet(ctx, param, value):
     return rgb
 
 
+def _job_notes(root: Path) -> dict[Path, str]:
+    """What the data directory's job queue says of stacks not yet reconstructed (none without a queue)."""
+    import sqlite3
+
+    from rig.jobs.db import db_path
+    from rig.jobs.errors import QueueError
+    from rig.jobs.pipeline import stack_job_notes
+    from rig.jobs.queue import JobQueue
+
+    if not db_path(root).is_file():
+        return {}
+    try:
+        with JobQueue.for_data_dir(root) as queue:
+            return stack_job_notes(queue)
+    except (QueueError, sqlite3.Error) as exc:
+        warn(f"the job queue's reasons are left out of the report: {exc}")
+        return {}
+
+
 @analyze_group.command("grass-profile", short_help="Fit a grass RGB range from labelled photos.")
 @click.option("--cut", "cut_photos", multiple=True, required=True, type=click.Path(exists=True, dir_okay=False),
               help="A photo of properly cut grass only (repeat for more).")
@@ -202,7 +221,7 @@ def report_cmd(out_dir, night, data_dir, config_file, bands_file, reanalyse) -> 
         except ValueError:
             raise click.BadParameter(f"{night!r} is not a date (YYYY-MM-DD)", param_hint="--night") from None
     root = _data_dir(data_dir, config_file)
-    result = build_report(root, out_dir, when, bands_file, reanalyse)
+    result = build_report(root, out_dir, when, bands_file, reanalyse, _job_notes(root))
     if result.num_scans == 0:
         exit_error(f"no scans in {root}: nothing to report", ["give --data-dir DIR (or --config FILE) where the stacks are"])
     click.echo(f"report of {result.num_scans} scans ({result.num_failed} failed): {result.index}")

@@ -145,6 +145,31 @@ def stack_ids(stack_dir: Path) -> tuple[str, str]:
     return stack_dir.name, stack.manifest["plant_id"]
 
 
+def stack_job_key(stack_dir: str | Path) -> str:
+    """The queue key of a stack's job: its resolved path (one job per stack)."""
+    return f"stack:{Path(stack_dir).resolve()}"
+
+
+def stack_job_notes(queue: JobQueue) -> dict[Path, str]:
+    """What the queue says of each stack whose job has not finished well, by resolved stack path:
+    waiting, running, failed and to be retried, or dead, with the job's last error, for the
+    report's failed scans (a stack without a reconstruction was otherwise only 'not reconstructed')."""
+    notes = {}
+    for job in queue.list(("queued", "running", "failed", "dead")):
+        if job.kind != STACK_KIND.name or not job.key.startswith("stack:"):
+            continue
+        error = job.last_error or "no error recorded"
+        notes[Path(job.key.removeprefix("stack:"))] = {
+            "queued": f"queued for reconstruction (job {job.id}), not yet reconstructed",
+            "running": f"being reconstructed (job {job.id})",
+            "failed": f"the reconstruction failed (job {job.id}, attempt {job.attempts} of {job.max_attempts}, "
+                      f"to be retried): {error}",
+            "dead": f"the reconstruction failed for good (job {job.id}, {job.attempts} attempts): {error}; "
+                    f"`rig queue retry {job.id}` queues it again",
+        }[job.state]
+    return notes
+
+
 def enqueue_stack(queue: JobQueue, stack_dir: str | Path, requeue: bool = False,
                   max_image_px: int | None = None, workers: int | None = None) -> tuple[Job, bool]:
     """Queue the reconstruction of a complete stack; (job, created). Queuing it again returns the
@@ -155,4 +180,4 @@ def enqueue_stack(queue: JobQueue, stack_dir: str | Path, requeue: bool = False,
     stack_id, plant_id = stack_ids(stack_dir)
     payload = {"stack": str(stack_dir), "out": str(stack_dir / RECONSTRUCTION_DIR), "stack_id": stack_id,
                "plant_id": plant_id, "max_image_px": max_image_px, "workers": workers}
-    return queue.add(STACK_KIND.name, f"stack:{stack_dir}", payload, requeue=requeue)
+    return queue.add(STACK_KIND.name, stack_job_key(stack_dir), payload, requeue=requeue)

@@ -26,6 +26,7 @@ from capture.run import resume_capture
 from capture.stack import COMPLETE, MANIFEST, read_stack
 from rig.core.atomic import atomic_write_text, fsync_directory
 from rig.core.ids import check_id
+from rig.jobs.pipeline import stack_job_key
 from rig.jobs.queue import JobQueue
 
 logger = logging.getLogger(__name__)
@@ -76,7 +77,7 @@ def resolve_stack(data_dir: Path, name_or_path: str) -> Path:
 def summarise(stack_dir: Path, queue: JobQueue | None = None) -> StackSummary:
     job_id = job_state = None
     if queue is not None:
-        row = queue.conn.execute("SELECT id, state FROM jobs WHERE key = ?", (f"stack:{stack_dir.resolve()}",)).fetchone()
+        row = queue.conn.execute("SELECT id, state FROM jobs WHERE key = ?", (stack_job_key(stack_dir),)).fetchone()
         if row is not None:
             job_id, job_state = row["id"], row["state"]
     try:

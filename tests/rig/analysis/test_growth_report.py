@@ -205,3 +205,27 @@ def test_a_grass_analysis_of_a_plant_reconstruction_keeps_the_plant_metrics(tmp_
     assert doc["plant"] == plant and doc["grass"] is not None, r.output
     (scan,) = find_scans(tmp_path / "data")
     assert scan.metrics["height"] == plant["metrics"]["height"]["value"]
+
+
+def test_the_report_gives_the_queues_reason_for_a_stack_not_reconstructed(tmp_path):
+    """A stack whose job died (its reconstruction registered nothing) was on the page only as 'the
+    stack was not reconstructed': the reason was in `rig queue show`, not in the report."""
+    from rig.jobs.pipeline import STACK_KIND, stack_job_key
+    from rig.jobs.queue import JobQueue
+
+    dead, waiting, plain = (tmp_path / "stacks" / f"2026120{k}T020000Z-plant1-circle15deg" for k in (1, 2, 3))
+    for k, stack in enumerate((dead, waiting, plain)):
+        shutil.rmtree(write_recon(stack, np.zeros((0, 3)), np.zeros((0, 3), np.uint8), "plant1", f"2026-12-0{k + 1}T02:00:00Z"))
+    with JobQueue.for_data_dir(tmp_path) as queue:
+        queue.add(STACK_KIND.name, stack_job_key(dead), {})
+        queue.add(STACK_KIND.name, stack_job_key(waiting), {})
+        claim = queue.claim("test", 60.0)
+        queue.fail(claim, "no image was registered: 0012.png not registered: 3 inliers < 15", permanent=True)
+    r = CliRunner().invoke(main, ["report", "--data-dir", str(tmp_path), "-o", str(tmp_path / "report")])
+    assert r.exit_code == 0, r.output
+    # a scan at 02:00 UTC belongs to the night that began the day before (nights start at 12:00 UTC)
+    text = {day: (tmp_path / "report" / f"night-{day}.html").read_text() for day in ("2026-11-30", "2026-12-01", "2026-12-02")}
+    assert "the reconstruction failed for good (job 1, 1 attempts): no image was registered: 0012.png not registered: " \
+           "3 inliers &lt; 15; `rig queue retry 1` queues it again" in text["2026-11-30"], text["2026-11-30"]
+    assert "queued for reconstruction (job 2), not yet reconstructed" in text["2026-12-01"]
+    assert "the stack was not reconstructed" in text["2026-12-02"]  # no job: nothing more to say
