@@ -164,7 +164,7 @@ def stack_job_notes(queue: JobQueue) -> dict[Path, str]:
             "running": f"being reconstructed (job {job.id})",
             "failed": f"the reconstruction failed (job {job.id}, attempt {job.attempts} of {job.max_attempts}, "
                       f"to be retried): {error}",
-            "dead": f"the reconstruction failed for good (job {job.id}, {job.attempts} attempts): {error}; "
+            "dead": f"the reconstruction failed for good (job {job.id}, attempt {job.attempts}): {error}; "
                     f"`rig queue retry {job.id}` queues it again",
         }[job.state]
     return notes

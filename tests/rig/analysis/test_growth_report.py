@@ -225,7 +225,7 @@ def test_the_report_gives_the_queues_reason_for_a_stack_not_reconstructed(tmp_pa
     assert r.exit_code == 0, r.output
     # a scan at 02:00 UTC belongs to the night that began the day before (nights start at 12:00 UTC)
     text = {day: (tmp_path / "report" / f"night-{day}.html").read_text() for day in ("2026-11-30", "2026-12-01", "2026-12-02")}
-    assert "the reconstruction failed for good (job 1, 1 attempts): no image was registered: 0012.png not registered: " \
+    assert "the reconstruction failed for good (job 1, attempt 1): no image was registered: 0012.png not registered: " \
            "3 inliers &lt; 15; `rig queue retry 1` queues it again" in text["2026-11-30"], text["2026-11-30"]
     assert "queued for reconstruction (job 2), not yet reconstructed" in text["2026-12-01"]
     assert "the stack was not reconstructed" in text["2026-12-02"]  # no job: nothing more to say
