@@ -4,6 +4,7 @@ estimate, and a PNG of the viewpoints (`rig plan show`, `rig config check`)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,15 +63,19 @@ def dry_run(
     joint_accel_rad_s2: float,
     settle_s: float,
     capture_s: float = 0.1,
+    progress: Callable[[int, int], None] | None = None,
 ) -> PlanSummary:
     """Check every shot of `plan` against `model` and estimate the run at these speeds (base m/s,
-    m/s^2; joints rad/s, rad/s^2) with `settle_s` + `capture_s` per shot."""
+    m/s^2; joints rad/s, rad/s^2) with `settle_s` + `capture_s` per shot; `progress(done, total)`
+    after each shot's solve (tens of milliseconds each: a plan of thousands of shots takes minutes)."""
     checks = []
-    for shot in plan.shots:
+    for k, shot in enumerate(plan.shots):
         try:
             checks.append(ShotCheck(shot, model.solve_viewpoint(shot.camera_centre_m, shot.target_m), None))
         except LimitError as exc:
             checks.append(ShotCheck(shot, None, str(exc)))
+        if progress is not None:
+            progress(k + 1, len(plan.shots))
     sols = [c.solution for c in checks if c.solution is not None]
     base_pts = [model.home_xyz_m] + [s.base_xyz_m for s in sols] + [model.home_xyz_m]
     base_steps = [float(np.linalg.norm(b - a)) for a, b in zip(base_pts, base_pts[1:])]
@@ -94,10 +99,12 @@ def dry_run(
     )
 
 
-def plan_summaries(rig: RigConfig, plan_name: str, plants: str | None = None) -> list[PlanSummary]:
+def plan_summaries(rig: RigConfig, plan_name: str, plants: str | None = None,
+                   progress: Callable[[str, int, int], None] | None = None) -> list[PlanSummary]:
     """Dry runs of plan `plan_name` (preset or file) for the plants `plants` selects (see
     `RigConfig.select_plants`), with the kinematics and speeds of the rig's `cable` and `arm`
-    sections and the `capture` section's settle time."""
+    sections and the `capture` section's settle time; `progress(stage, done, total)` per shot,
+    the stage naming the plant."""
     params = load_plan_params(plan_name)
     model = RigModel.from_sections(rig.cable, rig.arm)
     return [
@@ -109,6 +116,7 @@ def plan_summaries(rig: RigConfig, plan_name: str, plants: str | None = None) ->
             math.radians(rig.arm.profile_velocity_deg_s),
             math.radians(rig.arm.profile_acceleration_deg_s2),
             rig.capture.settle_s,
+            progress=None if progress is None else lambda done, total, pid=p.id: progress(f"plant {pid}", done, total),
         )
         for p in rig.select_plants(plants)
     ]

@@ -35,7 +35,8 @@ def config_check(file: str) -> None:
 
     cfg = load_config(file)
     intr = cfg.camera_intrinsics()
-    summaries = plan_summaries(cfg, "circle15deg", "all")  # builds the kinematic model: checks it too
+    with StageProgress("check", unit="shot") as progress:  # builds the kinematic model: checks it too
+        summaries = plan_summaries(cfg, "circle15deg", "all", progress if progress.enabled else None)
     click.echo(f"{file}: rig {cfg.name!r}, {len(cfg.arm.joints)} joints, camera {intr.width_px}x{intr.height_px}, "
                f"{len(cfg.plants)} plants")
     unreached, partial = [], []
@@ -81,7 +82,8 @@ def plan_show(name: str, config_file: str | None, plant: str | None, png_path: s
     from capture.dryrun import format_shots, format_summary, plan_summaries, write_viewpoints_png
 
     cfg = load_config(config_file)
-    summaries = plan_summaries(cfg, name, plant)
+    with StageProgress("plan", unit="shot") as progress:
+        summaries = plan_summaries(cfg, name, plant, progress if progress.enabled else None)
     for s in summaries:
         click.echo(format_summary(s))
         if not brief:
