@@ -67,7 +67,8 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
         raise click.BadParameter(str(exc), param_hint="--max-image-px") from None
     if no_priors and gps_priors:
         raise click.UsageError("--no-priors and --gps-priors contradict each other")
-    out = check_output_dir(Path(out_dir) if out_dir else Path(input_path) / "reconstruction", force)
+    inputs = (input_path,) + ((intrinsics_file,) if intrinsics_file else ())
+    out = check_output_dir(Path(out_dir) if out_dir else Path(input_path) / "reconstruction", force, inputs)
     if workers > 1:  # the options hold: the workers' server imports the engine while this process does the same
         from reconstruct.workers import start_forkserver
 
@@ -85,7 +86,7 @@ def reconstruct_cmd(input_path, out_dir, intrinsics_file, no_priors, max_image_p
     carried = (STORE_FILE,) if reuse_features else ()
     try:
         with on_interrupt(f"the reconstruction of {input_path} stopped", _untouched(out), "run the same command again"), \
-                StageProgress("reconstruct") as progress, replaced_dir(out, force, carried) as tmp:
+                StageProgress("reconstruct") as progress, replaced_dir(out, force, carried, inputs) as tmp:
             result = run_reconstruct(input_path, tmp, intrinsics_file, no_priors, max_px, workers, hand_eye, front_end,
                                      mode, gps_priors, progress=progress if progress.enabled else None,
                                      reuse_features=reuse_features, memory_budget_mb=memory_budget_mb)
@@ -154,11 +155,11 @@ def frames_cmd(video, overlap, rate_hz, out_dir, image_format, force) -> None:
     from reconstruct.video_frames import VideoFramesConfig, select_frames
     from rig.core.output_dir import check_output_dir, replaced_dir
 
-    check_output_dir(out_dir, force)
+    check_output_dir(out_dir, force, (video,))
     if (overlap is None) == (rate_hz is None):
         raise click.UsageError("give exactly one of --overlap and --rate")
     with on_interrupt(f"the frames of {video} stopped", _untouched(Path(out_dir)), "run the same command again"), \
-            StageProgress("frames", unit="frame") as progress, replaced_dir(out_dir, force) as tmp:
+            StageProgress("frames", unit="frame") as progress, replaced_dir(out_dir, force, inputs=(video,)) as tmp:
         written = select_frames(video, tmp, overlap=overlap, rate_hz=rate_hz,
                                 config=VideoFramesConfig(image_format=image_format),
                                 progress=progress if progress.enabled else None)

@@ -38,9 +38,20 @@ def is_nonempty_dir(path: Path) -> bool:
     return path.is_dir() and any(path.iterdir())
 
 
-def check_output_dir(target: str | os.PathLike[str], force: bool) -> Path:
-    """`target` as a Path, after refusing a non-empty folder (without `force`) or a file."""
+class OutputHoldsInputError(ValueError, RigError):
+    """The output folder is an input or holds one: replacing the folder would delete the input."""
+
+
+def check_output_dir(target: str | os.PathLike[str], force: bool,
+                     inputs: Sequence[str | os.PathLike[str]] = ()) -> Path:
+    """`target` as a Path, after refusing a non-empty folder (without `force`), a file, and a
+    folder that is one of `inputs` or holds one (its swap would delete what the run reads)."""
     path = Path(target)
+    here = path.resolve()
+    for source in inputs:
+        if here == Path(source).resolve() or here in Path(source).resolve().parents:
+            raise OutputHoldsInputError(f"output folder {path} {'is' if here == Path(source).resolve() else 'holds'} "
+                                        f"the input {source}: replacing it would delete the input; choose another --out")
     if path.exists() and not path.is_dir():
         raise OutputExistsError(f"{path} exists and is not a folder")
     if is_nonempty_dir(path) and not force:
@@ -80,11 +91,11 @@ def _naming_target(tmp: Path, target: Path) -> Iterator[None]:
 
 @contextmanager
 def replaced_dir(target: str | os.PathLike[str], force: bool = False,
-                 carried: Sequence[str] = ()) -> Iterator[Path]:
+                 carried: Sequence[str] = (), inputs: Sequence[str | os.PathLike[str]] = ()) -> Iterator[Path]:
     """A fresh folder to write into, swapped in for `target` when the block ends without error;
     the old target's `carried` files (names, with any same-named prefix siblings such as
-    SQLite's -wal) start out in it."""
-    path = check_output_dir(target, force).absolute()
+    SQLite's -wal) start out in it. `inputs` are what the run reads (see `check_output_dir`)."""
+    path = check_output_dir(target, force, inputs).absolute()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.new-", dir=path.parent))
     os.chmod(tmp, umask_mode(0o777))

@@ -104,3 +104,19 @@ def test_bad_front_end_pairs_or_contradicting_priors_are_named(tmp_path, calls, 
     result = CliRunner().invoke(main, ["reconstruct", str(tmp_path), "--workers", "1", *args])
     assert result.exit_code == 2 and named in result.output
     assert calls == []
+
+
+@pytest.mark.parametrize("out, intrinsics", [("photos", None), (".", None), ("cal", "cal/K.txt")],
+                         ids=["out-is-input", "out-holds-input", "out-holds-intrinsics"])
+def test_an_output_folder_holding_an_input_is_refused_and_nothing_is_deleted(tmp_path, calls, monkeypatch, out, intrinsics):
+    """--out equal to or above the photos (or the --intrinsics file) with --force deleted them."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "photos").mkdir()
+    (tmp_path / "photos" / "a.jpg").write_bytes(b"jpeg")
+    (tmp_path / "cal").mkdir()
+    (tmp_path / "cal" / "K.txt").write_text("500 0 320\n0 500 240\n0 0 1\n")
+    args = ["reconstruct", "photos", "--out", out, "--force", "--workers", "1"]
+    result = CliRunner().invoke(main, args + (["--intrinsics", intrinsics] if intrinsics else []))
+    assert result.exit_code == 2 and "replacing it would delete the input; choose another --out" in result.output, result.output
+    assert (tmp_path / "photos" / "a.jpg").read_bytes() == b"jpeg" and (tmp_path / "cal" / "K.txt").is_file()
+    assert calls == []

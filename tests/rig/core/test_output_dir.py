@@ -70,3 +70,20 @@ def test_messages_during_the_run_name_the_target_not_the_temporary_folder(tmp_pa
     log.warning("after the run: %s", tmp)
     assert caplog.messages == [f"feature store {out}/features.db is damaged: moved to {out}/features.db.corrupt",
                                f"after the run: {tmp}"]
+
+
+def test_an_output_folder_that_is_or_holds_an_input_is_refused(tmp_path):
+    """`rig reconstruct photos --out photos --force` swapped the photos' folder out and deleted it."""
+    from rig.core.output_dir import OutputHoldsInputError, check_output_dir
+
+    photos = tmp_path / "proj" / "photos"
+    photos.mkdir(parents=True)
+    (photos / "a.jpg").write_bytes(b"jpeg")
+    for target, word in ((photos, "is"), (tmp_path / "proj", "holds"), (tmp_path / "proj" / ".." / "proj", "holds")):
+        with pytest.raises(OutputHoldsInputError, match=rf"output folder {target} {word} the input {photos}: replacing it "
+                                                        "would delete the input; choose another --out"):
+            with replaced_dir(target, force=True, inputs=(photos,)):
+                pass
+    assert (photos / "a.jpg").read_bytes() == b"jpeg"
+    assert check_output_dir(photos / "reconstruction", True, (photos,)) == photos / "reconstruction"  # inside: fine
+    assert check_output_dir(tmp_path / "proj" / "photos2", True, (photos,)) == tmp_path / "proj" / "photos2"
