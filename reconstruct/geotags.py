@@ -10,13 +10,16 @@ them as positions only (`Dataset.prior_rotation_known` False).
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pymap3d
-from PIL import Image, UnidentifiedImageError
+from PIL import Image
+
+from rig.core.images import pil_read_errors
 
 logger = logging.getLogger(__name__)
 
@@ -48,11 +51,12 @@ def _degrees(dms, ref) -> float | None:
 
 
 def exif_gps(path: str | Path) -> GpsFix | None:
-    """The GPS position in a photo's EXIF, or None when it has none (or it cannot be read)."""
+    """The GPS position in a photo's EXIF, or None when it has none, it cannot be read, or its
+    altitude is missing or not a number (a position prior is three-dimensional)."""
     try:
         with Image.open(path) as im:
             gps = im.getexif().get_ifd(_GPS_IFD)
-    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as exc:
+    except pil_read_errors() as exc:
         logger.debug("%s: no EXIF GPS (%s)", path, exc)
         return None
     if not gps or _LAT not in gps or _LON not in gps:
@@ -61,9 +65,12 @@ def exif_gps(path: str | Path) -> GpsFix | None:
     if lat is None or lon is None or not (-90 <= lat <= 90 and -180 <= lon <= 180):
         return None
     try:
-        alt = float(gps.get(_ALT, 0.0))
-    except (TypeError, ValueError, ZeroDivisionError):
-        alt = 0.0
+        alt = float(gps[_ALT])
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        alt = math.nan
+    if not math.isfinite(alt):  # read as 0 m, a fix without it sat a flight's height below the others
+        logger.debug("%s: EXIF GPS without a usable altitude (%r)", path, gps.get(_ALT))
+        return None
     below = gps.get(_ALT_REF) in (1, b"\x01")
     return GpsFix(lat, lon, -alt if below else alt)
 

@@ -36,7 +36,7 @@ from reconstruct.image_size import MIN_IMAGE_PX
 from reconstruct.types import ViewInput
 from rig.core.camera import Intrinsics
 from rig.core.errors import ConfigError
-from rig.core.images import IMAGE_SUFFIXES, image_files, image_size_px
+from rig.core.images import IMAGE_SUFFIXES, image_files, image_size_px, pil_read_errors
 from rig.core.intrinsics_file import check_camera_matrix, read_intrinsics_file
 
 logger = logging.getLogger(__name__)
@@ -163,7 +163,7 @@ def exif_focal_px(path: str | Path, width_px: int, height_px: int) -> float | No
 
     FocalLength (mm) * FocalPlaneXResolution (px per unit) / unit, rescaled from ExifImageWidth
     to `width_px`; else FocalLengthIn35mmFilm * max(w, h) / 36 mm."""
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     try:
         with Image.open(path) as im:
@@ -175,9 +175,9 @@ def exif_focal_px(path: str | Path, width_px: int, height_px: int) -> float | No
                     exif.load(im.info["exif"])
             else:
                 exif = im.getexif()
-    except (OSError, UnidentifiedImageError, ValueError):
+            sub = exif.get_ifd(_EXIF_IFD) if exif else {}  # a TIFF's sub-IFD is read from the open file
+    except pil_read_errors():
         return None
-    sub = exif.get_ifd(_EXIF_IFD) if exif else {}
     tags = {**dict(exif), **dict(sub)}
     focal_mm = _rational(tags.get(_TAG_FOCAL_LENGTH))
     xres = _rational(tags.get(_TAG_FOCAL_PLANE_XRES))
@@ -253,10 +253,11 @@ def _with_gps_priors(dataset: Dataset, paths: list[Path], required: bool) -> Dat
     if missing:
         if required:
             raise InputError(f"{dataset.source}: --gps-priors needs EXIF GPS on every photo; "
-                             f"{len(missing)} have none: {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
-        if len(missing) < len(paths):
-            logger.info("folder %s: %d of %d photos without EXIF GPS: no position priors", dataset.source,
-                        len(missing), len(paths))
+                             f"{len(missing)} have none (or no altitude): {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
+        if len(missing) < len(paths):  # the model then comes out in its own frame: say so
+            logger.warning("folder %s: %d of %d photos without a usable EXIF GPS position (%s%s): no position priors, "
+                           "the model will not be georeferenced (--gps-priors makes this an error)", dataset.source,
+                           len(missing), len(paths), ", ".join(missing[:5]), " ..." if len(missing) > 5 else "")
         return dataset
     views = tuple(replace(v, prior_world_T_cam=T) for v, T in zip(dataset.views, position_priors(fixes)))
     logger.info("folder %s: EXIF GPS of every photo as position priors", dataset.source)

@@ -1,8 +1,9 @@
 """Whether a reconstruction is complete, partial or failed, read from its report.json content.
 
 A run is *complete* when every listed image was loaded and registered and no stage raised;
-*partial* when a model was made but images were skipped, failed or left unregistered, or a pair
-defeated an estimator (its reason says "failed ("); *failed* when no image was registered. Pairs
+*partial* when a model was made but images were skipped, failed or left unregistered, a pair
+defeated an estimator (its reason says "failed ("), or GPS fixes could not georeference it
+(too few, along one line with no cue for the turn about it, or far off the model); *failed* when no image was registered. Pairs
 that simply do not overlap (too few matches or inliers) are normal in exhaustive matching and are
 counted, not held against the run. The CLI maps the three to exit statuses 0, 3 and 2.
 """
@@ -56,6 +57,14 @@ def reconstruction_outcome(report: dict, max_listed: int = 10) -> RunOutcome:
         notes.append(f"{len(rest)} of {pairs.get('num_pairs', 0)} pairs not verified ({_reason_counts(rest)})")
     for err in report.get("stage_errors", []):
         problems.append(f"stage error: {err}")
+    georef = report.get("georeference") or {}
+    if georef and not georef.get("applied"):
+        problems.append(f"not georeferenced ({georef.get('reason')}): the model is in its own frame, not the GPS "
+                        "fixes' east-north-up")
+    elif str(georef.get("roll_about_line", "")).startswith("undetermined"):
+        problems.append(f"georeferenced along one line, its turn about the line {georef['roll_about_line']}")
+    if georef.get("misfit"):
+        problems.append(f"georeference: {georef['misfit']}")
     registered = report.get("registration", {}).get("num_registered", 0)
     status = FAILED if registered == 0 else PARTIAL if problems else COMPLETE
     return RunOutcome(status, tuple(problems), tuple(notes))

@@ -134,7 +134,7 @@ def reconstruct(dataset: Dataset, config: PipelineConfig = PipelineConfig(),
         if plotting:  # matplotlib's import runs beside the back end
             plot_pool.submit(prepare_plotting)
         back, stage_errors = _back_end(dataset, config, front, tracks, timer)
-        back, frame = orient_model(back, front.priors is not None)
+        back, frame = orient_model(back, front.priors is not None and (back.georeference or {}).get("applied", True))
         plot = _submit_plot(plot_pool, back, Path(out_dir) / "cameras.png") if plotting else None
         return _outputs(dataset, config, front, sections, back, stage_errors, timer, out_dir, plot, frame)
 
@@ -237,7 +237,7 @@ def _back_end(dataset: Dataset, config: PipelineConfig, front: FrontEnd, tracks:
             names = [dataset.views[i].name for i in front.loaded]
             back = reconstruct_incremental(front.results, front.matches, front.features, front.intrinsics, names,
                                            calibrate, config.incremental, config.bundle, timer)
-            return (back if front.priors is None else georeference(back, front.priors)), []
+            return (back if front.priors is None else georeference(back, front.priors, dataset.prior_position_sigma_m)), []
     except (ReconstructError, GeometryError) as exc:
         logger.error("reconstruction back end failed: %s", exc)
         return failed_back_end(n, front.intrinsics, f"back end: {exc}"), [f"back end: {exc}"]

@@ -19,13 +19,21 @@ def image_files(folder: str | Path) -> list[Path]:
     return sorted(p for p in Path(folder).iterdir() if is_image_file(p))
 
 
+def pil_read_errors() -> tuple[type[Exception], ...]:
+    """What Pillow raises for a file it cannot read: damaged, not an image, or a header claiming
+    more pixels than its decompression-bomb limit (DecompressionBombError is no OSError)."""
+    from PIL import Image, UnidentifiedImageError
+
+    return OSError, UnidentifiedImageError, SyntaxError, ValueError, Image.DecompressionBombError
+
+
 def image_size_px(path: str | Path) -> tuple[int, int] | None:
     """(width_px, height_px) from the file header without decoding the pixels, or None when the
     file is not an image Pillow can identify."""
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     try:
         with Image.open(path) as im:
             return int(im.size[0]), int(im.size[1])
-    except (OSError, UnidentifiedImageError, ValueError):
+    except pil_read_errors():
         return None

@@ -55,6 +55,21 @@ def test_exif_gps_reads_signed_degrees_and_altitude(tmp_path):
     assert exif_gps(tmp_path / "junk.jpg") is None
 
 
+@pytest.mark.parametrize("altitude", [None, (0, 0)], ids=["no-altitude", "altitude-0/0"])
+def test_a_fix_without_a_usable_altitude_is_no_position(tmp_path, altitude):
+    """A missing GPSAltitude was read as 0 m (a prior a flight's height below the others, exit 0),
+    and 0/0 as NaN (NaN priors and a cameras.json no strict parser reads)."""
+    path = tmp_path / "a.jpg"
+    write_geotagged_jpeg(path, 46.84, -91.99, 198.0)
+    exif = piexif.load(str(path))
+    if altitude is None:
+        del exif["GPS"][piexif.GPSIFD.GPSAltitude]
+    else:
+        exif["GPS"][piexif.GPSIFD.GPSAltitude] = altitude
+    piexif.insert(piexif.dump(exif), str(path))
+    assert exif_gps(path) is None
+
+
 def test_enu_positions_from_the_first_fix():
     offsets = np.array([[0.0, 0.0, 0.0], [12.0, -3.0, 1.5], [-40.0, 25.0, -2.0]])
     fixes = [GpsFix(*f) for f in _enu_fixes(offsets)]
