@@ -67,6 +67,28 @@ def test_real_strecha_K(shared_data):
     assert Kr[0, 0] == pytest.approx(2759.48) and Kr[1, 2] == pytest.approx(1006.81) and size is None
 
 
+def test_a_tiff_with_exif_and_a_header_claiming_too_many_pixels_do_not_crash(tmp_path):
+    """A TIFF's EXIF sub-IFD was read after its file closed (ValueError: seek of closed file), and
+    a 68-byte PNG saying 100000 x 100000 raised Pillow's DecompressionBombError: tracebacks."""
+    import struct
+    import zlib
+
+    from rig.core.images import image_size_px
+
+    exif = Image.Exif()
+    sub = exif.get_ifd(0x8769)
+    sub[0x920A], sub[0xA20E], sub[0xA210], sub[0xA002] = 4.0, 100.0, 4, 800
+    Image.fromarray(noise_image(5, 80, 60)).save(tmp_path / "a.jpg", exif=exif)
+    with Image.open(tmp_path / "a.jpg") as jpeg:  # a camera's EXIF block, as a converter keeps it in a TIFF
+        Image.fromarray(noise_image(5, 80, 60)).save(tmp_path / "a.tif", exif=jpeg.info["exif"])
+    assert exif_focal_px(tmp_path / "a.tif", 80, 60) == pytest.approx(4.0 * 100.0 * 80 / 800)
+    ihdr = struct.pack(">IIBBBBB", 100000, 100000, 8, 2, 0, 0, 0)
+    chunk = lambda kind, data: struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    (tmp_path / "huge.png").write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IEND", b""))
+    assert image_size_px(tmp_path / "huge.png") is None
+    assert exif_focal_px(tmp_path / "huge.png", 80, 60) is None
+
+
 def test_no_intrinsics_guess_and_exif(tmp_path):
     folder = write_folder(tmp_path / "imgs", n=2, w=80, h=60)
     ds = load_dataset(folder)
