@@ -96,6 +96,7 @@ class CaptureEngine:
         self.settings = settings
         self.progress = progress
         self.state = State.IDLE
+        self.ended_with: str | None = None  # the incomplete reason this engine recorded (or tried to)
 
     def _to(self, new: State) -> None:
         if new not in _TRANSITIONS[self.state]:
@@ -126,8 +127,8 @@ class CaptureEngine:
             solutions = self.check_plan(plan)
         except LimitError as exc:
             self._to(State.FAULTED)
-            writer.mark_incomplete(f"plan refused before any motion: {exc}")
-            raise CaptureFault(f"plan refused before any motion: {exc}", None, exc) from exc
+            reason = self._mark(writer, f"plan refused before any motion: {exc}")
+            raise CaptureFault(reason, None, exc) from exc
         try:
             self._to(State.HOMING)
             self.hardware.home()
@@ -151,17 +152,28 @@ class CaptureEngine:
             if stop_error:
                 reason += f"; safe stop incomplete: {stop_error}"
             self._to(State.FAULTED)
-            writer.mark_incomplete(reason)
+            reason = self._mark(writer, reason)
             raise CaptureFault(reason, None if current is None else current.index, exc) from exc
         except BaseException:
             # KeyboardInterrupt or a bug: still stop the motors and keep what was captured.
             self._safe_stop()
             self.state = State.FAULTED
-            writer.mark_incomplete(f"interrupted {_where(current, writer.done_indices)}")
+            self._mark(writer, f"interrupted {_where(current, writer.done_indices)}")
             raise
         writer.mark_complete()
         self._to(State.DONE)
         return CaptureResult(str(writer.path), len(writer.done_indices), total)
+
+    def _mark(self, writer: StackWriter, reason: str) -> str:
+        """Record `reason` in the stack; the reason, with why it could not be recorded if the
+        manifest could not be written (a full or read-only disk): the fault still goes up."""
+        self.ended_with = reason
+        try:
+            writer.mark_incomplete(reason)
+        except OSError as exc:
+            logger.error("stack %s: the incomplete reason could not be recorded: %s", writer.path, exc)
+            return f"{reason}; the stack's manifest could not record this ({exc.strerror or exc})"
+        return reason
 
     def _safe_stop(self) -> str | None:
         """Stop every motion; returns what could not be stopped (None when all stopped)."""

@@ -3,23 +3,20 @@
 These are the entry points that take the whole rig file (`RigConfig`): they hand each part its own
 section (the plan its plant, the engine the `capture` section, the devices theirs through
 `rig.devices.backends.open_rig`) and record the whole configuration, as plain data, in the stack.
-Both always close the devices, and turn SIGTERM (what `systemctl stop` sends) into a fault: the
-engine stops the motion and leaves the stack resumable instead of dying with winches running.
+Both always close the devices, and stop once on Ctrl-C or SIGTERM (`capture.signals`; SIGTERM,
+what `systemctl stop` sends, is a fault): the engine stops the motion and leaves the stack
+resumable instead of dying with winches running, whatever signals follow.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import signal
-import threading
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Callable
 
 from capture.engine import CaptureEngine, CaptureResult
-from capture.errors import CaptureError
 from capture.plans import Plan, Shot, load_plan_params, make_plan, params_from_json, params_to_json
+from capture.signals import stop_signals
 from capture.stack import StackWriter, read_stack
 from capture.stack_header import StackCamera, StackHeader
 from rig.core.configio import to_plain
@@ -47,43 +44,22 @@ def stack_header(rig: RigConfig, plan: Plan, stack_id: str) -> StackHeader:
     )
 
 
-class CaptureStopped(CaptureError):
-    """The process was asked to stop (SIGTERM) during a capture."""
-
-
-def _raise_stopped(signum: int, _frame) -> None:
-    raise CaptureStopped(f"stopped by {signal.Signals(signum).name}")
-
-
-@contextlib.contextmanager
-def sigterm_stops_capture() -> Iterator[None]:
-    """While inside, SIGTERM raises CaptureStopped in the main thread (a fault the engine handles
-    with a safe stop); elsewhere, and in other threads, the signal keeps its previous handler.
-    Nests: `rig scan` holds it around all its captures, so a SIGTERM between two plants ends
-    the scan too."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGTERM, _raise_stopped)
-    try:
-        yield
-    finally:  # None: the previous handler was not set from Python
-        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
-
-
 def _execute(rig: RigConfig, plan: Plan, writer: StackWriter, progress: Progress | None) -> CaptureResult:
     """Open the devices and run the engine; a stack that ends before the engine marks it (an
     interrupt or a fault while the devices connect or the plan is checked) is marked here, so
     that it always says why it is incomplete."""
-    try:
-        with sigterm_stops_capture(), open_rig(rig) as (hardware, _sims):
-            return CaptureEngine(hardware, rig.capture, progress=progress).run(plan, writer)
-    except BaseException as exc:
-        if writer.manifest["status"] == "in_progress":
-            why = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
-            writer.mark_incomplete(f"{why} before the first move ({len(writer.done_indices)} of "
-                                   f"{len(plan.shots)} shots present)")
-        raise
+    engine = None
+    with stop_signals():
+        try:
+            with open_rig(rig) as (hardware, _sims):
+                engine = CaptureEngine(hardware, rig.capture, progress=progress)
+                return engine.run(plan, writer)
+        except BaseException as exc:
+            if writer.manifest["status"] == "in_progress" and (engine is None or engine.ended_with is None):
+                why = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+                writer.mark_incomplete(f"{why} before the first move ({len(writer.done_indices)} of "
+                                       f"{len(plan.shots)} shots present)")
+            raise
 
 
 def run_capture(rig: RigConfig, plan_name: str, plant_id: str, out_dir: Path, progress: Progress | None = None) -> CaptureResult:

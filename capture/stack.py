@@ -218,9 +218,12 @@ class StackWriter:
     def done_indices(self) -> set[int]:
         return {int(rec["index"]) for rec in self.manifest["images"]}
 
-    def _write_manifest(self) -> None:
-        self.manifest["updated_utc"] = utc_now()
-        atomic_write_bytes(self.path / MANIFEST, json.dumps(self.manifest, indent=1).encode())
+    def _write_manifest(self, manifest: dict | None = None) -> None:
+        """Write `manifest` (default: the current one) and make it the writer's only once it is on
+        disk, so that a failed write (a full disk) leaves the writer saying what the file says."""
+        new = {**(self.manifest if manifest is None else manifest), "updated_utc": utc_now()}
+        atomic_write_bytes(self.path / MANIFEST, json.dumps(new, indent=1).encode())
+        self.manifest = new
 
     def add_image(self, index: int, image_bgr: np.ndarray, record: dict) -> str:
         """Encode image `index` (uint8 BGR (H, W, 3)), write it, then its manifest entry. Re-adding
@@ -265,16 +268,14 @@ class StackWriter:
             raise StackError(f"{self.path}: shot {index} is already in the stack")
 
     def _add_record(self, index: int, name: str, record: dict) -> str:
-        self.manifest["images"].append({"index": index, "file": name, "timestamp_utc": utc_now(), **record})
-        self.manifest["images"].sort(key=lambda r: r["index"])
-        self._write_manifest()
+        images = sorted([*self.manifest["images"], {"index": index, "file": name, "timestamp_utc": utc_now(), **record}],
+                        key=lambda r: r["index"])
+        self._write_manifest({**self.manifest, "images": images})
         return name
 
     def mark_incomplete(self, reason: str) -> None:
         """Record why the stack stopped short (a fault, an interrupt); it stays resumable."""
-        self.manifest["status"] = "incomplete"
-        self.manifest["incomplete_reason"] = reason
-        self._write_manifest()
+        self._write_manifest({**self.manifest, "status": "incomplete", "incomplete_reason": reason})
         logger.warning("stack %s left incomplete: %s", self.path, reason)
 
     def mark_complete(self) -> None:
@@ -283,7 +284,5 @@ class StackWriter:
         have = len(self.manifest["images"])
         if have != planned:
             raise StackError(f"{self.path}: {have} of {planned} shots present, cannot mark complete")
-        self.manifest["status"] = "complete"
-        self.manifest["incomplete_reason"] = None
-        self._write_manifest()
+        self._write_manifest({**self.manifest, "status": "complete", "incomplete_reason": None})
         atomic_write_bytes(self.path / COMPLETE, f"{utc_now()}\n".encode())

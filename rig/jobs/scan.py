@@ -23,7 +23,8 @@ from typing import Any
 
 from capture.errors import CaptureError
 from capture.plans import load_plan_params
-from capture.run import CaptureStopped, resume_capture, run_capture, sigterm_stops_capture
+from capture.run import resume_capture, run_capture
+from capture.signals import CaptureStopped, stop_signals
 from capture.stack import COMPLETE, MANIFEST
 from rig.core.errors import RigError
 from rig.core.ids import check_id
@@ -121,7 +122,7 @@ def run_scan(cfg: RigConfig, plan: str, queue: JobQueue, bed: str | None = None,
         scan_id = _open_scan(queue, cfg, name, plan, resume)
         logger.info("scan %d of bed %s with %s: %d plants", scan_id, name, plan, len(cfg.plants))
         try:
-            with sigterm_stops_capture():
+            with stop_signals():
                 for row in get_scan(queue, scan_id).plants:
                     if row.state != "done":
                         _scan_plant(queue, cfg, plan, plan_stem, scan_id, row, progress)

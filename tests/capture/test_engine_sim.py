@@ -10,7 +10,8 @@ import pytest
 
 from capture.engine import CaptureEngine, CaptureFault, State
 from capture.plans import load_plan_params, make_plan
-from capture.run import CaptureStopped, resume_capture, run_capture, stack_header
+from capture.run import resume_capture, run_capture, stack_header
+from capture.signals import CaptureStopped
 from capture.stack import StackWriter, read_stack
 from rig.core.errors import ChecksumError, DeviceError, DeviceTimeout, HardwareFault, LimitError, PortLost
 from rig.devices.backends import open_rig
@@ -212,5 +213,38 @@ def test_sigterm_stops_motion_and_keeps_a_resumable_stack(fast_sim, small_plan_f
     stack = read_stack(out)
     assert stack.status == "incomplete" and "after shot 1 (stack 0, 0 deg, shot 1): stopped by SIGTERM" in stack.manifest["incomplete_reason"]
     assert [im.index for im in stack.images] == [0, 1]
+    resume_capture(out)
+    assert [im.index for im in read_stack(out).images] == list(range(8))
+
+
+def test_a_disk_that_fills_during_the_capture_still_reports_the_shot_and_keeps_the_shots(fast_sim, small_plan_file,
+                                                                                        tmp_path, monkeypatch):
+    """Shot 2's manifest entry and then the incomplete reason hit a full disk: the reason's
+    OSError replaced the fault, so the console said only '[Errno 28] No space left on device'
+    (no shot, no stack) and the writer believed a status the file never got."""
+    import errno
+
+    from capture import stack as stack_module
+
+    cfg = fast_sim()
+    out = tmp_path / "s"
+    real_write = stack_module.atomic_write_bytes
+
+    def full_disk_after_shot_2s_image(path, data, *a, **kw):
+        if len(list((out / "images").glob("*.png"))) >= 3:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real_write(path, data, *a, **kw)
+
+    monkeypatch.setattr(stack_module, "atomic_write_bytes", full_disk_after_shot_2s_image)
+    with pytest.raises(CaptureFault) as info:
+        run_with_sim(cfg, small_plan_file, out)
+    fault = info.value
+    assert isinstance(fault.cause, OSError) and fault.shot_index == 2
+    assert str(fault).startswith("OSError at shot 2 (stack 1, 90 deg, shot 0): [Errno 28] No space left on device")
+    assert str(fault).endswith("; the stack's manifest could not record this (No space left on device)")
+    assert fault.engine.ended_with is not None
+    monkeypatch.undo()  # space freed: the stack resumes from shot 2
+    stack = read_stack(out)
+    assert stack.status == "in_progress" and [im.index for im in stack.images] == [0, 1]
     resume_capture(out)
     assert [im.index for im in read_stack(out).images] == list(range(8))

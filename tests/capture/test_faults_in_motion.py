@@ -4,6 +4,8 @@ Each fault also runs with `RigHardware.safe_stop` replaced by a no-op, to show t
 assertions then fail (the winches run on through their planner buffer)."""
 
 import dataclasses
+import os
+import signal
 import threading
 import time
 
@@ -13,6 +15,7 @@ import pytest
 from capture.engine import CaptureEngine, CaptureFault
 from capture.plans import load_plan_params, make_plan
 from capture.run import stack_header
+from capture.signals import stop_signals
 from capture.stack import StackWriter, read_stack
 from rig.core.errors import ChecksumError, DeviceTimeout, HardwareFault, PortLost, RigError
 from rig.devices.backends import open_rig
@@ -31,10 +34,11 @@ def moderate_sim():
     return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, time_scale=2.0))
 
 
-def capture_with_fault_in_motion(cfg, plan_file, out, inject, stop_enabled=True):
-    """Capture plant1; while the base moves towards shot 2, inject the fault. Returns the fault
-    and what the simulated devices did: axes and path speed when the safe stop began, axes once
-    they came to rest, servo positions at both times."""
+def capture_with_fault_in_motion(cfg, plan_file, out, inject, stop_enabled=True, raises=CaptureFault):
+    """Capture plant1 (under `stop_signals`, as `rig capture` runs); while the base moves towards
+    shot 2, inject the fault. Returns the `raises` exception and what the simulated devices did:
+    axes and path speed when the safe stop began, axes once they came to rest, servo positions
+    at both times, the winch controller's state at rest."""
     plant = cfg.plant("plant1")
     plan = make_plan(load_plan_params(plan_file), plant.id, plant.xyz_m)
     writer = StackWriter.create(out, stack_header(cfg, plan, "s"))
@@ -59,19 +63,27 @@ def capture_with_fault_in_motion(cfg, plan_file, out, inject, stop_enabled=True)
             seen["inject_speed"] = sims.grbl.sim_speed_mm_s()
             inject(sims)
 
+        threads = []
+
         def progress(done, total):
             if done == 2:
-                threading.Thread(target=injector, daemon=True).start()
+                threads.append(threading.Thread(target=injector, daemon=True))
+                threads[-1].start()
 
         engine = CaptureEngine(hw, cfg.capture, progress=progress)
-        with pytest.raises(CaptureFault) as info:
-            engine.run(plan, writer)
+        with pytest.raises(raises) as info, stop_signals():
+            try:
+                engine.run(plan, writer)
+            finally:  # every injected signal lands while the capture is still on
+                for t in threads:
+                    t.join(20.0)
         deadline = time.monotonic() + 10.0
         while sims.grbl.sim_speed_mm_s() > 0.0 and time.monotonic() < deadline:
             time.sleep(0.005)
         time.sleep(0.05)
         seen["rest_axes"] = sims.grbl.sim_true_axes_mm()
         seen["rest_servos"] = np.array([sims.bus.sim_true_position_rad(i) for i in ids])
+        seen["rest_state"] = sims.grbl.sim_state()
         seen["hw"] = hw
     return info.value, seen
 
@@ -148,3 +160,36 @@ def test_winch_alarm_during_move_is_stopped_by_the_firmware_itself(code, text, s
     assert text in read_stack(tmp_path / "s").manifest["incomplete_reason"]
     assert seen["stop_speed"] == 0.0 and run_on_mm(seen) == 0.0  # stopped before the safe stop began
     np.testing.assert_allclose(seen["rest_servos"], seen["stop_servos"], atol=SERVO_HOLD_TOL_RAD)
+
+
+def ctrl_c(times: int, gap_s: float = 0.01):
+    """An injection: Ctrl-C `times` times, `gap_s` apart (a double tap is 10-30 ms)."""
+    def inject(_sims):
+        for k in range(times):
+            if k:
+                time.sleep(gap_s)
+            os.kill(os.getpid(), signal.SIGINT)
+    return inject
+
+
+@pytest.mark.parametrize("stop_enabled", [True, False], ids=["safe-stop", "safe-stop-disabled"])
+@pytest.mark.parametrize("taps", [1, 2, 3], ids=["ctrl-c", "double-ctrl-c", "triple-ctrl-c"])
+def test_ctrl_c_during_a_base_move_stops_the_winches_mid_move(taps, stop_enabled, small_plan_file, tmp_path):
+    """The interrupt tests fired between shots, with the winches idle, so removing the engine's
+    safe stop on KeyboardInterrupt kept them green; and a second Ctrl-C 10 ms after the first cut
+    the safe stop short (feed hold left with the move queued, the stack unmarked)."""
+    cfg = moderate_sim()
+    _, seen = capture_with_fault_in_motion(cfg, small_plan_file, tmp_path / "s", ctrl_c(taps), stop_enabled,
+                                           raises=KeyboardInterrupt)
+    assert seen["inject_speed"] >= MOVING_MM_S and seen["stop_speed"] > 0.0, seen
+    stopped_within_braking = run_on_mm(seen) <= braking_mm(cfg, seen) + STOP_TOL_MM
+    if not stop_enabled:
+        assert not stopped_within_braking, (run_on_mm(seen), braking_mm(cfg, seen))
+        return
+    assert stopped_within_braking, (run_on_mm(seen), braking_mm(cfg, seen))
+    assert seen["rest_state"] not in ("Run", "Hold:0", "Hold:1"), seen["rest_state"]  # the held move was flushed
+    np.testing.assert_allclose(seen["rest_servos"], seen["stop_servos"], atol=SERVO_HOLD_TOL_RAD)
+    stack = read_stack(tmp_path / "s")
+    assert stack.status == "incomplete"
+    assert stack.manifest["incomplete_reason"] == "interrupted at shot 2 (stack 1, 90 deg, shot 0)"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are back
