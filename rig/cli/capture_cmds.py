@@ -169,7 +169,9 @@ def _done(result) -> None:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Stack directory (default: under the data directory).")
 @click.option("--resume", "resume_dir", type=click.Path(file_okay=False, exists=True), help="Continue an incomplete stack.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def capture_cmd(plan_name, config_file, plant, out_dir, resume_dir, no_progress) -> None:
+@click.option("--parked", is_flag=True, help="The base is back in its parking fixture: home even though the winch "
+              "controller lost its position in an alarm (rig refuses otherwise).")
+def capture_cmd(plan_name, config_file, plant, out_dir, resume_dir, no_progress, parked) -> None:
     """Drive the rig through a plan and write pose-tagged image stacks.
 
     A fault or Ctrl-C stops all motion, marks the stack incomplete (naming the shot) and prints
@@ -180,7 +182,7 @@ def capture_cmd(plan_name, config_file, plant, out_dir, resume_dir, no_progress)
     if resume_dir:
         if plan_name or plant or out_dir:
             raise click.UsageError("--resume takes the plan, plant and directory from the stack; drop --plan/--plant/--out")
-        result = _captured(lambda bar: resume_capture(Path(resume_dir), config_file, progress=bar), Path(resume_dir),
+        result = _captured(lambda bar: resume_capture(Path(resume_dir), config_file, progress=bar, assume_parked=parked), Path(resume_dir),
                            "resume", not no_progress)
         _done(result)
         click.echo(f"next: rig reconstruct {result.stack_path}")
@@ -198,7 +200,8 @@ def capture_cmd(plan_name, config_file, plant, out_dir, resume_dir, no_progress)
             base = Path(out_dir) if out_dir else cfg.data_root() / "stacks"
             target = base / f"{stamp}-{p.id}-{Path(plan_name).stem}"
         new = not target.exists()  # an empty folder the user made (a mount point, say) is never removed
-        result = _captured(lambda bar, p=p, target=target: run_capture(cfg, plan_name, p.id, target, progress=bar),
+        result = _captured(lambda bar, p=p, target=target: run_capture(cfg, plan_name, p.id, target, progress=bar,
+                                                                       assume_parked=parked),
                            target, p.id, not no_progress, created=new)
         _done(result)
         stacks.append(result.stack_path)
@@ -262,6 +265,15 @@ def calibrate_cmd(images, board, square_mm, pattern, marker_mm, dictionary, fit_
     for item in images:
         p = Path(item)
         paths += image_files(p) if p.is_dir() else [p]
+    unique = list({p.resolve(): p for p in paths}.values())  # the same photo twice is not two views
+    if len(unique) < len(paths):
+        warn(f"calibration: {len(paths) - len(unique)} of {len(paths)} images given more than once: each is used once")
+    paths = unique
+    if not paths:
+        raise click.UsageError(f"no image files in {', '.join(images)}")
+    if Path(out_file).resolve() in {p.resolve() for p in paths}:
+        raise click.BadParameter(f"{out_file} is one of the input images: writing the intrinsics there would "
+                                 "replace it", param_hint="--out")
     result = calibrate([str(p) for p in paths], cols, rows, square_mm, target=target, fix_k3=not fit_k3)
     write_intrinsics_file(result, out_file)
     K, d, sd = result.intrinsics.K, result.intrinsics.dist, result.std_dev

@@ -39,19 +39,27 @@ def is_nonempty_dir(path: Path) -> bool:
 
 
 class OutputHoldsInputError(ValueError, RigError):
-    """The output folder is an input or holds one: replacing the folder would delete the input."""
+    """The output folder is an input, the current folder, or holds one of them: replacing the
+    folder would delete it."""
 
 
 def check_output_dir(target: str | os.PathLike[str], force: bool,
                      inputs: Sequence[str | os.PathLike[str]] = ()) -> Path:
-    """`target` as a Path, after refusing a non-empty folder (without `force`), a file, and a
-    folder that is one of `inputs` or holds one (its swap would delete what the run reads)."""
+    """`target` as a Path, after refusing a non-empty folder (without `force`), a file, a folder
+    that is one of `inputs` or holds one (its swap would delete what the run reads), and the
+    current folder or one above it."""
+    if not str(target):
+        raise OutputHoldsInputError("the output folder is empty text: give a folder name")
     path = Path(target)
     here = path.resolve()
     for source in inputs:
         if here == Path(source).resolve() or here in Path(source).resolve().parents:
             raise OutputHoldsInputError(f"output folder {path} {'is' if here == Path(source).resolve() else 'holds'} "
                                         f"the input {source}: replacing it would delete the input; choose another --out")
+    cwd = Path.cwd().resolve()
+    if here == cwd or here in cwd.parents:  # its swap would take the shell's folder away
+        raise OutputHoldsInputError(f"output folder {path} {'is' if here == cwd else 'holds'} the current folder "
+                                    f"{cwd}: choose a folder inside it")
     if path.exists() and not path.is_dir():
         raise OutputExistsError(f"{path} exists and is not a folder")
     if is_nonempty_dir(path) and not force:

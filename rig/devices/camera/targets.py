@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 
 PATTERNS = ("chessboard", "acircles", "circles", "charuco")
+MIN_SPACING_MM = 0.1  # a square or circle spacing below this is no printed target
+MAX_SPACING_MM = 10_000.0  # nor is one of ten metres
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,6 +38,9 @@ class TargetSpec:
         if self.cols < 2 or self.rows < 2 or not self.spacing_mm > 0:
             raise ValueError(f"a {self.pattern} needs cols, rows >= 2 and a spacing > 0, got "
                              f"{self.cols}x{self.rows}, {self.spacing_mm} mm")
+        if not MIN_SPACING_MM <= self.spacing_mm <= MAX_SPACING_MM:  # OpenCV's solvers fail outside any real board
+            raise ValueError(f"a board square (or circle spacing) of {self.spacing_mm:g} mm is not a printed target's: "
+                             f"give {MIN_SPACING_MM:g} to {MAX_SPACING_MM:g} mm")
         if self.pattern == "charuco" and not (self.marker_mm and 0 < self.marker_mm < self.spacing_mm):
             raise ValueError(f"a charuco board's marker size must be in (0, {self.spacing_mm}) mm, got {self.marker_mm}")
         if self.pattern == "charuco":

@@ -87,3 +87,18 @@ def test_an_output_folder_that_is_or_holds_an_input_is_refused(tmp_path):
     assert (photos / "a.jpg").read_bytes() == b"jpeg"
     assert check_output_dir(photos / "reconstruction", True, (photos,)) == photos / "reconstruction"  # inside: fine
     assert check_output_dir(tmp_path / "proj" / "photos2", True, (photos,)) == tmp_path / "proj" / "photos2"
+
+
+@pytest.mark.parametrize("target", [".", "..", ""])
+def test_the_current_folder_or_one_above_it_is_never_an_output(tmp_path, monkeypatch, target):
+    """`rig frames v.mp4 --out . --force` (and --out '') replaced the whole working folder."""
+    from rig.core.output_dir import OutputHoldsInputError
+
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "notes.txt").write_text("important")
+    monkeypatch.chdir(work)
+    with pytest.raises(OutputHoldsInputError, match="the current folder|empty text"):
+        with replaced_dir(target, force=True):
+            pass
+    assert (work / "notes.txt").read_text() == "important"

@@ -87,3 +87,26 @@ def test_bad_target_names_the_option(tmp_path):
         r = CliRunner().invoke(main, ["calibrate", str(tmp_path / "a.png"), "--board", "7x5", "--square-mm", "30",
                                       "--pattern", "charuco", *args])
         assert r.exit_code == 2 and message in r.output, r.output
+
+
+def test_inputs_given_twice_an_out_that_is_an_input_and_impossible_squares_are_refused(tmp_path):
+    """Found driving rig calibrate with bad inputs: one photo given five times calibrated (fx 682
+    for a true 560) and exited 0; --out b00.png wrote YAML over the photo; --square-mm 1e300 and
+    1e-300 ended in OpenCV tracebacks; an empty folder said 'got 0 (rejected: none rejected)'."""
+    views = render_board_views(TRUE, 9, 6, 0.025, 3, np.random.default_rng(3), max_tilt_deg=50)
+    folder = _write(views, tmp_path / "views")
+    one = str(folder / "v00.png")
+    r = CliRunner().invoke(main, ["calibrate", one, one, one, one, one, "--board", "9x6", "--square-mm", "25",
+                                  "--out", str(tmp_path / "K.yaml")])
+    assert r.exit_code == 2 and "4 of 5 images given more than once: each is used once" in r.output, r.output
+    assert not (tmp_path / "K.yaml").exists()
+    before = (folder / "v01.png").read_bytes()
+    r = CliRunner().invoke(main, ["calibrate", str(folder), "--board", "9x6", "--square-mm", "25", "--out",
+                                  str(folder / "v01.png")])
+    assert r.exit_code == 2 and "is one of the input images" in r.output and (folder / "v01.png").read_bytes() == before
+    for square in ("1e300", "1e-300"):
+        r = CliRunner().invoke(main, ["calibrate", str(folder), "--board", "9x6", "--square-mm", square])
+        assert r.exit_code == 2 and "is not a printed target's: give 0.1 to 10000 mm" in r.output, r.output
+    (tmp_path / "empty").mkdir()
+    r = CliRunner().invoke(main, ["calibrate", str(tmp_path / "empty"), "--board", "9x6", "--square-mm", "25"])
+    assert r.exit_code == 2 and f"no image files in {tmp_path / 'empty'}" in r.output, r.output
