@@ -40,14 +40,26 @@ class _LineLoader(yaml.SafeLoader):
 
 
 def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> _Located:
+    """A mapping with each key's line; a key written twice is an error, a key a merge (`<<:`)
+    brought in may be overridden (flatten_mapping puts the merged pairs first)."""
+    explicit = sum(1 for k, _ in node.value if k.tag != "tag:yaml.org,2002:merge")
     loader.flatten_mapping(node)
+    merged = len(node.value) - explicit
     out = _Located(line=node.start_mark.line + 1)
-    for key_node, value_node in node.value:
+    written: set = set()
+    for k, (key_node, value_node) in enumerate(node.value):
         key = loader.construct_object(key_node, deep=True)
-        if key in out:
-            raise ConfigError(f"line {key_node.start_mark.line + 1}: duplicate key {key!r}")
+        line = key_node.start_mark.line + 1
+        try:
+            hash(key)
+        except TypeError:
+            raise ConfigError(f"line {line}: a key must be a name or a number, got a {type(key).__name__}") from None
+        if k >= merged:
+            if key in written:
+                raise ConfigError(f"line {line}: duplicate key {key!r}")
+            written.add(key)
         out[key] = loader.construct_object(value_node, deep=True)
-        out.lines[str(key)] = key_node.start_mark.line + 1
+        out.lines[str(key)] = line
     return out
 
 
@@ -65,6 +77,8 @@ def load_yaml_text(text: str, source: str) -> Any:
         return yaml.load(text, Loader=_LineLoader)  # noqa: S506 - SafeLoader subclass
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: invalid YAML: nested too deeply for a configuration file") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}, column {mark.column + 1}" if mark else ""

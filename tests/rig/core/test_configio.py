@@ -71,3 +71,18 @@ def test_an_integer_beyond_every_float_is_refused():
         _load("altitude_m: " + "9" * 400 + "\n")
     with pytest.raises(ConfigError, match=r"f.yaml: K \(line 1\): expected a numeric array"):
         _load("K: [[" + "9" * 400 + ", 0], [0, 1]]\n")
+
+
+def test_merge_overrides_unhashable_keys_and_deep_nesting(tmp_path):
+    """A standard merge override was refused as a duplicate key; a list used as a key and 5000
+    nested lists ended in TypeError and RecursionError tracebacks."""
+    from rig.core.configio import load_yaml_text
+
+    text = "b: &b {baudrate: 57600, timeout_s: 0.1}\nbackend: {<<: *b, baudrate: 1000000}\n"
+    assert load_yaml_text(text, "m.yaml")["backend"] == {"baudrate": 1000000, "timeout_s": 0.1}
+    with pytest.raises(ConfigError, match=r"m.yaml: line 2: duplicate key 'baudrate'"):
+        load_yaml_text("b: &b {baudrate: 1}\nbackend: {<<: *b, baudrate: 2, baudrate: 3}\n", "m.yaml")
+    with pytest.raises(ConfigError, match=r"k.yaml: line 1: a key must be a name or a number, got a list"):
+        load_yaml_text("? [a, b]\n: 1\n", "k.yaml")
+    with pytest.raises(ConfigError, match=r"d.yaml: invalid YAML: nested too deeply"):
+        load_yaml_text("name: " + "[" * 5000 + "]" * 5000 + "\n", "d.yaml")
