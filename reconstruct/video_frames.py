@@ -112,20 +112,41 @@ class _OverlapTracker:
         return estimate_overlap(int(self.alive.sum()), total, disp, w, h)
 
 
-class _CountingCapture:
-    """A cv2.VideoCapture whose reads report `progress("frames", frames read, frames in the video or None)`."""
+@dataclass(frozen=True, slots=True)
+class FrameSelection:
+    """The frames kept (paths in video order), how many frames were read and how many the
+    container lists (None when it does not say); `short` when the video ended well before its
+    listed count (a truncated or damaged file: the frames after the damage were never seen)."""
 
-    def __init__(self, cap, progress: ProgressCallback):
-        self._cap, self._progress, self._n = cap, progress, 0
+    paths: tuple[Path, ...]
+    frames_read: int
+    frames_listed: int | None
+    stopped_early: bool  # max_frames reached: the rest was not read on purpose
+
+    @property
+    def short(self) -> bool:
+        return (not self.stopped_early and self.frames_listed is not None
+                and self.frames_read < self.frames_listed - SHORT_TOLERANCE_FRAMES)
+
+
+SHORT_TOLERANCE_FRAMES = 1  # containers may list a frame more than they decode
+
+
+class _CountingCapture:
+    """A cv2.VideoCapture that counts its reads and reports them to `progress("frames", frames
+    read, frames in the video or None)` when given."""
+
+    def __init__(self, cap, progress: ProgressCallback | None):
+        self._cap, self._progress, self.n = cap, progress, 0
         count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        self._total = count if count > 0 else None
+        self.total = count if count > 0 else None
 
     def read(self):
         ok, frame = self._cap.read()
         if ok:
-            self._n += 1
-            if self._total is None or self._n <= self._total:
-                self._progress("frames", self._n, self._total)
+            self.n += 1
+            if self._progress is not None and (self.total is None or self.n <= self.total):
+                self._progress("frames", self.n, self.total)
         return ok, frame
 
     def __getattr__(self, name):
@@ -134,11 +155,12 @@ class _CountingCapture:
 
 def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | None = None,
                   rate_hz: float | None = None, config: VideoFramesConfig = VideoFramesConfig(),
-                  progress: ProgressCallback | None = None) -> list[Path]:
+                  progress: ProgressCallback | None = None) -> FrameSelection:
     """Extract frames by target `overlap` (0 < overlap < 1) or by `rate_hz` (> 0); exactly one.
 
-    Returns the written frame paths in video order. InputError for a missing/unreadable video.
-    `progress` (`reconstruct.progress`) hears of every frame read.
+    Returns the written frames and whether the video ended short of its listed frame count.
+    InputError for a missing/unreadable video. `progress` (`reconstruct.progress`) hears of
+    every frame read.
     """
     if (overlap is None) == (rate_hz is None):
         raise ValueError(f"give exactly one of overlap and rate_hz, got overlap={overlap}, rate_hz={rate_hz}")
@@ -149,9 +171,7 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
     video_path = Path(video_path)
     if not video_path.is_file():
         raise InputError(f"video not found: {video_path}")
-    cap = cv2.VideoCapture(str(video_path))
-    if progress is not None:
-        cap = _CountingCapture(cap, progress)
+    cap = _CountingCapture(cv2.VideoCapture(str(video_path)), progress)
     try:
         ok, frame = cap.read() if cap.isOpened() else (False, None)
         if not ok:
@@ -167,15 +187,19 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
     finally:
         cap.release()
     logger.info("kept %d frames of %s in %s", len(writer.paths), video_path, out_dir)
-    return writer.paths
+    return FrameSelection(tuple(writer.paths), cap.n, cap.total, writer.full())
 
 
 def _by_rate(cap, frame, writer: _Writer, fps: float, rate_hz: float) -> None:
+    """Keep a frame each time the video time enters a new 1 / rate_hz slot (a rate above the
+    video's own keeps every frame)."""
+    per_frame = min(rate_hz / fps, 1.0)  # slots per frame; an absurd rate (1e308 Hz) is every frame
     index, next_slot = 0, 0
     while frame is not None:
-        if int(np.floor(index * rate_hz / fps + 1e-9)) >= next_slot:
+        slot = int(np.floor(index * per_frame + 1e-9))
+        if slot >= next_slot:
             writer.write(index, frame)
-            next_slot = int(np.floor(index * rate_hz / fps + 1e-9)) + 1
+            next_slot = slot + 1
             if writer.full():
                 return
         ok, frame = cap.read()

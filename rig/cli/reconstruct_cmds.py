@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from rig.cli.progress import StageProgress
-from rig.cli.exit_codes import on_interrupt, warn
+from rig.cli.exit_codes import exit_error, exit_partial, on_interrupt, warn
 from rig.cli.reconstruct_summary import failed_reconstruction, incomplete_stack, print_nothing_registered, \
     print_reconstruction
 from rig.cli.params import FiniteFloat
@@ -158,9 +158,17 @@ def frames_cmd(video, overlap, rate_hz, out_dir, image_format, force) -> None:
     check_output_dir(out_dir, force, (video,))
     if (overlap is None) == (rate_hz is None):
         raise click.UsageError("give exactly one of --overlap and --rate")
+    earlier = Path(out_dir).is_dir() and any(Path(out_dir).iterdir())
     with on_interrupt(f"the frames of {video} stopped", _untouched(Path(out_dir)), "run the same command again"), \
             StageProgress("frames", unit="frame") as progress, replaced_dir(out_dir, force, inputs=(video,)) as tmp:
-        written = select_frames(video, tmp, overlap=overlap, rate_hz=rate_hz,
-                                config=VideoFramesConfig(image_format=image_format),
-                                progress=progress if progress.enabled else None)
-    click.echo(f"{len(written)} frames written to {out_dir}")
+        chosen = select_frames(video, tmp, overlap=overlap, rate_hz=rate_hz,
+                               config=VideoFramesConfig(image_format=image_format),
+                               progress=progress if progress.enabled else None)
+        short = (f"the video ended at frame {chosen.frames_read} of the {chosen.frames_listed} its container lists "
+                 "(truncated or damaged)") if chosen.short else None
+        if short and earlier:  # a damaged copy does not replace the frames of a whole one
+            exit_error(f"{short}: the earlier frames in {out_dir} are kept",
+                       ["write these to a new --out, or give the whole video"])
+    click.echo(f"{len(chosen.paths)} frames written to {out_dir}")
+    if short:
+        exit_partial(short, [f"frames after {chosen.frames_read} were never read"])

@@ -40,23 +40,23 @@ def test_estimate_overlap():
 
 def test_by_rate(tmp_path):
     video = pan_video(tmp_path / "pan.avi", 40)
-    paths = select_frames(video, tmp_path / "out", rate_hz=5.0)
+    paths = select_frames(video, tmp_path / "out", rate_hz=5.0).paths
     assert indices(paths) == [0, 4, 8, 12, 16, 20, 24, 28, 32, 36]
     assert all(p.suffix == ".png" and p.is_file() for p in paths)
     assert cv2.imread(str(paths[0])).shape == (H, W, 3)
-    jpgs = select_frames(video, tmp_path / "jpg", rate_hz=1.0, config=VideoFramesConfig(image_format="jpg"))
+    jpgs = select_frames(video, tmp_path / "jpg", rate_hz=1.0, config=VideoFramesConfig(image_format="jpg")).paths
     assert indices(jpgs) == [0, 20] and jpgs[0].suffix == ".jpg"
 
 
 def test_by_overlap_keeps_frames_at_the_target_overlap(tmp_path):
     video = pan_video(tmp_path / "pan.avi", 60)
-    paths = select_frames(video, tmp_path / "out", overlap=0.75)
+    paths = select_frames(video, tmp_path / "out", overlap=0.75).paths
     idx = indices(paths)
     # 75 % overlap of a 320 px frame = 80 px = 10 frames of 8 px; kept frames still overlap >= 75 %
     gaps = np.diff(idx)
     assert idx[0] == 0 and len(idx) >= 5
     assert np.all(gaps >= 8) and np.all(gaps <= 10), idx
-    fewer = indices(select_frames(video, tmp_path / "out50", overlap=0.5))
+    fewer = indices(select_frames(video, tmp_path / "out50", overlap=0.5).paths)
     assert len(fewer) < len(idx) and np.all(np.diff(fewer) >= 16) and np.all(np.diff(fewer) <= 20)
 
 
@@ -72,3 +72,30 @@ def test_errors(tmp_path):
         select_frames(video, tmp_path / "out", overlap=0.5, rate_hz=2.0)
     with pytest.raises(ValueError, match="overlap"):
         select_frames(video, tmp_path / "out", overlap=1.5)
+
+
+def test_a_truncated_video_is_short_and_never_replaces_whole_frames(tmp_path):
+    """A video cut at half its bytes stopped at frame 60 of 120 and reported '3 frames written',
+    exit 0; with --force it replaced the frames of the whole video."""
+    from click.testing import CliRunner
+
+    from rig.cli import main
+
+    video = pan_video(tmp_path / "pan.avi", 40)
+    whole = select_frames(video, tmp_path / "whole", rate_hz=5.0)
+    assert not whole.short and whole.frames_read == 40 and whole.frames_listed == 40
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(video.read_bytes()[: video.stat().st_size // 2])
+    short = select_frames(cut, tmp_path / "short", rate_hz=5.0)
+    if short.frames_listed is None:
+        pytest.skip("this OpenCV build lists no frame count for a cut AVI")
+    assert short.short and short.frames_read < 30, (short.frames_read, short.frames_listed)
+    assert not select_frames(video, tmp_path / "capped", rate_hz=5.0,
+                             config=VideoFramesConfig(max_frames=2)).short  # stopped on purpose
+    r = CliRunner().invoke(main, ["frames", str(cut), "--rate", "5", "--out", str(tmp_path / "new")])
+    assert r.exit_code == 3 and f"the video ended at frame {short.frames_read} of the 40" in r.output, r.output
+    r = CliRunner().invoke(main, ["frames", str(cut), "--rate", "5", "--out", str(tmp_path / "whole"), "--force"])
+    assert r.exit_code == 2 and "the earlier frames in" in r.output, r.output
+    assert sorted(p.name for p in (tmp_path / "whole").iterdir()) == sorted(p.name for p in whole.paths)
+    r = CliRunner().invoke(main, ["frames", str(video), "--rate", "1e308", "--out", str(tmp_path / "every")])
+    assert r.exit_code == 0 and len(list((tmp_path / "every").iterdir())) == 40, r.output  # was an OverflowError
