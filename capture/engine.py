@@ -65,7 +65,7 @@ class Hardware(Protocol):
     """What the engine needs from a rig (see rig.devices.hardware.RigHardware)."""
 
     def solve_shot(self, shot: Shot) -> ShotSolution: ...
-    def home(self) -> None: ...
+    def home(self, assume_parked: bool = False) -> None: ...
     def move_to(self, solution: ShotSolution) -> None: ...
     def measure_pose(self) -> MeasuredPose: ...
     def settle(self, duration_s: float) -> None: ...
@@ -91,8 +91,10 @@ class CaptureEngine:
         hardware: Hardware,
         settings: CaptureSettings,
         progress: Callable[[int, int], None] | None = None,
+        assume_parked: bool = False,
     ):
         self.hardware = hardware
+        self.assume_parked = assume_parked  # the operator says the base is in its fixture (homing after an alarm)
         self.settings = settings
         self.progress = progress
         self.state = State.IDLE
@@ -131,7 +133,7 @@ class CaptureEngine:
             raise CaptureFault(reason, None, exc) from exc
         try:
             self._to(State.HOMING)
-            self.hardware.home()
+            self.hardware.home(self.assume_parked)
             self._to(State.RUNNING)
             if self.progress:
                 self.progress(len(done), total)

@@ -44,7 +44,8 @@ def stack_header(rig: RigConfig, plan: Plan, stack_id: str) -> StackHeader:
     )
 
 
-def _execute(rig: RigConfig, plan: Plan, writer: StackWriter, progress: Progress | None) -> CaptureResult:
+def _execute(rig: RigConfig, plan: Plan, writer: StackWriter, progress: Progress | None,
+             assume_parked: bool = False) -> CaptureResult:
     """Open the devices and run the engine; a stack that ends before the engine marks it (an
     interrupt or a fault while the devices connect or the plan is checked) is marked here, so
     that it always says why it is incomplete."""
@@ -52,7 +53,7 @@ def _execute(rig: RigConfig, plan: Plan, writer: StackWriter, progress: Progress
     with stop_signals():
         try:
             with open_rig(rig) as (hardware, _sims):
-                engine = CaptureEngine(hardware, rig.capture, progress=progress)
+                engine = CaptureEngine(hardware, rig.capture, progress=progress, assume_parked=assume_parked)
                 return engine.run(plan, writer)
         except BaseException as exc:
             if writer.manifest["status"] == "in_progress" and (engine is None or engine.ended_with is None):
@@ -62,20 +63,24 @@ def _execute(rig: RigConfig, plan: Plan, writer: StackWriter, progress: Progress
             raise
 
 
-def run_capture(rig: RigConfig, plan_name: str, plant_id: str, out_dir: Path, progress: Progress | None = None) -> CaptureResult:
+def run_capture(rig: RigConfig, plan_name: str, plant_id: str, out_dir: Path, progress: Progress | None = None,
+                assume_parked: bool = False) -> CaptureResult:
     """Capture a new stack of `plan_name` (preset or plan file) around `plant_id` into `out_dir`
-    (which must not exist or be empty; its name is the stack id)."""
+    (which must not exist or be empty; its name is the stack id). `assume_parked`: the operator
+    says the base is in its parking fixture, so homing goes ahead after an alarm that lost the
+    winches' position (`rig.devices.cable.robot.PositionLost`)."""
     plant = rig.plant(plant_id)
     plan = make_plan(load_plan_params(plan_name), plant.id, plant.xyz_m)
     settings = rig.capture
     writer = StackWriter.create(out_dir, stack_header(rig, plan, Path(out_dir).name), settings.image_format, settings.jpeg_quality)
     logger.info("capturing %s for %s: %d shots into %s", plan.params.name, plant.id, len(plan.shots), out_dir)
-    return _execute(rig, plan, writer, progress)
+    return _execute(rig, plan, writer, progress, assume_parked)
 
 
-def resume_capture(stack_dir: Path, config_file: str | None = None, progress: Progress | None = None) -> CaptureResult:
+def resume_capture(stack_dir: Path, config_file: str | None = None, progress: Progress | None = None,
+                   assume_parked: bool = False) -> CaptureResult:
     """Continue an incomplete stack from its first missing shot, with the plan (and, unless a rig
-    file is given, the rig configuration) recorded in its manifest."""
+    file is given, the rig configuration) recorded in its manifest; `assume_parked` as `run_capture`."""
     m = read_stack(stack_dir).manifest
     if config_file:
         rig = load_rig_config(config_file)
@@ -87,4 +92,4 @@ def resume_capture(stack_dir: Path, config_file: str | None = None, progress: Pr
     plan = Plan(params, m["plant_id"], tuple(Shot.from_json(s) for s in m["plan"]["shots"]))
     writer = StackWriter.resume(stack_dir, rig.capture.image_format, rig.capture.jpeg_quality)
     logger.info("resuming %s: %d of %d shots present", stack_dir, len(writer.done_indices), len(plan.shots))
-    return _execute(rig, plan, writer, progress)
+    return _execute(rig, plan, writer, progress, assume_parked)

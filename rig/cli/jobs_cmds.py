@@ -217,9 +217,11 @@ def worker_cmd(mode, executor, slots, overlap, lease_s, stop_grace_s, nice, conf
               help="Plan preset name or plan YAML file ($RIG_PLAN).")
 @click.option("--resume", is_flag=True, help="Continue the bed's last unfinished scan if there is one (else start one).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
+@click.option("--parked", is_flag=True, help="The base is back in its parking fixture: home even though the winch "
+              "controller lost its position in an alarm (rig refuses otherwise).")
 @config_option
 @json_option
-def scan_cmd(bed, plan_name, resume, no_progress, config_file, as_json) -> None:
+def scan_cmd(bed, plan_name, resume, no_progress, parked, config_file, as_json) -> None:
     """Capture every plant of the bed, queue each stack, record the run; failed plants are skipped.
 
     Exit status 3 when some plants failed (each is listed with its reason), 2 when all did.
@@ -232,7 +234,8 @@ def scan_cmd(bed, plan_name, resume, no_progress, config_file, as_json) -> None:
                       f"resume with: rig scan --resume{' --config ' + config_file if config_file else ''}"), \
             StageProgress("scan", enabled=not no_progress and not quiet(), unit="shot") as bar, \
             JobQueue.for_data_dir(cfg.data_root()) as q:
-        record = run_scan(cfg, plan_name, q, bed=bed, resume=resume, progress=bar if bar.enabled else None)
+        record = run_scan(cfg, plan_name, q, bed=bed, resume=resume, progress=bar if bar.enabled else None,
+                          assume_parked=parked)
     failed = [p for p in record.plants if p.state != "done"]
     summary = [f"{p.plant_id}: {p.state}: {p.reason}" for p in failed]
     if as_json:

@@ -25,6 +25,8 @@ from capture.errors import CaptureError
 from capture.plans import load_plan_params
 from capture.run import resume_capture, run_capture
 from capture.signals import CaptureStopped, stop_signals
+from rig.devices.cable.grbl_protocol import POSITION_LOST_ALARMS, GrblAlarm
+from rig.devices.cable.robot import PositionLost
 from capture.stack import COMPLETE, MANIFEST
 from rig.core.errors import RigError
 from rig.core.ids import check_id
@@ -111,8 +113,9 @@ def bed_id(cfg: RigConfig, bed: str | None) -> str:
 
 
 def run_scan(cfg: RigConfig, plan: str, queue: JobQueue, bed: str | None = None, resume: bool = False,
-             progress: Progress | None = None) -> ScanRecord:
-    """Scan the bed (see the module docstring); returns the scan's record."""
+             progress: Progress | None = None, assume_parked: bool = False) -> ScanRecord:
+    """Scan the bed (see the module docstring); returns the scan's record. `assume_parked`: the
+    operator has put the base back in its fixture after an alarm (`capture.run.run_capture`)."""
     name = bed_id(cfg, bed)
     plan_stem = check_id(Path(plan).stem, "plan name", "--plan")
     load_plan_params(plan)  # an unknown or malformed plan stops the scan before any plant, not once per plant
@@ -125,7 +128,7 @@ def run_scan(cfg: RigConfig, plan: str, queue: JobQueue, bed: str | None = None,
             with stop_signals():
                 for row in get_scan(queue, scan_id).plants:
                     if row.state != "done":
-                        _scan_plant(queue, cfg, plan, plan_stem, scan_id, row, progress)
+                        _scan_plant(queue, cfg, plan, plan_stem, scan_id, row, progress, assume_parked)
         except BaseException:
             _set_scan(queue, scan_id, "interrupted")
             raise
@@ -169,8 +172,20 @@ def _set_plant(queue: JobQueue, scan_id: int, plant_id: str, **values: Any) -> N
                            (*values.values(), scan_id, plant_id))
 
 
+def _ends_the_scan(exc: BaseException) -> bool:
+    """SIGTERM, or a winch controller that lost its position away from the parking fixture (an
+    alarm mid-move, an e-stop, a refused homing): no further plant is moved to."""
+    cause = getattr(exc, "cause", None)
+    for e in (exc, cause):
+        if isinstance(e, (CaptureStopped, PositionLost)):
+            return True
+        if isinstance(e, GrblAlarm) and e.code in POSITION_LOST_ALARMS:
+            return True
+    return False
+
+
 def _scan_plant(queue: JobQueue, cfg: RigConfig, plan: str, plan_stem: str, scan_id: int, row: PlantResult,
-                progress: Progress | None) -> None:
+                progress: Progress | None, assume_parked: bool = False) -> None:
     plant_id = row.plant_id
     stack = Path(row.stack) if row.stack else None
     if stack is None or not (stack / MANIFEST).is_file():
@@ -182,17 +197,18 @@ def _scan_plant(queue: JobQueue, cfg: RigConfig, plan: str, plan_stem: str, scan
         if (stack / COMPLETE).exists():
             logger.info("plant %s: stack %s is already complete", plant_id, stack)
         elif (stack / MANIFEST).is_file():
-            resume_capture(stack, cfg.source if cfg.source != "<built-in>" else None, progress=bar)
+            resume_capture(stack, cfg.source if cfg.source != "<built-in>" else None, progress=bar,
+                           assume_parked=assume_parked)
         else:
-            run_capture(cfg, plan, plant_id, stack, progress=bar)
+            run_capture(cfg, plan, plant_id, stack, progress=bar, assume_parked=assume_parked)
         job, _ = enqueue_stack(queue, stack)
     except (CaptureError, RigError, OSError) as exc:
         if isinstance(exc, JobsError) and not isinstance(exc, ValueError):
             raise  # the database itself failed: the scan cannot record anything more
         reason = f"{type(exc).__name__}: {exc}"
         _set_plant(queue, scan_id, plant_id, state="failed", reason=reason, ended=time.time())
-        if isinstance(exc, CaptureStopped) or isinstance(getattr(exc, "cause", None), CaptureStopped):
-            raise  # SIGTERM: the scan stops here (the next run resumes it), no further plant is moved to
+        if _ends_the_scan(exc):
+            raise  # the scan stops here (the next run resumes it): no further plant is moved to
         logger.error("plant %s skipped: %s", plant_id, reason)
         return
     _set_plant(queue, scan_id, plant_id, state="done", job_id=job.id, ended=time.time())

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from capture.engine import CaptureEngine, CaptureFault, State
-from capture.plans import load_plan_params, make_plan
+from capture.plans import Plan, Shot, load_plan_params, make_plan, params_from_json
 from capture.run import resume_capture, run_capture, stack_header
 from capture.signals import CaptureStopped
 from capture.stack import StackWriter, read_stack
@@ -248,3 +248,45 @@ def test_a_disk_that_fills_during_the_capture_still_reports_the_shot_and_keeps_t
     assert stack.status == "in_progress" and [im.index for im in stack.images] == [0, 1]
     resume_capture(out)
     assert [im.index for im in read_stack(out).images] == list(range(8))
+
+
+def test_after_an_alarm_mid_bed_the_next_capture_refuses_to_home_until_the_base_is_parked(fast_sim, small_plan_file,
+                                                                                         tmp_path):
+    """A hard-limit alarm mid-bed, then the next plant's capture on the same controller: it ran
+    $H where the base hung, so every later tag was ~0.4 m off and the scan reported success. The
+    controller says Alarm:1 (grblHAL's alarm substate, $10 bit 10): homing is refused before any
+    motion, naming --parked; the power-up Alarm:11 homes as before (every other test)."""
+    from rig.devices.cable.robot import PositionLost
+
+    cfg = fast_sim()
+    plant = cfg.plant("plant1")
+    plan = make_plan(load_plan_params(small_plan_file), plant.id, plant.xyz_m)
+    with open_rig(cfg) as (hw, sims):
+        def alarm_at_shot_3(done, total):
+            if done == 3:
+                sims.grbl.sim_raise_alarm(1)
+
+        first = StackWriter.create(tmp_path / "a", stack_header(cfg, plan, "a"))
+        with pytest.raises(CaptureFault) as info:
+            CaptureEngine(hw, cfg.capture, progress=alarm_at_shot_3).run(plan, first)
+        assert "ALARM:1" in str(info.value)
+        hung_at = sims.grbl.sim_true_payout_mm()
+        servos = [sims.bus.sim_true_position_rad(j.id) for j in cfg.arm.joints]
+        hw.robot.controller._alarm_code = None  # a new process's driver: only the controller knows
+        second = StackWriter.create(tmp_path / "b", stack_header(cfg, plan, "b"))
+        with pytest.raises(CaptureFault) as info:
+            CaptureEngine(hw, cfg.capture).run(plan, second)
+        assert isinstance(info.value.cause, PositionLost) and info.value.shot_index is None
+        assert "Alarm after ALARM:1 (hard limit" in str(info.value) and "then run again with --parked" in str(info.value)
+        np.testing.assert_array_equal(sims.grbl.sim_true_payout_mm(), hung_at)  # nothing moved: not the winches,
+        assert [sims.bus.sim_true_position_rad(j.id) for j in cfg.arm.joints] == servos  # nor the arm
+        assert read_stack(tmp_path / "b").manifest["incomplete_reason"].startswith("PositionLost before the first shot")
+        result = resume_capture_on(hw, cfg, tmp_path / "b", assume_parked=True)  # the operator parked it
+        assert result.shots_taken == 8
+
+
+def resume_capture_on(hw, cfg, stack_dir, assume_parked):
+    """`resume_capture` on already open devices (the same controller, as on a real rig)."""
+    m = read_stack(stack_dir).manifest
+    plan = Plan(params_from_json(m["plan"]["params"]), m["plant_id"], tuple(Shot.from_json(s) for s in m["plan"]["shots"]))
+    return CaptureEngine(hw, cfg.capture, assume_parked=assume_parked).run(plan, StackWriter.resume(stack_dir))

@@ -78,6 +78,12 @@ ALARM_MESSAGES: dict[int, str] = {
     11: "homing required (grblHAL): execute homing ($H) to continue",
 }
 
+# Alarms after which the controller's position is no longer the base's (the motion was cut, or a
+# homing cycle failed), so homing where the base now hangs would set a wrong reference. Not here:
+# 2 (soft limit: position retained) and 11 (grblHAL's power-up "homing required").
+POSITION_LOST_ALARMS = frozenset({1, 3, 6, 7, 8, 9, 10})
+ALARM_SUBSTATE_BIT = 1 << 10  # grblHAL $10 bit: the status report says Alarm:N, not just Alarm
+
 STATES = ("Idle", "Run", "Hold", "Jog", "Alarm", "Door", "Check", "Home", "Sleep", "Tool")
 GREETING = re.compile(r"^Grbl(HAL)?\s+\S+\s+\[")
 

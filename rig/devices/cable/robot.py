@@ -26,7 +26,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from rig.devices.cable.grbl import GrblController
-from rig.devices.cable.grbl_protocol import GRBL_AXES, GrblStatus, WinchSpec
+from rig.devices.cable.grbl_protocol import (
+    ALARM_SUBSTATE_BIT,
+    GRBL_AXES,
+    POSITION_LOST_ALARMS,
+    GrblStatus,
+    WinchSpec,
+    alarm_message,
+)
 from rig.devices.cable.kinematics import (
     CableRobotGeometry,
     base_position_from_lengths,
@@ -34,9 +41,15 @@ from rig.devices.cable.kinematics import (
     require_reachable,
 )
 from rig.devices.cable.trajectory import check_path, plan_line
-from rig.core.errors import EStop, LimitError, RigError
+from rig.core.errors import EStop, HardwareFault, LimitError, RigError
 
 logger = logging.getLogger(__name__)
+
+
+class PositionLost(HardwareFault):
+    """Homing refused: the winch controller lost its position with the base away from its
+    parking fixture (an alarm during motion), so `$H` where the base hangs would set a wrong
+    reference and tag every later shot with a wrong pose."""
 
 
 class CableRobot:
@@ -123,19 +136,52 @@ class CableRobot:
         return self._home_lengths_m + self._drum_scale * (self._ref() - np.asarray(axes_mm, dtype=np.float64)) / 1000.0
 
     # -- commands ------------------------------------------------------------------------------
+    def _alarm_code(self, status: GrblStatus) -> int | None:
+        """The controller's alarm: its status report's Alarm:N (grblHAL with $10 bit 10), else the
+        last ALARM:N this driver saw, else None (unknown)."""
+        return status.substate if status.substate is not None else self._ctrl.alarm_code
+
+    def check_homing(self, assume_parked: bool = False) -> None:
+        """Raise `PositionLost` if homing now would set a wrong reference (see `home`); nothing moves."""
+        status = self._ctrl.status()
+        if status.state == "Alarm" and self._alarm_code(status) != 2:
+            self._check_homing_where_it_is(status, self._ctrl.settings(), assume_parked)
+
+    def _check_homing_where_it_is(self, status: GrblStatus, settings: dict, assume_parked: bool) -> None:
+        code = self._alarm_code(status)
+        if code in POSITION_LOST_ALARMS and not assume_parked:
+            raise PositionLost(
+                f"{self._ctrl.name} is in Alarm after ALARM:{code} ({alarm_message(code)}): it lost its position "
+                "with the base away from its parking fixture, and homing where the base hangs would set a wrong "
+                "reference (every later pose tag would be off). Park the base in its fixture (jog it there or "
+                "lower it by hand), then run again with --parked", code)
+        if code is None and not int(settings.get(10, 0)) & ALARM_SUBSTATE_BIT:
+            logger.warning("%s does not report its alarm code ($10 bit 10, alarm substate, is off): homing where the "
+                           "base is, as after a power-up; set that bit so that rig can refuse to home a base left "
+                           "away from its fixture by an alarm", self._ctrl.name)
+
     def home(self, timeout_s: float | None = None, park_speed_m_s: float = 0.05,
-             park_accel_m_s2: float = 0.1) -> np.ndarray:
+             park_accel_m_s2: float = 0.1, assume_parked: bool = False) -> np.ndarray:
         """Check the winch settings (if `winches` were given), bring the base into its parking
         fixture if the controller still knows where it is (Idle: homed earlier, e.g. before a
         fault; `$H` with the base hanging elsewhere would trip every tension switch at once and
         give a wrong reference), run `$H`, read the homed origin (MPos) and the pull-off `$27`
         back, and the soft limits ($20, $130..); return the base position. A controller in
-        Alarm (powered up, or its position lost) is homed where it is: the base must be parked."""
+        Alarm is homed where it is (the base is in its fixture after a power-up) unless its alarm
+        lost the position mid-motion (`POSITION_LOST_ALARMS`: `PositionLost`, unless the operator
+        says with `assume_parked` that the base is back in its fixture); ALARM:2 (soft limit)
+        keeps the position, so it is unlocked and parked first."""
         settings = self._ctrl.settings()
         if self._winches is not None:
             self._ctrl.check_steps_per_mm([w.steps_per_mm for w in self._winches], settings)
         pulloff = settings.get(27, 0.0)
         status = self._ctrl.status()
+        if status.state == "Alarm" and self._alarm_code(status) == 2:  # soft limit: the position holds
+            logger.info("%s: ALARM:2 (soft limit) keeps the position: unlocking to park before homing", self._ctrl.name)
+            self._ctrl.unlock()
+            status = self._ctrl.status()
+        if status.state == "Alarm":
+            self._check_homing_where_it_is(status, settings, assume_parked)
         if status.state == "Idle":
             if self._ref_mm is None:  # homed by an earlier process: the origin its build sets
                 self._ref_mm = np.full(4, pulloff if self._force_origin else 0.0)

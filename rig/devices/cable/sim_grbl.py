@@ -81,7 +81,8 @@ class SimGrblController(PtyDevice):
             raise ValueError(f"need park_slack_mm >= 0 (got {park_slack_mm}) and, for soft limits ($20=1), "
                              "homing enabled ($22=1)")
         self._settings = axis_settings(steps_per_mm, max_rate_mm_min, accel_mm_s2, max_travel_mm)
-        self._settings.update({0: 10.0, 1: 25.0, 10: 1.0, 20: float(soft_limits), 21: 0.0, 22: float(homing_enabled)})
+        # $10 = 1025: machine position and (grblHAL) the alarm substate in the status report
+        self._settings.update({0: 10.0, 1: 25.0, 10: 1025.0, 20: float(soft_limits), 21: 0.0, 22: float(homing_enabled)})
         self._settings.update({23: 0.0, 24: 100.0, 25: 1000.0, 26: 250.0, 27: float(homing_pulloff_mm)})
         self._force_origin = bool(force_set_origin)
         self._slack_mm = float(park_slack_mm)
@@ -96,6 +97,7 @@ class SimGrblController(PtyDevice):
         # machine state
         self._motion = AxisMotion(self._settings)
         self._state = "Alarm" if homing_enabled else "Idle"
+        self._alarm_code: int | None = 11 if homing_enabled else None  # grblHAL: homing required at power-up
         self._critical = False  # hard/soft limit: locked until soft reset
         self._after_hold: str | None = None  # at rest after the hold: "soft_limit" or "jog_cancel"
         self._home_until: float | None = None
@@ -180,6 +182,7 @@ class SimGrblController(PtyDevice):
             self._motion.pos_mm = self._motion.quantise(origin)
             self._trip_mm = self._motion.pos_mm + pulloff + self._home_extra_mm  # pull-off paid out past the trip
             self._state = "Idle"
+            self._alarm_code = None
             self._reply(b"ok")
         if self._state not in ("Run", "Jog", "Hold"):
             self._motion.advance(now)  # keeps its clock
@@ -221,6 +224,7 @@ class SimGrblController(PtyDevice):
         self._home_until = None
         self._after_hold = None
         self._state = "Alarm"
+        self._alarm_code = code
         self._send(f"ALARM:{code}")
         if critical:
             self._critical = True
@@ -236,7 +240,10 @@ class SimGrblController(PtyDevice):
         if self._noise_mm > 0:
             mpos = mpos + self._rng.normal(0.0, self._noise_mm, N_AXES)
         feed = self._motion.speed_mm_s * 60.0
-        fields = [self._state_text(), "MPos:" + ",".join(f"{v:.3f}" for v in mpos), f"FS:{feed:.0f},0"]
+        state = self._state_text()
+        if state == "Alarm" and self._alarm_code is not None and int(self._settings[10]) & 1 << 10:  # $10 bit 10
+            state = f"Alarm:{self._alarm_code}"  # grblHAL's alarm substate
+        fields = [state, "MPos:" + ",".join(f"{v:.3f}" for v in mpos), f"FS:{feed:.0f},0"]
         if self._status_count % 10 == 0:
             fields.append("WCO:" + ",".join("0.000" for _ in range(N_AXES)))
         self._status_count += 1
@@ -278,6 +285,7 @@ class SimGrblController(PtyDevice):
         if moving:
             code = 6 if was_homing else 3
             self._state = "Alarm"
+            self._alarm_code = code
             self._send(f"ALARM:{code}")
         elif self._state != "Alarm":
             self._state = "Idle"
@@ -337,6 +345,7 @@ class SimGrblController(PtyDevice):
                 return self._error(8)
             if self._state == "Alarm":
                 self._state = "Idle"
+                self._alarm_code = None
                 self._send("[MSG:Caution: Unlocked]")
             return self._reply(b"ok")
         if line == "$I":

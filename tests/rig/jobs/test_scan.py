@@ -200,3 +200,35 @@ def test_an_unknown_plan_stops_the_scan_before_any_plant(bed):
     r = rig("scan", "--config", str(rig_file), "--plan", "nonesuch", "--no-progress")
     assert r.exit_code == 2 and "nonesuch" in r.output
     assert not (data / "stacks").exists()
+
+
+def test_a_winch_alarm_that_loses_the_position_ends_the_scan(bed, monkeypatch, tmp_path):
+    """ALARM:1 (hard limit) mid-move in plant 1: the scan went on to home and capture plants 2-4
+    with the base hanging where the alarm left it. No further plant is moved to now, and the
+    record names the alarm (homing again is refused until the base is parked: --parked)."""
+    from rig.devices.cable.sim_grbl import SimGrblController
+
+    rig_file, _, data = bed
+    plan = tmp_path / "two.yaml"
+    plan.write_text("name: two\nsector_deg: 180\nshots: [[0.15, 0.05], [0.2, 0.04]]\n")
+    import capture.engine as engine
+
+    controllers = []
+    real_start = SimGrblController.start
+    monkeypatch.setattr(SimGrblController, "start", lambda self: controllers.append(real_start(self)) or controllers[-1])
+    real_add = engine.StackWriter.add_image
+
+    def add_image(self, index, image, record):
+        if index == 1:
+            controllers[0].sim_raise_alarm(1)
+        return real_add(self, index, image, record)
+
+    monkeypatch.setattr(engine.StackWriter, "add_image", add_image)
+    r = CliRunner().invoke(main, ["scan", "--config", str(rig_file), "--plan", str(plan), "--no-progress"])
+    assert r.exit_code == 2 and "ALARM:1" in r.output, r.output
+    assert len(controllers) == 1  # no other capture opened the rig
+    with JobQueue.for_data_dir(data) as q:
+        assert q.conn.execute("SELECT state FROM scans").fetchone()[0] == "interrupted"
+        rows = q.conn.execute("SELECT state, reason FROM scan_plants ORDER BY position").fetchall()
+    assert [row["state"] for row in rows] == ["failed", "pending", "pending", "pending"], [tuple(r_) for r_ in rows]
+    assert "ALARM:1 (hard limit" in rows[0]["reason"]
