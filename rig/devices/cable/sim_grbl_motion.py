@@ -182,11 +182,14 @@ class AxisMotion:
             return dt - t
         t = min(dt, t_ph)
         ds = v * t + 0.5 * accel * t * t
+        reached = t >= t_ph
         if ds >= rem:  # the block ends inside this phase
             t = (math.sqrt(max(0.0, v * v + 2.0 * accel * rem)) - v) / accel
-            ds = rem
+            ds, reached = rem, False
         self._done_mm += ds
-        self.speed_mm_s = max(0.0, v + accel * t)
+        # a completed phase ends at its target exactly: v + a * (target - v) / a rounds to a
+        # denormal speed above 0, and a hold then never came to rest (Hold:1 for ever)
+        self.speed_mm_s = target if reached else max(0.0, v + accel * t)
         return dt - t
 
     def hold(self) -> None:

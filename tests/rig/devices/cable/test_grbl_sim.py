@@ -317,3 +317,15 @@ def test_homing_away_from_the_fixture_trips_the_switches_at_once() -> None:
         ctrl.home()
         np.testing.assert_array_equal(ctrl.status().mpos_mm, [-1.0] * 4)  # looks homed ...
         np.testing.assert_allclose(sim.sim_true_payout_mm(), [31.0, 41.0, 1.0, 1.0])  # ... but is not
+
+
+@pytest.mark.parametrize("speed_mm_s", [127.92596298149074, 61.3, 40.0])
+def test_a_deceleration_ends_at_rest_exactly(speed_mm_s) -> None:
+    """v + a * (0 - v) / a rounds to 1.4e-14 mm/s for some speeds: a feed hold then never came to
+    rest (Hold:1 for ever, every emergency stop waiting out its settle time)."""
+    from rig.devices.cable.sim_grbl_motion import AxisMotion, axis_settings
+
+    motion = AxisMotion(axis_settings([80.0] * 4, [6000.0] * 4, [253.7] * 4, [2000.0] * 4))
+    motion.speed_mm_s = speed_mm_s
+    left = motion._ramp(1.0, speed_mm_s, -253.7, 0.0, 1e9)
+    assert motion.speed_mm_s == 0.0 and motion.at_rest and left > 0.0
