@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import errno
 import os
+import stat
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -44,11 +45,31 @@ def fsync_directory(path: Path) -> None:
         os.close(fd)
 
 
+def _special_kind(mode: int) -> str | None:
+    """What a file that is not a regular one is ("a folder", "a device" ...), None for a regular file."""
+    for test, kind in ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISFIFO, "a named pipe"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return kind
+    return None
+
+
 @contextmanager
 def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     """Yield a binary file; on a clean exit it replaces `path` durably, on an exception it is removed
-    and `path` is left as it was."""
+    and `path` is left as it was. A symbolic link is written through (the file it points to is
+    replaced, the link stays); a folder, device, pipe or socket at `path` is refused, not replaced
+    (`--out /dev/full` run as root had put a regular file where the device was)."""
     path = Path(path)
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))
+    try:
+        kind = _special_kind(os.stat(path).st_mode)
+    except OSError:
+        kind = None  # missing (or unreadable): the write below says what is wrong
+    if kind is not None:
+        raise (IsADirectoryError if kind == "a folder" else OSError)(
+            errno.EISDIR if kind == "a folder" else errno.EINVAL, f"cannot write {path}: it is {kind}, not a file")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
