@@ -304,7 +304,7 @@ def calibrate_robot_cmd(recon_dirs, config_file, out_file) -> None:
     refined camera poses against their stacks' encoder readings; print the residuals."""
     import numpy as np
 
-    from rig.devices.calibration.robot import calibrate_robot, load_observations, write_rig_file
+    from rig.devices.calibration.robot import calibrate_robot, implausible, load_observations, write_rig_file
 
     cfg = load_config(config_file)
     obs = load_observations([Path(d) for d in recon_dirs])
@@ -322,6 +322,10 @@ def calibrate_robot_cmd(recon_dirs, config_file, out_file) -> None:
     weak = [name for name, s in result.sensitivity.items() if s < 1e-3 * max(result.sensitivity.values())]
     if weak:
         click.echo(f"weakly identified: {', '.join(weak)}")
+    problems = implausible(result, cfg)
+    if problems:
+        exit_error("the fit does not describe this rig" + (f": {out_file} was not written" if out_file else ""),
+                   problems + ["check that the reconstructions are of these stacks, at metric scale (with priors)"])
     if out_file:
         write_rig_file(result.corrected, out_file)
         click.echo(f"wrote {out_file}")

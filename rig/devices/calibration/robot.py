@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,10 +83,21 @@ def _stack_dir(recon_dir: Path) -> Path:
     raise CalibrationError(f"{recon_dir}: cannot find the stack it reconstructs (report.json input.source, or its parent)")
 
 
+MAX_CABLE_M = 100.0  # a cable reading beyond this is no rig's
+# what a real correction stays within: pose residuals of a metric reconstruction, and the size of
+# an assembly error (an anchor mounted off, a drum of another radius)
+PLAUSIBLE = {"position_mm": 10.0, "rotation_deg": 1.0, "anchor_mm": 100.0, "drum_scale": 0.05}
+
+
 def load_observations(recon_dirs: list[Path]) -> Observations:
     """Registered images of each reconstruction with their encoder readings from the stack's
     manifest (matched by image file name)."""
     poses, lengths, joints, names, which = [], [], [], [], []
+    seen: dict[Path, Path] = {}
+    for recon in map(Path, recon_dirs):  # the same images twice would count as twice the evidence
+        if recon.resolve() in seen:
+            raise CalibrationError(f"{recon}: the same reconstruction as {seen[recon.resolve()]}, given twice")
+        seen[recon.resolve()] = recon
     for r, recon in enumerate(map(Path, recon_dirs)):
         path = recon / "cameras.json"
         if not path.is_file():
@@ -96,7 +108,9 @@ def load_observations(recon_dirs: list[Path]) -> Observations:
         by_name = {Path(str(rec.get("file"))).name: rec for rec in _entries(read_json_object(mpath, "the stack's manifest", CalibrationError),
                                                                           "images", mpath)}
         for k, cam in enumerate(cameras):
-            if not cam.get("registered"):
+            if not isinstance(cam.get("registered"), bool):
+                raise CalibrationError(f"{path}: cameras[{k}].registered is {cam.get('registered')!r}, not true or false")
+            if not cam["registered"]:
                 continue
             rec = by_name.get(Path(str(cam.get("name"))).name)
             if rec is None or "cable_lengths_m" not in rec or "joints_rad" not in rec:
@@ -109,6 +123,14 @@ def load_observations(recon_dirs: list[Path]) -> Observations:
                                        f"manifest's cable_lengths_m / joints_rad are not numeric") from None
             if not (np.isfinite(pose).all() and np.isfinite(length).all() and np.isfinite(joint).all()):
                 raise CalibrationError(f"{path}: cameras[{k}] {cam.get('name')!r}: pose or encoder readings are not finite")
+            R = pose[:3, :3]
+            if not (np.allclose(R.T @ R, np.eye(3), atol=1e-4) and np.linalg.det(R) > 0
+                    and np.allclose(pose[3], [0.0, 0.0, 0.0, 1.0])):
+                raise CalibrationError(f"{path}: cameras[{k}] {cam.get('name')!r}: world_T_cam is not a rigid "
+                                       "transform (its rotation is not orthonormal, or its last row is not 0 0 0 1)")
+            if length.shape != (4,) or not np.all(length > 0) or not np.all(length < MAX_CABLE_M):
+                raise CalibrationError(f"{mpath}: {cam.get('name')!r}: cable_lengths_m must be 4 lengths in "
+                                       f"(0, {MAX_CABLE_M:g}) m, got {length.tolist()}")
             if lengths and (length.shape != lengths[0].shape or joint.shape != joints[0].shape):
                 raise CalibrationError(f"{path}: cameras[{k}] {cam.get('name')!r}: {length.size} cable lengths and "
                                        f"{joint.size} joints, where {names[0]} has {lengths[0].size} and {joints[0].size}")
@@ -237,6 +259,9 @@ def corrected_rig(rig: RigConfig, prm: RobotParameters) -> RigConfig:
 
 def calibrate_robot(rig: RigConfig, obs: Observations) -> CalibrationResult:
     """Least-squares fit of the robot's kinematic parameters to the reconstructed poses."""
+    if obs.joints_rad.shape[1] != len(rig.arm.joints):
+        raise CalibrationError(f"{obs.names[0]}: {obs.joints_rad.shape[1]} joint readings per image, but the rig "
+                               f"{rig.name!r} has {len(rig.arm.joints)} joints: the stacks are not this rig's")
     problem = CalibrationProblem(rig, obs)
     x0 = np.zeros(len(problem.names))
     # "before": the rig file's model, only the gauges fitted (otherwise the frame offset dominates)
@@ -258,10 +283,34 @@ def calibrate_robot(rig: RigConfig, obs: Observations) -> CalibrationResult:
     return CalibrationResult(prm, before[0], before[1], after[0], after[1], sensitivity, corrected_rig(rig, prm))
 
 
+def implausible(result: CalibrationResult, rig: RigConfig) -> list[str]:
+    """Why the fit does not describe a real correction of `rig` (empty when it does): poses it
+    leaves far off, or parameters moved further than any assembly error (wrong scale, wrong
+    stacks, garbage poses)."""
+    problems = []
+    pos_mm = 1000.0 * float(np.median(result.after_position_m))
+    rot_deg = float(np.median(result.after_rotation_deg))
+    if pos_mm > PLAUSIBLE["position_mm"] or rot_deg > PLAUSIBLE["rotation_deg"]:
+        problems.append(f"after the fit the median pose is {pos_mm:.1f} mm / {rot_deg:.2f} deg off (more than "
+                        f"{PLAUSIBLE['position_mm']:g} mm / {PLAUSIBLE['rotation_deg']:g} deg): the model does not "
+                        "explain these poses")
+    moved = 1000.0 * np.linalg.norm(result.params.anchors_m - np.asarray(rig.cable.anchors_m), axis=1)
+    if moved.max() > PLAUSIBLE["anchor_mm"]:
+        problems.append(f"anchor {int(moved.argmax())} moved {moved.max():.0f} mm (more than {PLAUSIBLE['anchor_mm']:g} mm)")
+    if abs(result.params.drum_scale - 1.0) > PLAUSIBLE["drum_scale"]:
+        problems.append(f"drum scale {result.params.drum_scale:.4f} (more than {PLAUSIBLE['drum_scale']:.0%} from 1)")
+    return problems
+
+
 def write_rig_file(rig: RigConfig, path: str | Path) -> Path:
-    """Write `rig` as a rig file (every key explicit; `rig config check` reads it back)."""
+    """Write `rig` as a rig file (every key explicit; `rig config check` reads it back); a relative
+    camera.intrinsics_file is rewritten relative to the new file's folder, so it names the same file."""
     data = to_plain(rig)
     data.pop("source", None)
+    intr = (data.get("camera") or {}).get("intrinsics_file")
+    if intr and not Path(intr).is_absolute() and Path(str(rig.source)).is_file():  # relative to the rig file
+        where = (Path(str(rig.source)).parent / intr).resolve()
+        data["camera"]["intrinsics_file"] = os.path.relpath(where, Path(path).resolve().parent)
     text = f"# rig file corrected by `rig calibrate robot` from {rig.source}\n" + yaml.safe_dump(data, sort_keys=False)
     atomic_write_text(Path(path), text)
     return Path(path)

@@ -164,3 +164,66 @@ def test_edge_shots_meet_the_model_from_its_first_evaluation():
     assert np.max(miss_m) < 0.02, miss_m
     result = calibrate_robot(cfg, obs)
     assert np.max(result.after_position_m) < 0.0015, result.after_position_m
+
+
+def _edit_first_camera(dirs, key, value, where="cameras"):
+    path = dirs[0] / "cameras.json" if where == "cameras" else dirs[0].parent / "manifest.json"
+    data = json.loads(path.read_text())
+    entry = data["cameras"][0] if where == "cameras" else data["images"][0]
+    entry[key] = value
+    path.write_text(json.dumps(data))
+
+
+@pytest.mark.parametrize("where, key, value, message", [
+    ("cameras", "registered", "false", r"cameras\[0\].registered is 'false', not true or false"),
+    ("cameras", "world_T_cam", np.zeros((4, 4)).tolist(), r"world_T_cam is not a rigid transform"),
+    ("cameras", "world_T_cam", (3 * np.eye(4)).tolist(), r"world_T_cam is not a rigid transform"),
+    ("manifest", "cable_lengths_m", [1.0, 1.0, 1.0], r"cable_lengths_m must be 4 lengths in \(0, 100\) m"),
+    ("manifest", "cable_lengths_m", [1.0, 0.0, 1.0, 1.0], r"cable_lengths_m must be 4 lengths"),
+    ("manifest", "cable_lengths_m", [1e300, 1.0, 1.0, 1.0], r"cable_lengths_m must be 4 lengths"),
+])
+def test_readings_no_rig_could_give_are_named_not_fitted(tmp_path, where, key, value, message):
+    """These ran to exit 0 with a 173-degree fit, or ended in ValueError tracebacks from the fit."""
+    dirs = _write_reconstructions(tmp_path, default_rig_config(), shots_per_plant=4)
+    _edit_first_camera(dirs, key, value, where)
+    r = CliRunner().invoke(main, ["calibrate", "robot", str(dirs[0])])
+    assert r.exit_code == 2 and re.search(message, r.output), r.output
+
+
+def test_a_reconstruction_given_twice_and_the_wrong_joint_count_are_refused(tmp_path):
+    dirs = _write_reconstructions(tmp_path, default_rig_config(), shots_per_plant=6)
+    r = CliRunner().invoke(main, ["calibrate", "robot", str(dirs[0]), str(dirs[0]) + "/", str(dirs[1])])
+    assert r.exit_code == 2 and "the same reconstruction as" in r.output and "given twice" in r.output, r.output
+    for d in dirs:  # three joint readings per image on a two-joint arm
+        manifest = json.loads((d.parent / "manifest.json").read_text())
+        for im in manifest["images"]:
+            im["joints_rad"] = im["joints_rad"] + [0.0]
+        (d.parent / "manifest.json").write_text(json.dumps(manifest))
+    r = CliRunner().invoke(main, ["calibrate", "robot", *map(str, dirs)])
+    assert r.exit_code == 2 and "3 joint readings per image, but the rig" in r.output, r.output
+
+
+def test_an_implausible_fit_is_named_and_a_relative_intrinsics_file_still_resolves(tmp_path):
+    """A reconstruction at 3x scale fitted a drum scale of 1.47 and a mount turned 31 deg and wrote
+    the rig file (exit 0); a corrected rig file written elsewhere lost its intrinsics_file."""
+    from rig.devices.calibration.robot import CalibrationResult, RobotParameters, implausible, write_rig_file
+
+    cfg = default_rig_config()
+    anchors = np.asarray(cfg.cable.anchors_m, dtype=np.float64)
+    prm = RobotParameters(anchors + np.array([[0.0, 0.0, 0.0]] * 3 + [[0.2, 0.0, 0.0]]), np.zeros(3), 1.47, np.zeros(3),
+                          np.zeros(3), np.zeros((1, 4, 4)))
+    good = np.full(12, 0.001), np.full(12, 0.05)
+    result = CalibrationResult(prm, *good, np.full(12, 0.05), np.full(12, 2.8), {}, cfg)
+    problems = implausible(result, cfg)
+    assert any("2.80 deg off" in p for p in problems) and any("anchor 3 moved 200 mm" in p for p in problems)
+    assert any("drum scale 1.4700" in p for p in problems), problems
+    ok = CalibrationResult(dataclasses.replace(prm, anchors_m=anchors, drum_scale=1.002), *good, *good, {}, cfg)
+    assert implausible(ok, cfg) == []
+    src = tmp_path / "cfgA"
+    src.mkdir()
+    (src / "intr.yaml").write_text("x")
+    moved = dataclasses.replace(cfg, source=str(src / "rig.yaml"),
+                                camera=dataclasses.replace(cfg.camera, K=None, intrinsics_file="intr.yaml"))
+    (src / "rig.yaml").write_text("x")
+    out = write_rig_file(moved, tmp_path / "outB" / "rig.yaml")
+    assert "intrinsics_file: ../cfgA/intr.yaml" in out.read_text()
