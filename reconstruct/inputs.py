@@ -239,10 +239,45 @@ def dataset_from_folder(folder: str | Path, intrinsics_file: str | Path | None =
         intr, src = _intrinsics_for(p, image_size_px(p), K, dist, file_size)
         views.append(ViewInput(p.name, str(p), intr))
         sources.append(src)
+    skipped: list[tuple[str, str]] = []
+    if K is None and "guess" in sources:
+        views, sources, skipped = _one_camera(views, sources)
+        kept = {v.name for v in views}
+        paths = [p for p in paths if p.name in kept]
     source, estimated = _sources(sources, given)
     logger.info("folder %s: %d images, intrinsics from %s", folder, len(views), source)
-    dataset = Dataset(tuple(views), str(folder), "folder", source, estimated)
+    dataset = Dataset(tuple(views), str(folder), "folder", source, estimated, skipped=tuple(skipped))
     return dataset if gps_priors is False else _with_gps_priors(dataset, paths, gps_priors is True)
+
+
+def _one_camera(views: list[ViewInput], sources: list[str]) -> tuple[list[ViewInput], list[str], list[tuple[str, str]]]:
+    """A folder whose focal length is estimated in the bundle, which fits one shared camera: the
+    photos of another size than most are skipped (with the reason), and a photo without an EXIF
+    focal takes the EXIF focal of the others of its size (one stripped photo made every image
+    fail on 'one shared camera'). Returns the views, their sources and the skipped (name, reason)."""
+    sizes = Counter((v.intrinsics.width_px, v.intrinsics.height_px) for v in views if v.intrinsics is not None)
+    if not sizes:
+        return views, sources, []
+    (w, h), n = sizes.most_common(1)[0]
+    kept, kept_sources, skipped = [], [], []
+    for v, src in zip(views, sources):
+        if v.intrinsics is not None and (v.intrinsics.width_px, v.intrinsics.height_px) != (w, h):
+            skipped.append((v.name, f"{v.intrinsics.width_px}x{v.intrinsics.height_px} px where {n} photos are "
+                                    f"{w}x{h}: a focal length estimated in the bundle is one camera's "
+                                    "(give --intrinsics to use every size)"))
+            continue
+        kept.append(v)
+        kept_sources.append(src)
+    focals = [v.intrinsics.K[0, 0] for v, src in zip(kept, kept_sources) if src == "exif"]
+    if focals and "guess" in kept_sources:
+        f = float(np.median(focals))
+        logger.info("photos without an EXIF focal length take the others' %.1f px", f)
+        kept = [replace(v, intrinsics=centred_intrinsics(f, w, h)) if src == "guess" else v
+                for v, src in zip(kept, kept_sources)]
+        kept_sources = ["exif" if src == "guess" else src for src in kept_sources]
+    if skipped:
+        logger.warning("%d photos skipped for their size: %s", len(skipped), "; ".join(f"{n_}: {r}" for n_, r in skipped[:3]))
+    return kept, kept_sources, skipped
 
 
 def _with_gps_priors(dataset: Dataset, paths: list[Path], required: bool) -> Dataset:

@@ -67,6 +67,24 @@ def test_real_strecha_K(shared_data):
     assert Kr[0, 0] == pytest.approx(2759.48) and Kr[1, 2] == pytest.approx(1006.81) and size is None
 
 
+def test_a_self_calibrated_folder_is_one_camera(tmp_path):
+    """One photo stripped of its EXIF (or of another size) made every image fail with 'calibration
+    in the graph needs one shared camera', exit 2."""
+    folder = write_folder(tmp_path / "imgs", n=4, w=80, h=60)
+    cv2.imwrite(str(folder / "wide.png"), noise_image(9, 72, 60))
+    ds = load_dataset(folder)
+    assert [v.name for v in ds.views] == ["00.png", "01.png", "02.png", "03.png"]
+    assert ds.skipped == (("wide.png", "72x60 px where 4 photos are 80x60: a focal length estimated in the bundle is "
+                                       "one camera's (give --intrinsics to use every size)"),)
+    assert ds.intrinsics_estimated and len({v.intrinsics.K.tobytes() for v in ds.views}) == 1
+    exif = Image.Exif()
+    exif.get_ifd(0x8769)[0xA405] = 36  # 35 mm equivalent 36 mm: f = max(w, h)
+    for k in range(3):
+        Image.fromarray(noise_image(20 + k, 80, 60)).save(folder / f"e{k}.jpg", exif=exif)
+    ds = load_dataset(folder)
+    assert {v.intrinsics.K[0, 0] for v in ds.views} == {80.0} and ds.intrinsics_source == "exif"
+
+
 def test_a_tiff_with_exif_and_a_header_claiming_too_many_pixels_do_not_crash(tmp_path):
     """A TIFF's EXIF sub-IFD was read after its file closed (ValueError: seek of closed file), and
     a 68-byte PNG saying 100000 x 100000 raised Pillow's DecompressionBombError: tracebacks."""
@@ -111,7 +129,9 @@ def test_no_intrinsics_guess_and_exif(tmp_path):
     by = {v.name: v for v in ds.views}
     assert by["exif.jpg"].intrinsics.K[0, 0] == pytest.approx(40.0)
     assert by["f35.jpg"].intrinsics.K[0, 0] == pytest.approx(80.0)
-    assert ds.intrinsics_source == "exif+guess" and ds.intrinsics_estimated
+    # the photos without an EXIF focal take the others' (median 60 px): one camera, not two guesses
+    assert by["00.png"].intrinsics.K[0, 0] == pytest.approx(60.0) and by["01.png"].intrinsics.K[0, 0] == pytest.approx(60.0)
+    assert ds.intrinsics_source == "exif" and not ds.intrinsics_estimated
     assert exif_focal_px(folder / "00.png", 80, 60) is None
     # PNG: the eXIf chunk ahead of the pixel data (where PIL writes it) is read from the header
     Image.fromarray(noise_image(7, 80, 60)).save(folder / "exif.png", exif=exif.tobytes())
