@@ -27,6 +27,9 @@ from rig.devices.cable.kinematics import CableRobotGeometry, within_anchor_footp
 Vec3 = tuple[float, float, float]
 
 
+MIN_SEGMENT_M = 0.001  # a straight move's segments: 1 mm at the finest
+MAX_SEGMENT_M = 1.0  # and 1 m at the coarsest (the cable lengths are not linear in between)
+
 @dataclass(frozen=True, slots=True)
 class Backend:
     """Which implementation drives a device. `sim`: the simulated device (speaking the real
@@ -144,6 +147,8 @@ class CableConfig:
         for name in ("drum_radius_m", "counts_per_m", "base_mass_kg", "max_speed_m_s", "max_accel_m_s2", "segment_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not MIN_SEGMENT_M <= self.segment_m <= MAX_SEGMENT_M:  # a finer one floods the planner with lines
+            raise ValueError(f"segment_m must be in [{MIN_SEGMENT_M:g}, {MAX_SEGMENT_M:g}] m, got {self.segment_m:g}")
         if self.body.arm_mass_kg >= self.base_mass_kg:
             raise ValueError(f"body.arm_mass_kg {self.body.arm_mass_kg} must be below base_mass_kg {self.base_mass_kg}")
         if not 0 <= self.min_tension_n < self.max_tension_n:
@@ -270,6 +275,8 @@ class SimConfig:
             raise ValueError(f"time_scale must be > 0, got {self.time_scale}")
         if not 0.5 < self.true_drum_scale < 2.0:
             raise ValueError(f"true_drum_scale must be in (0.5, 2), got {self.true_drum_scale}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0 (numpy's generators take no negative seed), got {self.seed}")
 
 
 @dataclass(frozen=True, slots=True)
