@@ -270,15 +270,18 @@ def plot_camera_sets(before: list[np.ndarray], before_points: np.ndarray | None,
 
 def export_model(model: SparseModel, out_dir: str | Path, priors: tuple[np.ndarray | None, ...] = (),
                  plot: bool = True) -> dict[str, str]:
-    """Write points.ply, sparse/ (COLMAP text), cameras.json and cameras.png into `out_dir`;
-    returns {"ply": path, ...}."""
+    """Write points.ply, sparse/ (COLMAP text, unless a file name has a space, which its format
+    cannot hold), cameras.json and cameras.png into `out_dir`; returns {"ply": path, ...}."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    files = {
-        "ply": str(write_ply(out / "points.ply", model.landmarks.points_world, model.landmarks.colors_rgb)),
-        "colmap": str(write_colmap_text(model, out / "sparse")),
-        "cameras_json": str(write_cameras_json(model, out / "cameras.json", priors)),
-    }
+    files = {"ply": str(write_ply(out / "points.ply", model.landmarks.points_world, model.landmarks.colors_rgb))}
+    spaced = [model.image_names[i] for i in model.registered if any(c.isspace() for c in model.image_names[i])]
+    if spaced:  # COLMAP reads NAME up to the first space: 'photo one.JPG' would come back as 'photo'
+        logger.warning("sparse/ (COLMAP text) not written: COLMAP's images.txt cannot hold file names with spaces "
+                       "(%s%s); rename the photos to export it", ", ".join(spaced[:3]), " ..." if len(spaced) > 3 else "")
+    else:
+        files["colmap"] = str(write_colmap_text(model, out / "sparse"))
+    files["cameras_json"] = str(write_cameras_json(model, out / "cameras.json", priors))
     if plot:
         files["plot"] = str(plot_cameras(model, out / "cameras.png"))
     logger.info("exported %d points, %d registered images to %s", model.landmarks.points_world.shape[0],

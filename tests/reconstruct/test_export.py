@@ -134,3 +134,16 @@ def test_colmap_text_fields_exact(tmp_path):
     chunks = list(_points3d(model.landmarks.points_world, model.landmarks.colors_rgb, model.point_errors_px, obs[keep],
                             owner[keep], lines_per_chunk=7))
     assert len(chunks) == -(-len(tracks) // 7) and "".join(chunks).split("\n")[:-1] == rows
+
+
+def test_a_file_name_with_a_space_leaves_out_the_colmap_text_and_says_why(tmp_path, caplog):
+    """COLMAP's images.txt ends NAME at the first space: 'photo one.JPG' was read back (by
+    pycolmap) as 'photo', no longer the file."""
+    from dataclasses import replace
+
+    model, _ = scene_model()
+    model = replace(model, image_names=("photo one.png",) + model.image_names[1:])
+    files = export_model(model, tmp_path / "o", plot=False)
+    assert "colmap" not in files and not (tmp_path / "o" / "sparse").exists()
+    assert "COLMAP's images.txt cannot hold file names with spaces (photo one.png)" in caplog.text
+    assert set(files) == {"ply", "cameras_json"}
