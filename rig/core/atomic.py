@@ -19,7 +19,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_with", "atomic_writer", "fsync_directory", "umask_mode"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_with", "atomic_writer", "creation_error", "fsync_directory",
+           "umask_mode"]
 
 
 def umask_mode(base: int = 0o666) -> int:
@@ -43,6 +44,16 @@ def fsync_directory(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def creation_error(path: Path, exc: OSError) -> OSError:
+    """The error of making `path`'s folder or a temporary file beside it, named by `path` (what
+    was asked for), not by the temporary name: a file in the folder's path, no permission, a
+    file system that takes no files (/proc)."""
+    if isinstance(exc, (FileExistsError, NotADirectoryError)):  # a part of the folder's path is a file
+        blocker = next((p for p in reversed(path.parents) if p.exists() and not p.is_dir()), path.parent)
+        return NotADirectoryError(errno.ENOTDIR, f"cannot write {path}: {blocker} is a file, not a folder")
+    return type(exc)(exc.errno, f"cannot write {path}: {exc.strerror or exc} in {path.parent}")
 
 
 def _special_kind(mode: int) -> str | None:
@@ -73,11 +84,8 @@ def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except (FileExistsError, NotADirectoryError):  # a part of the folder's path is a file
-        blocker = next((p for p in reversed(path.parents) if p.exists() and not p.is_dir()), path.parent)
-        raise NotADirectoryError(errno.ENOTDIR, f"cannot write {path}: {blocker} is a file, not a folder") from None
-    except PermissionError as exc:  # named by the file asked for, not by the temporary one beside it
-        raise PermissionError(exc.errno, f"cannot write {path}: {exc.strerror} in {path.parent}") from None
+    except OSError as exc:
+        raise creation_error(path, exc) from None
     try:
         os.fchmod(fd, umask_mode())
         with os.fdopen(fd, "wb") as f:

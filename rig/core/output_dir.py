@@ -20,7 +20,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
-from rig.core.atomic import fsync_directory, umask_mode
+from rig.core.atomic import creation_error, fsync_directory, umask_mode
 from rig.core.errors import RigError
 
 
@@ -104,8 +104,11 @@ def replaced_dir(target: str | os.PathLike[str], force: bool = False,
     the old target's `carried` files (names, with any same-named prefix siblings such as
     SQLite's -wal) start out in it. `inputs` are what the run reads (see `check_output_dir`)."""
     path = check_output_dir(target, force, inputs).absolute()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.new-", dir=path.parent))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.new-", dir=path.parent))
+    except OSError as exc:  # named by the folder asked for, not by the temporary one beside it
+        raise creation_error(path, exc) from None
     os.chmod(tmp, umask_mode(0o777))
     moved = [f for name in carried if path.is_dir() for f in path.glob(name + "*") if f.is_file()]
     for f in moved:

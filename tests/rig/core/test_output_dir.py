@@ -102,3 +102,13 @@ def test_the_current_folder_or_one_above_it_is_never_an_output(tmp_path, monkeyp
         with replaced_dir(target, force=True):
             pass
     assert (work / "notes.txt").read_text() == "important"
+
+
+def test_an_output_that_cannot_be_made_is_named_not_its_temporary_folder(tmp_path):
+    """--out afile/sub said '[Errno 17] File exists: afile'; a read-only parent named the
+    '.frames.new-v2z29i98' folder the user never asked for."""
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(NotADirectoryError, match=rf"cannot write {tmp_path / 'afile' / 'sub'}: {tmp_path / 'afile'} "
+                                                 "is a file, not a folder"):
+        with replaced_dir(tmp_path / "afile" / "sub"):
+            pass
