@@ -109,6 +109,9 @@ class OpenCVCamera:
         if frame.shape[:2] != (self.height_px, self.width_px):
             raise DeviceError(f"camera {self.device!r}: frame is {frame.shape[1]}x{frame.shape[0]}, "
                               f"expected {self.width_px}x{self.height_px}")
+        if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3:  # a raw or grey mode, not BGR
+            raise DeviceError(f"camera {self.device!r}: frame is {frame.dtype} with shape {frame.shape}, expected "
+                              f"uint8 BGR ({self.height_px}, {self.width_px}, 3): check the camera's pixel format")
         return frame
 
     def close(self) -> None:

@@ -107,3 +107,28 @@ def test_opencv_camera_empty_frame_is_device_error():
         cam.open()
     assert cam.settings_accepted["frame_width"] and not cam.settings_accepted["autofocus"]
     assert not cam.is_open
+
+
+@pytest.mark.parametrize("frame", [np.zeros((480, 640, 3), np.int32), np.zeros((480, 640, 4), np.uint8)],
+                         ids=["int32", "bgra"])
+def test_opencv_camera_refuses_a_frame_that_is_not_uint8_bgr(frame):
+    """A raw pixel format passed the size check and was written into the stack (a grey frame is
+    converted to BGR when read)."""
+    class Reads:
+        def isOpened(self):
+            return True
+
+        def set(self, prop, value):
+            return True
+
+        def read(self):
+            return True, frame.copy()
+
+        def release(self):
+            pass
+
+    cam = OpenCVCamera(7, 640, 480, warmup_frames=0, capture_factory=lambda device: Reads())
+    cam.open()
+    with pytest.raises(DeviceError, match=rf"camera 7: frame is {frame.dtype} with shape \({frame.shape[0]}, "
+                                          r".*expected uint8 BGR \(480, 640, 3\): check the camera's pixel format"):
+        cam.capture()
