@@ -170,7 +170,8 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
         raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
     video_path = Path(video_path)
     if not video_path.is_file():
-        raise InputError(f"video not found: {video_path}")
+        raise InputError(f"video not found: {video_path}" if not video_path.exists() else
+                         f"video {video_path} is not a regular file (a folder, pipe or device)")
     cap = _CountingCapture(cv2.VideoCapture(str(video_path)), progress)
     try:
         ok, frame = cap.read() if cap.isOpened() else (False, None)

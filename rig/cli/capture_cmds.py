@@ -264,6 +264,8 @@ def calibrate_cmd(images, board, square_mm, pattern, marker_mm, dictionary, fit_
     paths: list[Path] = []
     for item in images:
         p = Path(item)
+        if not (p.is_dir() or p.is_file()):  # a named pipe would block the read for ever
+            raise click.BadParameter(f"{item} is neither a folder nor a regular file", param_hint="IMAGES")
         paths += image_files(p) if p.is_dir() else [p]
     unique = list({p.resolve(): p for p in paths}.values())  # the same photo twice is not two views
     if len(unique) < len(paths):

@@ -110,3 +110,14 @@ def test_inputs_given_twice_an_out_that_is_an_input_and_impossible_squares_are_r
     (tmp_path / "empty").mkdir()
     r = CliRunner().invoke(main, ["calibrate", str(tmp_path / "empty"), "--board", "9x6", "--square-mm", "25"])
     assert r.exit_code == 2 and f"no image files in {tmp_path / 'empty'}" in r.output, r.output
+
+
+def test_a_named_pipe_is_refused_not_read_for_ever(tmp_path):
+    import os
+
+    fifo = tmp_path / "fifo.png"
+    os.mkfifo(fifo)
+    r = CliRunner().invoke(main, ["calibrate", str(fifo), "--board", "9x6", "--square-mm", "25"])
+    assert r.exit_code == 2 and "is neither a folder nor a regular file" in r.output, r.output
+    r = CliRunner().invoke(main, ["frames", str(fifo), "--rate", "1", "--out", str(tmp_path / "f")])
+    assert r.exit_code == 2 and "is not a regular file (a folder, pipe or device)" in r.output, r.output
