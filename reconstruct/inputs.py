@@ -385,6 +385,9 @@ def load_image(view: ViewInput, max_image_px: int | None = None) -> LoadedImage:
     if image is None:
         return LoadedImage(None, view.intrinsics, 1.0, f"image {view.name}: cannot decode {view.path}")
     h, w = image.shape[:2]
+    if min(w, h) < MIN_IMAGE_PX:  # SIFT has no octave to work in: it was 'not registered: 0 correspondences'
+        return LoadedImage(None, view.intrinsics, 1.0, f"image {view.name}: {w}x{h} px is too small (a side "
+                           f"under {MIN_IMAGE_PX} px)")
     intr = view.intrinsics
     if intr is None:
         intr = guess_intrinsics(w, h)

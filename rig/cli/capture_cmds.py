@@ -256,6 +256,9 @@ def calibrate_cmd(images, board, square_mm, pattern, marker_mm, dictionary, fit_
         cols, rows = (int(v) for v in board.lower().split("x"))
     except ValueError:
         raise click.BadParameter(f"expected COLSxROWS such as 9x6, got {board!r}", param_hint="--board") from None
+    if marker_mm is not None and pattern != "charuco":
+        raise click.BadParameter(f"a {pattern} has no markers: --marker-mm is for --pattern charuco",
+                                 param_hint="--marker-mm")
     try:
         target = TargetSpec(pattern, cols, rows, square_mm, marker_mm or (0.75 * square_mm if pattern == "charuco" else None),
                             dictionary)

@@ -240,6 +240,9 @@ class CameraConfig:
             (fx, _, cx), (r10, fy, cy), last = self.K
             if not (fx > 0 and fy > 0) or r10 != 0 or tuple(last) != (0.0, 0.0, 1.0):
                 raise ValueError(f"K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {[list(r) for r in self.K]}")
+            if not (0 <= cx <= self.width_px and 0 <= cy <= self.height_px):
+                raise ValueError(f"K's principal point ({cx:g}, {cy:g}) px lies outside the {self.width_px}x"
+                                 f"{self.height_px} image")
 
 
 @dataclass(frozen=True, slots=True)

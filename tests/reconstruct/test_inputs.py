@@ -222,3 +222,12 @@ def test_not_a_stack_or_folder(tmp_path):
     (tmp_path / "broken" / "manifest.json").write_text("{not json")
     with pytest.raises(InputError, match="cannot read manifest"):
         load_dataset(tmp_path / "broken")
+
+
+def test_an_image_under_sixteen_pixels_is_skipped_as_too_small(tmp_path):
+    """1x1 and 10x10 photos went through to 'not registered: 0 2D-3D correspondences < 12'."""
+    from reconstruct.inputs import ViewInput
+
+    cv2.imwrite(str(tmp_path / "tiny.png"), noise_image(1, 10, 10))
+    loaded = load_image(ViewInput("tiny.png", str(tmp_path / "tiny.png"), None))
+    assert loaded.image is None and loaded.reason == "image tiny.png: 10x10 px is too small (a side under 16 px)"

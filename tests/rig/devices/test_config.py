@@ -106,6 +106,7 @@ def test_winch_firmware_block_and_feed_hold_stopping_distance_within_the_margin(
     ("- [0.0, 0.0, 1.0]", "- [0.0, 0.0, 2.0]", r"camera.K \(line \d+\): K must be"),
     # passed config check, then ended the capture in 'expected non-negative integer' / 'Maximum allowed size exceeded'
     ("  seed: 0", "  seed: -1", r"sim.seed \(line \d+\): seed must be >= 0"),
+    ("- [560.0, 0.0, 319.5]", "- [560.0, 0.0, -319.5]", r"camera.K \(line \d+\): K's principal point \(-319.5, 239.5\) px"),
     ("  segment_m: 0.02", "  segment_m: 1.0e-300", r"cable.segment_m \(line \d+\): segment_m must be in \[0.001, 1\] m"),
 ])
 def test_capture_and_camera_values_that_would_fail_a_capture_are_refused(tmp_path, old, new, message):

@@ -107,6 +107,8 @@ def test_inputs_given_twice_an_out_that_is_an_input_and_impossible_squares_are_r
     for square in ("1e300", "1e-300"):
         r = CliRunner().invoke(main, ["calibrate", str(folder), "--board", "9x6", "--square-mm", square])
         assert r.exit_code == 2 and "is not a printed target's: give 0.1 to 10000 mm" in r.output, r.output
+    r = CliRunner().invoke(main, ["calibrate", str(folder), "--board", "9x6", "--square-mm", "25", "--marker-mm", "5"])
+    assert r.exit_code == 2 and "a chessboard has no markers: --marker-mm is for --pattern charuco" in r.output, r.output
     (tmp_path / "empty").mkdir()
     r = CliRunner().invoke(main, ["calibrate", str(tmp_path / "empty"), "--board", "9x6", "--square-mm", "25"])
     assert r.exit_code == 2 and f"no image files in {tmp_path / 'empty'}" in r.output, r.output
