@@ -23,8 +23,11 @@ import numpy as np
 
 from capture.errors import CaptureError
 from capture.plans import Plan, Shot
+from capture.signals import stopping
 from capture.stack import StackWriter
 from rig.core.errors import LimitError, RigError
+from rig.devices.cable.grbl_protocol import POSITION_LOST_ALARMS, GrblAlarm
+from rig.devices.cable.robot import PositionLost
 from rig.devices.config import CaptureSettings
 from rig.devices.model import MeasuredPose, ShotSolution
 
@@ -65,7 +68,7 @@ class Hardware(Protocol):
     """What the engine needs from a rig (see rig.devices.hardware.RigHardware)."""
 
     def solve_shot(self, shot: Shot) -> ShotSolution: ...
-    def home(self, assume_parked: bool = False) -> None: ...
+    def home(self, assume_parked: bool = False, position_lost: str | None = None) -> None: ...
     def move_to(self, solution: ShotSolution) -> None: ...
     def measure_pose(self) -> MeasuredPose: ...
     def settle(self, duration_s: float) -> None: ...
@@ -92,9 +95,12 @@ class CaptureEngine:
         settings: CaptureSettings,
         progress: Callable[[int, int], None] | None = None,
         assume_parked: bool = False,
+        position_lost: str | None = None,
     ):
         self.hardware = hardware
         self.assume_parked = assume_parked  # the operator says the base is in its fixture (homing after an alarm)
+        self.position_lost = position_lost  # why the last capture on this rig left the winches' position lost
+        self.homed = False
         self.settings = settings
         self.progress = progress
         self.state = State.IDLE
@@ -133,7 +139,8 @@ class CaptureEngine:
             raise CaptureFault(reason, None, exc) from exc
         try:
             self._to(State.HOMING)
-            self.hardware.home(self.assume_parked)
+            self.hardware.home(self.assume_parked, self.position_lost)
+            self.homed = True
             self._to(State.RUNNING)
             if self.progress:
                 self.progress(len(done), total)
@@ -150,11 +157,12 @@ class CaptureEngine:
                     self.progress(len(writer.done_indices), total)
         except (RigError, OSError) as exc:
             reason = f"{type(exc).__name__} {_where(current, writer.done_indices)}: {exc}"
+            stopping(type(exc).__name__)
             stop_error = self._safe_stop()
             if stop_error:
                 reason += f"; safe stop incomplete: {stop_error}"
             self._to(State.FAULTED)
-            reason = self._mark(writer, reason)
+            reason = self._mark(writer, reason, loses_position(exc))
             raise CaptureFault(reason, None if current is None else current.index, exc) from exc
         except BaseException:
             # KeyboardInterrupt or a bug: still stop the motors and keep what was captured.
@@ -166,12 +174,12 @@ class CaptureEngine:
         self._to(State.DONE)
         return CaptureResult(str(writer.path), len(writer.done_indices), total)
 
-    def _mark(self, writer: StackWriter, reason: str) -> str:
+    def _mark(self, writer: StackWriter, reason: str, position_lost: bool = False) -> str:
         """Record `reason` in the stack; the reason, with why it could not be recorded if the
         manifest could not be written (a full or read-only disk): the fault still goes up."""
         self.ended_with = reason
         try:
-            writer.mark_incomplete(reason)
+            writer.mark_incomplete(reason, position_lost or (self.position_lost is not None and not self.homed))
         except OSError as exc:
             logger.error("stack %s: the incomplete reason could not be recorded: %s", writer.path, exc)
             return f"{reason}; the stack's manifest could not record this ({exc.strerror or exc})"
@@ -185,6 +193,12 @@ class CaptureEngine:
             logger.error("safe stop incomplete: %s", exc)
             return f"{type(exc).__name__}: {exc}"
         return None
+
+
+def loses_position(exc: BaseException) -> bool:
+    """A fault after which the winch controller's position is not the base's: an alarm that cut
+    the motion (grblHAL then reports only Alarm:11 after its reset), or a refused homing."""
+    return isinstance(exc, PositionLost) or (isinstance(exc, GrblAlarm) and exc.code in POSITION_LOST_ALARMS)
 
 
 def _where(current: Shot | None, done: set[int]) -> str:

@@ -19,6 +19,7 @@ from capture.plans import Plan, Shot, load_plan_params, make_plan, params_from_j
 from capture.signals import stop_signals
 from capture.stack import StackWriter, read_stack
 from capture.stack_header import StackCamera, StackHeader
+from rig.core.atomic import atomic_write_text
 from rig.core.configio import to_plain
 from rig.devices.backends import open_rig
 from rig.devices.config import RigConfig, load_rig_config, rig_config_from_data
@@ -44,23 +45,59 @@ def stack_header(rig: RigConfig, plan: Plan, stack_id: str) -> StackHeader:
     )
 
 
+POSITION_LOST_FILE = "winch-position-lost.txt"  # in the rig's data directory: why the last capture lost it
+
+
+def _position_lost(rig: RigConfig) -> str | None:
+    """Why the winches' position is lost, if the last capture on this rig left it so (the data
+    directory's record; a stack's own `position_lost` is history once another capture homed)."""
+    path = rig.data_root() / POSITION_LOST_FILE
+    try:
+        return path.read_text(encoding="utf-8").strip() or None
+    except FileNotFoundError:
+        return None
+    except OSError as exc:  # unreadable: assume the worst, the operator says --parked
+        return f"{path} cannot be read ({exc.strerror or exc})"
+
+
+def _record_position(rig: RigConfig, writer: StackWriter, engine: CaptureEngine | None) -> None:
+    """Keep the data directory's record of a lost winch position: written when this capture lost
+    it (grblHAL's Alarm:11 after its reset cannot tell that from a power-up), removed once a
+    capture has homed in the fixture."""
+    path = rig.data_root() / POSITION_LOST_FILE
+    try:
+        if writer.manifest.get("position_lost"):
+            atomic_write_text(path, f"{writer.path}: {writer.manifest.get('incomplete_reason')}\n")
+        elif engine is not None and engine.homed:
+            path.unlink(missing_ok=True)
+    except OSError as exc:  # the fault itself still goes up
+        logger.error("cannot keep the winch position record %s: %s", path, exc)
+
+
 def _execute(rig: RigConfig, plan: Plan, writer: StackWriter, progress: Progress | None,
              assume_parked: bool = False) -> CaptureResult:
     """Open the devices and run the engine; a stack that ends before the engine marks it (an
     interrupt or a fault while the devices connect or the plan is checked) is marked here, so
     that it always says why it is incomplete."""
     engine = None
+    lost = _position_lost(rig)
     with stop_signals():
         try:
             with open_rig(rig) as (hardware, _sims):
-                engine = CaptureEngine(hardware, rig.capture, progress=progress, assume_parked=assume_parked)
+                engine = CaptureEngine(hardware, rig.capture, progress=progress, assume_parked=assume_parked,
+                                       position_lost=lost)
                 return engine.run(plan, writer)
         except BaseException as exc:
             if writer.manifest["status"] == "in_progress" and (engine is None or engine.ended_with is None):
                 why = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
-                writer.mark_incomplete(f"{why} before the first move ({len(writer.done_indices)} of "
-                                       f"{len(plan.shots)} shots present)")
+                try:
+                    writer.mark_incomplete(f"{why} before the first move ({len(writer.done_indices)} of "
+                                           f"{len(plan.shots)} shots present)", position_lost=lost is not None)
+                except OSError as mark_exc:  # a full disk must not hide the fault
+                    logger.error("stack %s: the incomplete reason could not be recorded: %s", writer.path, mark_exc)
             raise
+        finally:
+            _record_position(rig, writer, engine)
 
 
 def run_capture(rig: RigConfig, plan_name: str, plant_id: str, out_dir: Path, progress: Progress | None = None,

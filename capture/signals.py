@@ -46,6 +46,13 @@ class _StopOnce:
 _active: _StopOnce | None = None
 
 
+def stopping(what: str) -> None:
+    """The capture has begun to stop on its own (a fault): from now on a Ctrl-C or SIGTERM is
+    only logged, so that it cannot cut the safe stop short (no-op outside `stop_signals`)."""
+    if _active is not None and _active.stopping is None:
+        _active.stopping = what
+
+
 @contextlib.contextmanager
 def stop_signals() -> Iterator[None]:
     """While inside (in the main thread), Ctrl-C and SIGTERM stop the capture once (see the module

@@ -273,9 +273,12 @@ class StackWriter:
         self._write_manifest({**self.manifest, "images": images})
         return name
 
-    def mark_incomplete(self, reason: str) -> None:
-        """Record why the stack stopped short (a fault, an interrupt); it stays resumable."""
-        self._write_manifest({**self.manifest, "status": "incomplete", "incomplete_reason": reason})
+    def mark_incomplete(self, reason: str, position_lost: bool = False) -> None:
+        """Record why the stack stopped short (a fault, an interrupt); it stays resumable.
+        `position_lost`: the winch controller lost its position away from the parking fixture
+        (resuming then needs the base parked: `rig capture --resume DIR --parked`)."""
+        self._write_manifest({**self.manifest, "status": "incomplete", "incomplete_reason": reason,
+                              "position_lost": position_lost})
         logger.warning("stack %s left incomplete: %s", self.path, reason)
 
     def mark_complete(self) -> None:
@@ -284,5 +287,5 @@ class StackWriter:
         have = len(self.manifest["images"])
         if have != planned:
             raise StackError(f"{self.path}: {have} of {planned} shots present, cannot mark complete")
-        self._write_manifest({**self.manifest, "status": "complete", "incomplete_reason": None})
+        self._write_manifest({**self.manifest, "status": "complete", "incomplete_reason": None, "position_lost": False})
         atomic_write_bytes(self.path / COMPLETE, f"{utc_now()}\n".encode())

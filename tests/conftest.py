@@ -44,3 +44,12 @@ def shared_data():
         return path
 
     return get
+
+
+@pytest.fixture(autouse=True)
+def _own_data_dir(tmp_path_factory, monkeypatch):
+    """Each test's captures keep their records (the jobs database, the winch-position record) in a
+    data directory of its own, not in ~/rig-data, where one test's lost winch position would
+    refuse the next test's homing. A test that sets RIG_DATA_DIR itself overrides this."""
+    if "RIG_DATA_DIR" not in os.environ:
+        monkeypatch.setenv("RIG_DATA_DIR", str(tmp_path_factory.mktemp("rig-data")))

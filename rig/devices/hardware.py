@@ -51,14 +51,15 @@ class RigHardware:
     def solve_shot(self, shot) -> ShotSolution:
         return self.model.solve_viewpoint(shot.camera_centre_m, shot.target_m)
 
-    def home(self, assume_parked: bool = False) -> None:
+    def home(self, assume_parked: bool = False, position_lost: str | None = None) -> None:
         """Configure the servos (position mode, profile, joint limits), torque on, arm to its rest
         pose; home the winches (the base in its parking fixture). Refused while a safe stop could
         not reach the winch controller, until the controller answers again, and before any motion
         when the controller lost its position away from the fixture (`PositionLost`) unless
-        `assume_parked` (the operator has put the base back in its fixture)."""
+        `assume_parked` (the operator has put the base back in its fixture); `position_lost` says
+        why the last capture left the position lost (grblHAL reports only Alarm:11 after a reset)."""
         self._require_winches_back()
-        self.robot.check_homing(assume_parked)
+        self.robot.check_homing(assume_parked, position_lost)
         arm_cfg = self._arm_cfg
         models = self.arm.ping_all()
         logger.info("arm servos found: %s", models)
@@ -78,7 +79,7 @@ class RigHardware:
         self.arm.wait_until_stopped(arm_cfg.move_timeout_s)
         self._last_base_xyz_m = self.robot.home(park_speed_m_s=self._cable_cfg.max_speed_m_s,
                                                 park_accel_m_s2=self._cable_cfg.max_accel_m_s2,
-                                                assume_parked=assume_parked)
+                                                assume_parked=assume_parked, position_lost=position_lost)
         logger.info("homed: base at %s m", np.round(self._last_base_xyz_m, 4).tolist())
 
     def move_to(self, solution: ShotSolution) -> None:

@@ -129,6 +129,7 @@ def run_scan(cfg: RigConfig, plan: str, queue: JobQueue, bed: str | None = None,
                 for row in get_scan(queue, scan_id).plants:
                     if row.state != "done":
                         _scan_plant(queue, cfg, plan, plan_stem, scan_id, row, progress, assume_parked)
+                        assume_parked = False  # said of the base before the first homing, not after later faults
         except BaseException:
             _set_scan(queue, scan_id, "interrupted")
             raise

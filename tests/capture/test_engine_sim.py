@@ -128,7 +128,9 @@ def test_fault_safe_stop_then_resume_completes(name, inject, exc_type, text, fas
     assert text in stack.manifest["incomplete_reason"] and "shot 3" in stack.manifest["incomplete_reason"]
     assert [im.index for im in stack.images] == [0, 1, 2]
     before = {im.file: (out / im.file).read_bytes() for im in stack.images}
-
+    # the winch controller's position went with the alarm (the refusal that follows is the
+    # data directory's record, written by rig capture: test_after_an_alarm_mid_bed_...)
+    assert stack.manifest["position_lost"] is ("ALARM" in text or "e-stop" in text)
     result = resume_capture(out)
     stack = read_stack(out)
     assert stack.complete and result.shots_taken == 8
@@ -251,42 +253,39 @@ def test_a_disk_that_fills_during_the_capture_still_reports_the_shot_and_keeps_t
 
 
 def test_after_an_alarm_mid_bed_the_next_capture_refuses_to_home_until_the_base_is_parked(fast_sim, small_plan_file,
-                                                                                         tmp_path):
-    """A hard-limit alarm mid-bed, then the next plant's capture on the same controller: it ran
-    $H where the base hung, so every later tag was ~0.4 m off and the scan reported success. The
-    controller says Alarm:1 (grblHAL's alarm substate, $10 bit 10): homing is refused before any
-    motion, naming --parked; the power-up Alarm:11 homes as before (every other test)."""
+                                                                                         tmp_path, monkeypatch):
+    """A hard-limit alarm mid-bed, then the next capture: it ran $H where the base hung, so every
+    later tag was ~0.4 m off and the scan reported success. grblHAL reports only Alarm:11 after
+    the reset that follows (as after a power-up), so the data directory keeps the record: the
+    next capture, in a new process, refuses before any motion, naming --parked; --parked homes
+    and clears the record."""
+    from capture.run import POSITION_LOST_FILE
     from rig.devices.cable.robot import PositionLost
+    from rig.devices.cable.sim_grbl import SimGrblController
 
+    monkeypatch.setenv("RIG_DATA_DIR", str(tmp_path / "data"))
     cfg = fast_sim()
-    plant = cfg.plant("plant1")
-    plan = make_plan(load_plan_params(small_plan_file), plant.id, plant.xyz_m)
-    with open_rig(cfg) as (hw, sims):
-        def alarm_at_shot_3(done, total):
-            if done == 3:
-                sims.grbl.sim_raise_alarm(1)
+    controllers = []
+    real_start = SimGrblController.start
+    monkeypatch.setattr(SimGrblController, "start", lambda self: controllers.append(real_start(self)) or controllers[-1])
 
-        first = StackWriter.create(tmp_path / "a", stack_header(cfg, plan, "a"))
-        with pytest.raises(CaptureFault) as info:
-            CaptureEngine(hw, cfg.capture, progress=alarm_at_shot_3).run(plan, first)
-        assert "ALARM:1" in str(info.value)
-        hung_at = sims.grbl.sim_true_payout_mm()
-        servos = [sims.bus.sim_true_position_rad(j.id) for j in cfg.arm.joints]
-        hw.robot.controller._alarm_code = None  # a new process's driver: only the controller knows
-        second = StackWriter.create(tmp_path / "b", stack_header(cfg, plan, "b"))
-        with pytest.raises(CaptureFault) as info:
-            CaptureEngine(hw, cfg.capture).run(plan, second)
-        assert isinstance(info.value.cause, PositionLost) and info.value.shot_index is None
-        assert "Alarm after ALARM:1 (hard limit" in str(info.value) and "then run again with --parked" in str(info.value)
-        np.testing.assert_array_equal(sims.grbl.sim_true_payout_mm(), hung_at)  # nothing moved: not the winches,
-        assert [sims.bus.sim_true_position_rad(j.id) for j in cfg.arm.joints] == servos  # nor the arm
-        assert read_stack(tmp_path / "b").manifest["incomplete_reason"].startswith("PositionLost before the first shot")
-        result = resume_capture_on(hw, cfg, tmp_path / "b", assume_parked=True)  # the operator parked it
-        assert result.shots_taken == 8
+    def alarm_at_shot_3(done, total):
+        if done == 3:
+            controllers[-1].sim_raise_alarm(1)
 
-
-def resume_capture_on(hw, cfg, stack_dir, assume_parked):
-    """`resume_capture` on already open devices (the same controller, as on a real rig)."""
-    m = read_stack(stack_dir).manifest
-    plan = Plan(params_from_json(m["plan"]["params"]), m["plant_id"], tuple(Shot.from_json(s) for s in m["plan"]["shots"]))
-    return CaptureEngine(hw, cfg.capture, assume_parked=assume_parked).run(plan, StackWriter.resume(stack_dir))
+    with pytest.raises(CaptureFault, match="ALARM:1"):
+        run_capture(cfg, small_plan_file, "plant1", tmp_path / "a", progress=alarm_at_shot_3)
+    assert controllers[-1].sim_state() == "Alarm"
+    record = tmp_path / "data" / POSITION_LOST_FILE
+    assert f"{tmp_path / 'a'}: GrblAlarm at shot 3" in record.read_text()
+    with pytest.raises(CaptureFault) as info:
+        run_capture(cfg, small_plan_file, "plant2", tmp_path / "b")
+    assert isinstance(info.value.cause, PositionLost) and info.value.shot_index is None
+    assert "(Alarm:11, as grblHAL reports after a reset) after the last capture lost the position" in str(info.value)
+    assert "then run again with --parked" in str(info.value)
+    np.testing.assert_array_equal(controllers[-1].sim_true_axes_mm(), np.zeros(4))  # never homed, never moved
+    assert not read_stack(tmp_path / "b").images and read_stack(tmp_path / "b").manifest["position_lost"]
+    result = resume_capture(tmp_path / "b", assume_parked=True)  # the operator parked it
+    assert result.shots_taken == 8 and not record.exists()
+    resume_capture(tmp_path / "a")  # homed since: no --parked needed
+    assert read_stack(tmp_path / "a").complete

@@ -34,7 +34,8 @@ def moderate_sim():
     return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, time_scale=2.0))
 
 
-def capture_with_fault_in_motion(cfg, plan_file, out, inject, stop_enabled=True, raises=CaptureFault):
+def capture_with_fault_in_motion(cfg, plan_file, out, inject, stop_enabled=True, raises=CaptureFault,
+                                 ctrl_c_in_stop=False):
     """Capture plant1 (under `stop_signals`, as `rig capture` runs); while the base moves towards
     shot 2, inject the fault. Returns the `raises` exception and what the simulated devices did:
     axes and path speed when the safe stop began, axes once they came to rest, servo positions
@@ -51,6 +52,9 @@ def capture_with_fault_in_motion(cfg, plan_file, out, inject, stop_enabled=True,
             seen["stop_axes"] = sims.grbl.sim_true_axes_mm()
             seen["stop_speed"] = sims.grbl.sim_speed_mm_s()
             seen["stop_servos"] = np.array([sims.bus.sim_true_position_rad(i) for i in ids])
+            if ctrl_c_in_stop:  # the operator's Ctrl-C lands as the fault's safe stop begins
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.01)  # the handler runs here
             if stop_enabled:
                 real_stop()
 
@@ -193,3 +197,15 @@ def test_ctrl_c_during_a_base_move_stops_the_winches_mid_move(taps, stop_enabled
     assert stack.status == "incomplete"
     assert stack.manifest["incomplete_reason"] == "interrupted at shot 2 (stack 1, 90 deg, shot 0)"
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handlers are back
+
+
+def test_a_ctrl_c_during_a_faults_safe_stop_does_not_cut_it_short(small_plan_file, tmp_path):
+    """A servo fault mid-move, and Ctrl-C as its safe stop begins: the KeyboardInterrupt escaped
+    the stop (which catches Exception), leaving the winches running and the stack marked 'before
+    the first move'. The engine now tells the signal handler it is stopping."""
+    cfg = moderate_sim()
+    fault, seen = capture_with_fault_in_motion(cfg, small_plan_file, tmp_path / "s", SERVO_FAULTS[0][1],
+                                               ctrl_c_in_stop=True)
+    assert isinstance(fault.cause, HardwareFault) and fault.shot_index == 2
+    assert run_on_mm(seen) <= braking_mm(cfg, seen) + STOP_TOL_MM, (run_on_mm(seen), braking_mm(cfg, seen))
+    assert "at shot 2" in read_stack(tmp_path / "s").manifest["incomplete_reason"]

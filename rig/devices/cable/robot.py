@@ -141,27 +141,33 @@ class CableRobot:
         last ALARM:N this driver saw, else None (unknown)."""
         return status.substate if status.substate is not None else self._ctrl.alarm_code
 
-    def check_homing(self, assume_parked: bool = False) -> None:
+    def check_homing(self, assume_parked: bool = False, position_lost: str | None = None) -> None:
         """Raise `PositionLost` if homing now would set a wrong reference (see `home`); nothing moves."""
         status = self._ctrl.status()
         if status.state == "Alarm" and self._alarm_code(status) != 2:
-            self._check_homing_where_it_is(status, self._ctrl.settings(), assume_parked)
+            self._check_homing_where_it_is(status, self._ctrl.settings(), assume_parked, position_lost)
 
-    def _check_homing_where_it_is(self, status: GrblStatus, settings: dict, assume_parked: bool) -> None:
+    def _check_homing_where_it_is(self, status: GrblStatus, settings: dict, assume_parked: bool,
+                                  position_lost: str | None) -> None:
         code = self._alarm_code(status)
-        if code in POSITION_LOST_ALARMS and not assume_parked:
+        if assume_parked:
+            return
+        if code in POSITION_LOST_ALARMS or position_lost is not None:
+            why = (f"after ALARM:{code} ({alarm_message(code)})" if code in POSITION_LOST_ALARMS else
+                   f"(Alarm:{code}, as grblHAL reports after a reset) after the last capture lost the position: "
+                   f"{position_lost}")
             raise PositionLost(
-                f"{self._ctrl.name} is in Alarm after ALARM:{code} ({alarm_message(code)}): it lost its position "
-                "with the base away from its parking fixture, and homing where the base hangs would set a wrong "
-                "reference (every later pose tag would be off). Park the base in its fixture (jog it there or "
-                "lower it by hand), then run again with --parked", code)
+                f"{self._ctrl.name} is in Alarm {why}: the base was left away from its parking fixture, and homing "
+                "where it hangs would set a wrong reference (every later pose tag would be off). Park the base in "
+                "its fixture (jog it there or lower it by hand), then run again with --parked", code)
         if code is None and not int(settings.get(10, 0)) & ALARM_SUBSTATE_BIT:
             logger.warning("%s does not report its alarm code ($10 bit 10, alarm substate, is off): homing where the "
                            "base is, as after a power-up; set that bit so that rig can refuse to home a base left "
                            "away from its fixture by an alarm", self._ctrl.name)
 
     def home(self, timeout_s: float | None = None, park_speed_m_s: float = 0.05,
-             park_accel_m_s2: float = 0.1, assume_parked: bool = False) -> np.ndarray:
+             park_accel_m_s2: float = 0.1, assume_parked: bool = False,
+             position_lost: str | None = None) -> np.ndarray:
         """Check the winch settings (if `winches` were given), bring the base into its parking
         fixture if the controller still knows where it is (Idle: homed earlier, e.g. before a
         fault; `$H` with the base hanging elsewhere would trip every tension switch at once and
@@ -181,7 +187,7 @@ class CableRobot:
             self._ctrl.unlock()
             status = self._ctrl.status()
         if status.state == "Alarm":
-            self._check_homing_where_it_is(status, settings, assume_parked)
+            self._check_homing_where_it_is(status, settings, assume_parked, position_lost)
         if status.state == "Idle":
             if self._ref_mm is None:  # homed by an earlier process: the origin its build sets
                 self._ref_mm = np.full(4, pulloff if self._force_origin else 0.0)

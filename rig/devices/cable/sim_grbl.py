@@ -289,6 +289,10 @@ class SimGrblController(PtyDevice):
             self._send(f"ALARM:{code}")
         elif self._state != "Alarm":
             self._state = "Idle"
+        elif self._settings[22] and self._alarm_code not in (None, 2, 11):
+            # grblHAL: the reset after a lost position clears the homed flags, so the controller
+            # comes back asking for homing (Alarm:11), no longer saying which alarm lost it
+            self._alarm_code = 11
         self._modal = Modal()
         self._send(b"")
         self._send(GREETING)
