@@ -251,30 +251,37 @@ def dataset_from_folder(folder: str | Path, intrinsics_file: str | Path | None =
 
 
 def _one_camera(views: list[ViewInput], sources: list[str]) -> tuple[list[ViewInput], list[str], list[tuple[str, str]]]:
-    """A folder whose focal length is estimated in the bundle, which fits one shared camera: the
-    photos of another size than most are skipped (with the reason), and a photo without an EXIF
-    focal takes the EXIF focal of the others of its size (one stripped photo made every image
-    fail on 'one shared camera'). Returns the views, their sources and the skipped (name, reason)."""
-    sizes = Counter((v.intrinsics.width_px, v.intrinsics.height_px) for v in views if v.intrinsics is not None)
-    if not sizes:
+    """A folder where some photos have no EXIF focal: each takes the EXIF focal of the photos of
+    its size when those agree (one stripped photo made every image fail on 'one shared camera');
+    if a guess remains, the focal is estimated in the bundle, which fits one shared camera, so the
+    photos of another size than most are skipped with the reason. Returns the views, their
+    sources and the skipped (name, reason)."""
+    def size(v: ViewInput) -> tuple[int, int]:
+        return v.intrinsics.width_px, v.intrinsics.height_px
+
+    views, sources = list(views), list(sources)
+    for wh in {size(v) for v in views if v.intrinsics is not None}:
+        focals = [v.intrinsics.K[0, 0] for v, src in zip(views, sources) if src == "exif" and size(v) == wh]
+        if not focals or max(focals) > 1.01 * min(focals):  # none, or a zoom / several lenses: no one focal
+            continue
+        f = float(np.median(focals))
+        for k, (v, src) in enumerate(zip(views, sources)):
+            if src == "guess" and size(v) == wh:
+                views[k], sources[k] = replace(v, intrinsics=centred_intrinsics(f, *wh)), "exif"
+                logger.info("%s: no EXIF focal length, takes the %.1f px of the other %dx%d photos", v.name, f, *wh)
+    if "guess" not in sources:
         return views, sources, []
+    sizes = Counter(size(v) for v in views if v.intrinsics is not None)
     (w, h), n = sizes.most_common(1)[0]
     kept, kept_sources, skipped = [], [], []
     for v, src in zip(views, sources):
-        if v.intrinsics is not None and (v.intrinsics.width_px, v.intrinsics.height_px) != (w, h):
+        if v.intrinsics is not None and size(v) != (w, h):
             skipped.append((v.name, f"{v.intrinsics.width_px}x{v.intrinsics.height_px} px where {n} photos are "
                                     f"{w}x{h}: a focal length estimated in the bundle is one camera's "
                                     "(give --intrinsics to use every size)"))
             continue
         kept.append(v)
         kept_sources.append(src)
-    focals = [v.intrinsics.K[0, 0] for v, src in zip(kept, kept_sources) if src == "exif"]
-    if focals and "guess" in kept_sources:
-        f = float(np.median(focals))
-        logger.info("photos without an EXIF focal length take the others' %.1f px", f)
-        kept = [replace(v, intrinsics=centred_intrinsics(f, w, h)) if src == "guess" else v
-                for v, src in zip(kept, kept_sources)]
-        kept_sources = ["exif" if src == "guess" else src for src in kept_sources]
     if skipped:
         logger.warning("%d photos skipped for their size: %s", len(skipped), "; ".join(f"{n_}: {r}" for n_, r in skipped[:3]))
     return kept, kept_sources, skipped

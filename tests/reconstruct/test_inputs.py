@@ -83,6 +83,17 @@ def test_a_self_calibrated_folder_is_one_camera(tmp_path):
         Image.fromarray(noise_image(20 + k, 80, 60)).save(folder / f"e{k}.jpg", exif=exif)
     ds = load_dataset(folder)
     assert {v.intrinsics.K[0, 0] for v in ds.views} == {80.0} and ds.intrinsics_source == "exif"
+    # photos of another size with their own EXIF focal are a second camera with known intrinsics: kept
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for k in range(6):
+        Image.fromarray(noise_image(30 + k, 100, 75)).save(mixed / f"a{k}.jpg", exif=exif)
+    for k in range(4):
+        Image.fromarray(noise_image(40 + k, 80, 60)).save(mixed / f"b{k}.jpg", exif=exif)
+    cv2.imwrite(str(mixed / "b9.png"), noise_image(50, 80, 60))  # stripped
+    ds = load_dataset(mixed)
+    assert len(ds.views) == 11 and not ds.skipped and not ds.intrinsics_estimated
+    assert {v.name: v.intrinsics.K[0, 0] for v in ds.views}["b9.png"] == 80.0
 
 
 def test_a_tiff_with_exif_and_a_header_claiming_too_many_pixels_do_not_crash(tmp_path):
@@ -129,9 +140,8 @@ def test_no_intrinsics_guess_and_exif(tmp_path):
     by = {v.name: v for v in ds.views}
     assert by["exif.jpg"].intrinsics.K[0, 0] == pytest.approx(40.0)
     assert by["f35.jpg"].intrinsics.K[0, 0] == pytest.approx(80.0)
-    # the photos without an EXIF focal take the others' (median 60 px): one camera, not two guesses
-    assert by["00.png"].intrinsics.K[0, 0] == pytest.approx(60.0) and by["01.png"].intrinsics.K[0, 0] == pytest.approx(60.0)
-    assert ds.intrinsics_source == "exif" and not ds.intrinsics_estimated
+    # two EXIF focals that disagree (a zoom) give the photos without one no focal to take: guessed
+    assert ds.intrinsics_source == "exif+guess" and ds.intrinsics_estimated
     assert exif_focal_px(folder / "00.png", 80, 60) is None
     # PNG: the eXIf chunk ahead of the pixel data (where PIL writes it) is read from the header
     Image.fromarray(noise_image(7, 80, 60)).save(folder / "exif.png", exif=exif.tobytes())
