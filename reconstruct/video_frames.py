@@ -125,11 +125,16 @@ class FrameSelection:
 
     @property
     def short(self) -> bool:
-        return (not self.stopped_early and self.frames_listed is not None
-                and self.frames_read < self.frames_listed - SHORT_TOLERANCE_FRAMES)
+        if self.stopped_early or self.frames_listed is None:
+            return False
+        slack = max(SHORT_TOLERANCE_FRAMES, SHORT_TOLERANCE_SHARE * self.frames_listed)
+        return self.frames_read < self.frames_listed - slack
 
 
-SHORT_TOLERANCE_FRAMES = 1  # containers may list a frame more than they decode
+# containers list a duration x fps estimate, often a few frames more than they decode (173 listed,
+# 171 decoded): short means more than 5 frames or 2 % missing
+SHORT_TOLERANCE_FRAMES = 5
+SHORT_TOLERANCE_SHARE = 0.02
 
 
 class _CountingCapture:
