@@ -77,7 +77,10 @@ class _NamedAsTarget(logging.Filter):
         self.tmp, self.target = str(tmp), str(target)
 
     def filter(self, record: logging.LogRecord) -> bool:
-        message = record.getMessage()
+        try:
+            message = record.getMessage()
+        except Exception:  # noqa: BLE001 - a malformed call is the handler's to report, as without the filter
+            return True
         if self.tmp in message:
             record.msg, record.args = message.replace(self.tmp, self.target), None
         return True
