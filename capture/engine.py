@@ -26,7 +26,7 @@ from capture.plans import Plan, Shot
 from capture.signals import stopping
 from capture.stack import StackWriter
 from rig.core.errors import LimitError, RigError
-from rig.devices.cable.grbl_protocol import POSITION_LOST_ALARMS, GrblAlarm
+from rig.devices.cable.grbl_protocol import GrblAlarm, loses_position as alarm_loses_position
 from rig.devices.cable.robot import PositionLost
 from rig.devices.config import CaptureSettings
 from rig.devices.model import MeasuredPose, ShotSolution
@@ -198,7 +198,7 @@ class CaptureEngine:
 def loses_position(exc: BaseException) -> bool:
     """A fault after which the winch controller's position is not the base's: an alarm that cut
     the motion (grblHAL then reports only Alarm:11 after its reset), or a refused homing."""
-    return isinstance(exc, PositionLost) or (isinstance(exc, GrblAlarm) and exc.code in POSITION_LOST_ALARMS)
+    return isinstance(exc, PositionLost) or (isinstance(exc, GrblAlarm) and alarm_loses_position(exc.code))
 
 
 def _where(current: Shot | None, done: set[int]) -> str:

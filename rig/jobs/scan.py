@@ -23,10 +23,9 @@ from typing import Any
 
 from capture.errors import CaptureError
 from capture.plans import load_plan_params
+from capture.engine import loses_position
 from capture.run import resume_capture, run_capture
 from capture.signals import CaptureStopped, stop_signals
-from rig.devices.cable.grbl_protocol import POSITION_LOST_ALARMS, GrblAlarm
-from rig.devices.cable.robot import PositionLost
 from capture.stack import COMPLETE, MANIFEST
 from rig.core.errors import RigError
 from rig.core.ids import check_id
@@ -176,13 +175,7 @@ def _set_plant(queue: JobQueue, scan_id: int, plant_id: str, **values: Any) -> N
 def _ends_the_scan(exc: BaseException) -> bool:
     """SIGTERM, or a winch controller that lost its position away from the parking fixture (an
     alarm mid-move, an e-stop, a refused homing): no further plant is moved to."""
-    cause = getattr(exc, "cause", None)
-    for e in (exc, cause):
-        if isinstance(e, (CaptureStopped, PositionLost)):
-            return True
-        if isinstance(e, GrblAlarm) and e.code in POSITION_LOST_ALARMS:
-            return True
-    return False
+    return any(isinstance(e, CaptureStopped) or loses_position(e) for e in (exc, getattr(exc, "cause", None)))
 
 
 def _scan_plant(queue: JobQueue, cfg: RigConfig, plan: str, plan_stem: str, scan_id: int, row: PlantResult,

@@ -78,10 +78,18 @@ ALARM_MESSAGES: dict[int, str] = {
     11: "homing required (grblHAL): execute homing ($H) to continue",
 }
 
-# Alarms after which the controller's position is no longer the base's (the motion was cut, or a
-# homing cycle failed), so homing where the base now hangs would set a wrong reference. Not here:
-# 2 (soft limit: position retained) and 11 (grblHAL's power-up "homing required").
-POSITION_LOST_ALARMS = frozenset({1, 3, 6, 7, 8, 9, 10})
+# Alarms after which the controller's position is still the base's: 2 (soft limit: the motion was
+# held before the target), 4 and 5 (a probe cycle's failures, motion stopped as planned) and 11
+# (grblHAL's "homing required", at power-up, or after the reset that follows a lost position:
+# the capture layer's record tells which). Every other alarm, known or not (1 hard limit, 3 reset
+# in motion, 6-9 homing failed, 10 e-stop, grblHAL's 12-18: limits engaged, motor fault, ...), is
+# taken to have lost it: homing where the base then hangs would set a wrong reference.
+POSITION_KEPT_ALARMS = frozenset({2, 4, 5, 11})
+
+
+def loses_position(code: int | None) -> bool:
+    """Whether ALARM:`code` leaves the controller's position no longer the base's (None: no alarm)."""
+    return code is not None and code not in POSITION_KEPT_ALARMS
 ALARM_SUBSTATE_BIT = 1 << 10  # grblHAL $10 bit: the status report says Alarm:N, not just Alarm
 
 STATES = ("Idle", "Run", "Hold", "Jog", "Alarm", "Door", "Check", "Home", "Sleep", "Tool")

@@ -29,10 +29,10 @@ from rig.devices.cable.grbl import GrblController
 from rig.devices.cable.grbl_protocol import (
     ALARM_SUBSTATE_BIT,
     GRBL_AXES,
-    POSITION_LOST_ALARMS,
     GrblStatus,
     WinchSpec,
     alarm_message,
+    loses_position,
 )
 from rig.devices.cable.kinematics import (
     CableRobotGeometry,
@@ -152,8 +152,8 @@ class CableRobot:
         code = self._alarm_code(status)
         if assume_parked:
             return
-        if code in POSITION_LOST_ALARMS or position_lost is not None:
-            why = (f"after ALARM:{code} ({alarm_message(code)})" if code in POSITION_LOST_ALARMS else
+        if loses_position(code) or position_lost is not None:
+            why = (f"after ALARM:{code} ({alarm_message(code)})" if loses_position(code) else
                    f"(Alarm:{code}, as grblHAL reports after a reset) after the last capture lost the position: "
                    f"{position_lost}")
             raise PositionLost(
@@ -174,7 +174,7 @@ class CableRobot:
         give a wrong reference), run `$H`, read the homed origin (MPos) and the pull-off `$27`
         back, and the soft limits ($20, $130..); return the base position. A controller in
         Alarm is homed where it is (the base is in its fixture after a power-up) unless its alarm
-        lost the position mid-motion (`POSITION_LOST_ALARMS`: `PositionLost`, unless the operator
+        lost the position mid-motion (`grbl_protocol.loses_position`: `PositionLost`, unless the operator
         says with `assume_parked` that the base is back in its fixture); ALARM:2 (soft limit)
         keeps the position, so it is unlocked and parked first."""
         settings = self._ctrl.settings()
