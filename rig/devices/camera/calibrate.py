@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,7 @@ import numpy as np
 from rig.core.camera import Intrinsics, project_points
 from rig.core.errors import CalibrationError
 from rig.core.geometry import invert_transform, look_at
+from rig.core.images import image_size_px
 from rig.core.intrinsics_file import write_intrinsics_file
 from rig.devices.camera.render import render
 from rig.devices.camera.scene import checkerboard_corners_m, make_checkerboard_scene
@@ -79,6 +81,14 @@ def _load(item: np.ndarray | str | Path, index: int) -> tuple[str, np.ndarray | 
     return str(item), cv2.imread(str(item), cv2.IMREAD_COLOR)
 
 
+def _most_common_size(items: Sequence[np.ndarray | str | Path]) -> tuple[int, int] | None:
+    """(width, height) of most views (file headers, not decoded), the earliest on a tie: one odd
+    photo listed first set the size and every other view was rejected."""
+    sizes = [(int(it.shape[1]), int(it.shape[0])) if isinstance(it, np.ndarray) else image_size_px(it) for it in items]
+    counts = Counter(s for s in sizes if s is not None)
+    return max(counts, key=lambda s: (counts[s], -sizes.index(s))) if counts else None
+
+
 STD_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
 
@@ -122,24 +132,24 @@ def calibrate(images_or_paths: Sequence[np.ndarray | str | Path], cols: int, row
     k3 fits noise on a mild lens. `target` (default: a chessboard of `cols` x `rows` inner
     corners and `square_mm`) names the pattern (`rig.devices.camera.targets`).
 
-    Views that cannot be read, have another size than the first readable one, or show no board
+    Views that cannot be read, have another size than most views, or show no board
     are rejected with a reason; after a first solve, views whose RMS error exceeds
     `max_view_rms_px` are rejected and the solve repeated. Raises CalibrationError naming the
     rejected files when fewer than `min_views` views remain.
     """
     target = target or TargetSpec("chessboard", cols, rows, square_mm)
     names, object_pts, image_pts, rejected = [], [], [], []
-    size = None
+    size = _most_common_size(images_or_paths)
     for index, item in enumerate(images_or_paths):
         name, image = _load(item, index)
         if image is None:
             rejected.append((name, "cannot read image file"))
             continue
         h, w = image.shape[:2]
-        if size is None:
+        if size is None:  # no header could be read ahead: the first decoded view sets it
             size = (w, h)
         elif (w, h) != size:
-            rejected.append((name, f"size {w}x{h} differs from the first view's {size[0]}x{size[1]}"))
+            rejected.append((name, f"size {w}x{h} differs from most views' {size[0]}x{size[1]}"))
             continue
         found = detect_target(image, target, find_board_corners)
         if found is None:

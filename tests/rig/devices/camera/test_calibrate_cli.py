@@ -123,3 +123,14 @@ def test_a_named_pipe_is_refused_not_read_for_ever(tmp_path):
     assert r.exit_code == 2 and "is neither a folder nor a regular file" in r.output, r.output
     r = CliRunner().invoke(main, ["frames", str(fifo), "--rate", "1", "--out", str(tmp_path / "f")])
     assert r.exit_code == 2 and "is not a regular file (a folder, pipe or device)" in r.output, r.output
+
+
+def test_the_odd_sized_view_is_rejected_not_the_majority(tmp_path):
+    """One 800x600 photo named first set the size, and the ten 640x480 views were all rejected."""
+    views = render_board_views(TRUE, 9, 6, 0.025, 10, np.random.default_rng(3), max_tilt_deg=50)
+    folder = _write(views, tmp_path / "views")
+    cv2.imwrite(str(folder / "a_odd.png"), cv2.resize(views[0], (800, 600)))
+    r = CliRunner().invoke(main, ["calibrate", str(folder), "--board", "9x6", "--square-mm", "25",
+                                  "--out", str(tmp_path / "K.yaml")])
+    assert r.exit_code == 3, r.output
+    assert "from 10 of 11 images" in r.output and "a_odd.png: size 800x600 differs from most views' 640x480" in r.output
