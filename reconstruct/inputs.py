@@ -22,6 +22,7 @@ image and continues. Downscaling adjusts the intrinsics with `Intrinsics.scaled`
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from collections import Counter
 from dataclasses import dataclass, replace
@@ -234,20 +235,52 @@ def dataset_from_folder(folder: str | Path, intrinsics_file: str | Path | None =
     if intrinsics_file is not None:
         K, dist, file_size = read_given_intrinsics(intrinsics_file)
         given = f"file:{intrinsics_file}"
+    paths, skipped = _distinct_files(paths)
     views, sources = [], []
     for p in paths:
         intr, src = _intrinsics_for(p, image_size_px(p), K, dist, file_size)
         views.append(ViewInput(p.name, str(p), intr))
         sources.append(src)
-    skipped: list[tuple[str, str]] = []
     if K is None and "guess" in sources:
-        views, sources, skipped = _one_camera(views, sources)
+        views, sources, odd = _one_camera(views, sources)
+        skipped += odd
         kept = {v.name for v in views}
         paths = [p for p in paths if p.name in kept]
     source, estimated = _sources(sources, given)
     logger.info("folder %s: %d images, intrinsics from %s", folder, len(views), source)
     dataset = Dataset(tuple(views), str(folder), "folder", source, estimated, skipped=tuple(skipped))
     return dataset if gps_priors is False else _with_gps_priors(dataset, paths, gps_priors is True)
+
+
+def _distinct_files(paths: list[Path]) -> tuple[list[Path], list[tuple[str, str]]]:
+    """`paths` without the files that are another one again (a link to it, or a byte-identical
+    copy: a second camera at the same pose adds nothing), and those as (name, reason). Only files
+    of equal size are read to compare."""
+    by_size: dict[int, list[Path]] = {}
+    for p in paths:
+        try:
+            by_size.setdefault(p.stat().st_size, []).append(p)
+        except OSError:
+            pass  # unreadable: the load says why
+    first: dict[tuple, Path] = {}
+    dropped: list[tuple[str, str]] = []
+    for group in by_size.values():
+        if len(group) < 2:
+            continue
+        for p in group:
+            try:
+                key = (hashlib.sha256(p.read_bytes()).digest(),)
+            except OSError:
+                continue
+            if key in first:
+                dropped.append((p.name, f"the same image as {first[key].name} (a copy or a link)"))
+            else:
+                first[key] = p
+    if dropped:
+        logger.warning("%d images are copies of others and are skipped: %s", len(dropped),
+                       "; ".join(f"{n}: {r}" for n, r in dropped[:3]))
+    gone = {n for n, _ in dropped}
+    return [p for p in paths if p.name not in gone], dropped
 
 
 def _one_camera(views: list[ViewInput], sources: list[str]) -> tuple[list[ViewInput], list[str], list[tuple[str, str]]]:

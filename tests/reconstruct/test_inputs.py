@@ -241,3 +241,17 @@ def test_an_image_under_sixteen_pixels_is_skipped_as_too_small(tmp_path):
     cv2.imwrite(str(tmp_path / "tiny.png"), noise_image(1, 10, 10))
     loaded = load_image(ViewInput("tiny.png", str(tmp_path / "tiny.png"), None))
     assert loaded.image is None and loaded.reason == "image tiny.png: 10x10 px is too small (a side under 16 px)"
+
+
+def test_copies_and_links_of_a_photo_are_skipped_as_the_same_image(tmp_path):
+    """A byte-identical copy or a symlink to a photo was registered as a second camera at the same
+    pose, exit 0 and no word."""
+    import shutil
+
+    folder = write_folder(tmp_path / "imgs", n=3, w=80, h=60)
+    shutil.copy(folder / "00.png", folder / "03.png")
+    (folder / "04.png").symlink_to(folder / "01.png")
+    ds = load_dataset(folder)
+    assert [v.name for v in ds.views] == ["00.png", "01.png", "02.png"]
+    assert sorted(ds.skipped) == [("03.png", "the same image as 00.png (a copy or a link)"),
+                                  ("04.png", "the same image as 01.png (a copy or a link)")]
