@@ -25,6 +25,7 @@ from rig.core.geometry import rot_axis_angle, umeyama_similarity
 logger = logging.getLogger(__name__)
 
 LINE_SPREAD_RATIO = 0.05  # centres whose spread across their line is below this share of the spread along it
+LINE_SPREAD_SIGMAS = 2.0  # or whose RMS distance from it is within this many fix sigmas: the fixes' noise
 MISFIT_SIGMAS = 3.0  # a median centre residual above this many fix sigmas is a misfit
 MIN_CONSISTENCY = 0.5  # |mean of unit directions across the line| needed to choose the roll by it
 
@@ -41,10 +42,13 @@ def _similarity_T(scale: float, R: np.ndarray, t: np.ndarray):
     return moved
 
 
-def _line_axis(points: np.ndarray) -> np.ndarray | None:
-    """(3,) unit direction of the line `points` (N, 3) lie along, or None when they spread across it."""
+def _line_axis(points: np.ndarray, sigma_m: float) -> np.ndarray | None:
+    """(3,) unit direction of the line `points` (N, 3) lie along, or None when they spread across
+    it by more than a share of its length and more than the fixes' noise (`sigma_m`): a 35 m strip
+    under 3 m GPS noise leaves the turn about it to the noise as surely as a perfect line does."""
     sv, vt = np.linalg.svd(points - points.mean(axis=0), full_matrices=False)[1:]
-    return vt[0] if sv[1] < LINE_SPREAD_RATIO * sv[0] else None
+    across_rms_m = float(np.hypot(sv[1], sv[2])) / np.sqrt(len(points))
+    return vt[0] if sv[1] < LINE_SPREAD_RATIO * sv[0] or across_rms_m < LINE_SPREAD_SIGMAS * sigma_m else None
 
 
 def _roll_about_line(world_T_cams: list[np.ndarray], axis: np.ndarray) -> tuple[np.ndarray | None, str]:
@@ -79,7 +83,7 @@ def georeference(back: BackEndResult, priors_world_T_cam: Sequence[np.ndarray], 
         logger.warning("georeference: not applied: %s", exc)
         return replace(back, georeference={"applied": False, "reason": f"{len(reg)} registered cameras: {exc}"})
     section: dict = {"applied": True, "cameras": len(reg)}
-    axis = _line_axis(tagged)
+    axis = _line_axis(tagged, sigma_m)
     if axis is not None:  # x' = Q (scale R x + t - c) + c: a turn Q about the line through c
         c = tagged.mean(axis=0)
         Q, cue = _roll_about_line([_similarity_T(scale, R, t)(back.world_T_cams[k]) for k in reg], axis)

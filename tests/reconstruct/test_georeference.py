@@ -55,19 +55,21 @@ def _strip(rng, flip: np.ndarray, n: int = 8, jitter_m: float = 0.01):
     return back, fixes
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_a_single_straight_strip_is_turned_so_that_its_cameras_look_down(seed):
-    """A straight strip leaves the turn about the flight line to the fixes' centimetres: the
-    model came out with its cameras looking up and the ground 38 m above them."""
+@pytest.mark.parametrize("seed, jitter_m", [(0, 0.01), (1, 0.01), (2, 0.01), (3, 0.01), (4, 3.0), (5, 3.0), (6, 3.0)])
+def test_a_single_straight_strip_is_turned_so_that_its_cameras_look_down(seed, jitter_m):
+    """A straight strip leaves the turn about the flight line to the fixes' noise: the model came
+    out with its cameras looking up and the ground 38 m above them. With GPS at its 3 m noise the
+    35 m strip is no line by its shape, only against that noise."""
     rng = np.random.default_rng(seed)
     flip = rotation_from_rotvec(rng.normal(0, 2.0, 3))
-    back, fixes = _strip(rng, flip)
+    back, fixes = _strip(rng, flip, jitter_m=jitter_m)
     out = georeference(back, fixes, 3.0)
+    down = -0.999 if jitter_m < 0.1 else -0.95  # 3 m fixes on a 35 m line tilt it by degrees; up was the fault
     for T in out.world_T_cams:
-        assert T[2, 2] < -0.999, T  # the optical axis points down
+        assert T[2, 2] < down, T  # the optical axis points down
     g = out.georeference
     assert g["applied"] and g["along_one_line"] and g["roll_about_line"] == "the cameras' reversed optical axis"
-    assert g["centre_residual_median_m"] < 0.05 and "misfit" not in g
+    assert g["centre_residual_median_m"] < 3 * jitter_m + 0.02 and "misfit" not in g
 
 
 def test_a_fix_far_off_is_reported_as_a_misfit():
