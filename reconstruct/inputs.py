@@ -253,15 +253,17 @@ def dataset_from_folder(folder: str | Path, intrinsics_file: str | Path | None =
 
 
 def _distinct_files(paths: list[Path]) -> tuple[list[Path], list[tuple[str, str]]]:
-    """`paths` without the files that are another one again (a link to it, or a byte-identical
-    copy: a second camera at the same pose adds nothing), and those as (name, reason). Only files
-    of equal size are read to compare."""
+    """`paths` without the images that are another one again (a link to it, or a byte-identical
+    copy: a second camera at the same pose adds nothing), and those as (name, reason). Only image
+    files of equal size are read to compare; a file that is no image is left to the load's reason."""
     by_size: dict[int, list[Path]] = {}
     for p in paths:
         try:
-            by_size.setdefault(p.stat().st_size, []).append(p)
+            size = p.stat().st_size
         except OSError:
-            pass  # unreadable: the load says why
+            continue  # unreadable: the load says why
+        if image_size_px(p) is not None:  # a file that is no image is reported as such, not as a copy
+            by_size.setdefault(size, []).append(p)
     first: dict[tuple, Path] = {}
     dropped: list[tuple[str, str]] = []
     for group in by_size.values():
