@@ -26,7 +26,7 @@ import numpy as np
 from reconstruct.epipolar import essential_rotations
 from reconstruct.errors import InputError
 from reconstruct.guard import estimator_failure, finite_rows
-from reconstruct.inputs import centred_intrinsics
+from reconstruct.view_intrinsics import centred_intrinsics
 from rig.core.camera import Intrinsics
 from rig.core.geometry import rotation_angle_deg
 

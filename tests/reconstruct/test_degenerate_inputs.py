@@ -13,7 +13,8 @@ from reconstruct.config import PipelineConfig
 from reconstruct.features import SiftConfig
 from reconstruct.focal import pair_fundamental
 from reconstruct.incremental import _essential_pose, _register, IncrementalConfig
-from reconstruct.inputs import guess_intrinsics, load_dataset
+from reconstruct.inputs import load_dataset
+from reconstruct.view_intrinsics import guess_intrinsics
 from reconstruct.pipeline import ReconstructionResult, reconstruct
 from reconstruct.tasks import ImageFeatures, extract_features, fit_pair_fundamental, match_pair, verify_pair
 from rig.core.geometry import undistorted_pixels

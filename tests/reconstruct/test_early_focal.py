@@ -8,7 +8,7 @@ import pytest
 
 from reconstruct.early_focal import EarlyFocal
 from reconstruct.focal import SelfCalibrationConfig
-from reconstruct.inputs import centred_intrinsics, guess_intrinsics
+from reconstruct.view_intrinsics import centred_intrinsics, guess_intrinsics
 from reconstruct.types import ViewInput
 from test_focal import F_TRUE, _fundamental, _K, _ring
 

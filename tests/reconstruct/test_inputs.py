@@ -10,7 +10,8 @@ from PIL import Image
 
 from capture.stack import StackWriter
 from reconstruct.errors import InputError
-from reconstruct.inputs import FOCAL_GUESS_FACTOR, exif_focal_px, load_dataset, load_image, read_given_intrinsics
+from reconstruct.inputs import load_dataset, load_image
+from reconstruct.view_intrinsics import FOCAL_GUESS_FACTOR, exif_focal_px, read_given_intrinsics
 
 K = np.array([[500.0, 0.0, 319.5], [0.0, 510.0, 239.5], [0.0, 0.0, 1.0]])
 
