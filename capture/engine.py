@@ -175,15 +175,9 @@ class CaptureEngine:
         return CaptureResult(str(writer.path), len(writer.done_indices), total)
 
     def _mark(self, writer: StackWriter, reason: str, position_lost: bool = False) -> str:
-        """Record `reason` in the stack; the reason, with why it could not be recorded if the
-        manifest could not be written (a full or read-only disk): the fault still goes up."""
+        """`mark_incomplete` for this run: its position is still lost if it never homed."""
         self.ended_with = reason
-        try:
-            writer.mark_incomplete(reason, position_lost or (self.position_lost is not None and not self.homed))
-        except OSError as exc:
-            logger.error("stack %s: the incomplete reason could not be recorded: %s", writer.path, exc)
-            return f"{reason}; the stack's manifest could not record this ({exc.strerror or exc})"
-        return reason
+        return mark_incomplete(writer, reason, position_lost or (self.position_lost is not None and not self.homed))
 
     def _safe_stop(self) -> str | None:
         """Stop every motion; returns what could not be stopped (None when all stopped)."""
@@ -193,6 +187,17 @@ class CaptureEngine:
             logger.error("safe stop incomplete: %s", exc)
             return f"{type(exc).__name__}: {exc}"
         return None
+
+
+def mark_incomplete(writer: StackWriter, reason: str, position_lost: bool = False) -> str:
+    """Record `reason` in the stack; the reason, with why it could not be recorded if the
+    manifest could not be written (a full or read-only disk): the fault still goes up."""
+    try:
+        writer.mark_incomplete(reason, position_lost)
+    except OSError as exc:
+        logger.error("stack %s: the incomplete reason could not be recorded: %s", writer.path, exc)
+        return f"{reason}; the stack's manifest could not record this ({exc.strerror or exc})"
+    return reason
 
 
 def loses_position(exc: BaseException) -> bool:

@@ -14,7 +14,7 @@ import logging
 from pathlib import Path
 from typing import Callable
 
-from capture.engine import CaptureEngine, CaptureResult
+from capture.engine import CaptureEngine, CaptureResult, mark_incomplete
 from capture.plans import Plan, Shot, load_plan_params, make_plan, params_from_json, params_to_json
 from capture.signals import stop_signals
 from capture.stack import StackWriter, read_stack
@@ -90,11 +90,8 @@ def _execute(rig: RigConfig, plan: Plan, writer: StackWriter, progress: Progress
         except BaseException as exc:
             if writer.manifest["status"] == "in_progress" and (engine is None or engine.ended_with is None):
                 why = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
-                try:
-                    writer.mark_incomplete(f"{why} before the first move ({len(writer.done_indices)} of "
-                                           f"{len(plan.shots)} shots present)", position_lost=lost is not None)
-                except OSError as mark_exc:  # a full disk must not hide the fault
-                    logger.error("stack %s: the incomplete reason could not be recorded: %s", writer.path, mark_exc)
+                mark_incomplete(writer, f"{why} before the first move ({len(writer.done_indices)} of "
+                                        f"{len(plan.shots)} shots present)", lost is not None)
             raise
         finally:
             _record_position(rig, writer, engine)

@@ -141,19 +141,19 @@ def _distinct_files(paths: list[Path]) -> tuple[list[Path], list[tuple[str, str]
     by_size: dict[int, list[Path]] = {}
     for p in paths:
         try:
-            size = p.stat().st_size
+            by_size.setdefault(p.stat().st_size, []).append(p)
         except OSError:
-            continue  # unreadable: the load says why
-        if image_size_px(p) is not None:  # a file that is no image is reported as such, not as a copy
-            by_size.setdefault(size, []).append(p)
-    first: dict[tuple, Path] = {}
+            pass  # unreadable: the load says why
+    first: dict[bytes, Path] = {}
     dropped: list[tuple[str, str]] = []
     for group in by_size.values():
         if len(group) < 2:
             continue
         for p in group:
+            if image_size_px(p) is None:  # a file that is no image is reported as such, not as a copy
+                continue
             try:
-                key = (hashlib.sha256(p.read_bytes()).digest(),)
+                key = hashlib.sha256(p.read_bytes()).digest()
             except OSError:
                 continue
             if key in first:

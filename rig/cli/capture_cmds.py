@@ -10,7 +10,7 @@ import click
 
 from rig.cli.exit_codes import exit_error, exit_partial, on_interrupt, warn
 from rig.cli.progress import StageProgress, quiet, shot_progress
-from rig.cli.params import FiniteFloat
+from rig.cli.params import FiniteFloat, parked_option
 from rig.cli.root import load_config, main
 
 
@@ -169,8 +169,7 @@ def _done(result) -> None:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Stack directory (default: under the data directory).")
 @click.option("--resume", "resume_dir", type=click.Path(file_okay=False, exists=True), help="Continue an incomplete stack.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-@click.option("--parked", is_flag=True, help="The base is back in its parking fixture: home even though the winch "
-              "controller lost its position in an alarm (rig refuses otherwise).")
+@parked_option
 def capture_cmd(plan_name, config_file, plant, out_dir, resume_dir, no_progress, parked) -> None:
     """Drive the rig through a plan and write pose-tagged image stacks.
 
@@ -270,13 +269,13 @@ def calibrate_cmd(images, board, square_mm, pattern, marker_mm, dictionary, fit_
         if not (p.is_dir() or p.is_file()):  # a named pipe would block the read for ever
             raise click.BadParameter(f"{item} is neither a folder nor a regular file", param_hint="IMAGES")
         paths += image_files(p) if p.is_dir() else [p]
-    unique = list({p.resolve(): p for p in paths}.values())  # the same photo twice is not two views
+    unique = {p.resolve(): p for p in paths}  # the same photo twice is not two views
     if len(unique) < len(paths):
         warn(f"calibration: {len(paths) - len(unique)} of {len(paths)} images given more than once: each is used once")
-    paths = unique
+    paths = list(unique.values())
     if not paths:
         raise click.UsageError(f"no image files in {', '.join(images)}")
-    if Path(out_file).resolve() in {p.resolve() for p in paths}:
+    if Path(out_file).resolve() in unique:
         raise click.BadParameter(f"{out_file} is one of the input images: writing the intrinsics there would "
                                  "replace it", param_hint="--out")
     result = calibrate([str(p) for p in paths], cols, rows, square_mm, target=target, fix_k3=not fit_k3)

@@ -17,7 +17,7 @@ import click
 from rig.cli.exit_codes import ERROR, PARTIAL, exit_error, exit_interrupted, exit_partial, on_interrupt
 from rig.cli.progress import StageProgress, quiet
 from rig.cli.reconstruct_cmds import stack_group
-from rig.cli.params import FiniteFloat
+from rig.cli.params import FiniteFloat, parked_option
 from rig.cli.root import load_config, main
 
 config_option = click.option("--config", "config_file", envvar="RIG_CONFIG", type=click.Path(dir_okay=False),
@@ -217,8 +217,7 @@ def worker_cmd(mode, executor, slots, overlap, lease_s, stop_grace_s, nice, conf
               help="Plan preset name or plan YAML file ($RIG_PLAN).")
 @click.option("--resume", is_flag=True, help="Continue the bed's last unfinished scan if there is one (else start one).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-@click.option("--parked", is_flag=True, help="The base is back in its parking fixture: home even though the winch "
-              "controller lost its position in an alarm (rig refuses otherwise).")
+@parked_option
 @config_option
 @json_option
 def scan_cmd(bed, plan_name, resume, no_progress, parked, config_file, as_json) -> None:

@@ -20,3 +20,9 @@ class FiniteFloat(click.FloatRange):
 
 POSITIVE_S = FiniteFloat(min=0, min_open=True)
 """A duration in seconds, > 0."""
+
+parked_option = click.option(
+    "--parked", is_flag=True,
+    help="The base is back in its parking fixture: home even though the winch controller lost its position in an "
+         "alarm (rig refuses otherwise).")
+"""`rig capture` and `rig scan`: the operator's word that homing after a lost position is safe."""

@@ -53,8 +53,9 @@ def check_output_dir(target: str | os.PathLike[str], force: bool,
     path = Path(target)
     here = path.resolve()
     for source in inputs:
-        if here == Path(source).resolve() or here in Path(source).resolve().parents:
-            raise OutputHoldsInputError(f"output folder {path} {'is' if here == Path(source).resolve() else 'holds'} "
+        read = Path(source).resolve()
+        if here == read or here in read.parents:
+            raise OutputHoldsInputError(f"output folder {path} {'is' if here == read else 'holds'} "
                                         f"the input {source}: replacing it would delete the input; choose another --out")
     cwd = Path.cwd().resolve()
     if here == cwd or here in cwd.parents:  # its swap would take the shell's folder away

@@ -145,9 +145,12 @@ def stack_ids(stack_dir: Path) -> tuple[str, str]:
     return stack_dir.name, stack.manifest["plant_id"]
 
 
+STACK_KEY_PREFIX = "stack:"
+
+
 def stack_job_key(stack_dir: str | Path) -> str:
     """The queue key of a stack's job: its resolved path (one job per stack)."""
-    return f"stack:{Path(stack_dir).resolve()}"
+    return f"{STACK_KEY_PREFIX}{Path(stack_dir).resolve()}"
 
 
 def stack_job_notes(queue: JobQueue) -> dict[Path, str]:
@@ -156,10 +159,10 @@ def stack_job_notes(queue: JobQueue) -> dict[Path, str]:
     report's failed scans (a stack without a reconstruction was otherwise only 'not reconstructed')."""
     notes = {}
     for job in queue.list(("queued", "running", "failed", "dead")):
-        if job.kind != STACK_KIND.name or not job.key.startswith("stack:"):
+        if job.kind != STACK_KIND.name or not job.key.startswith(STACK_KEY_PREFIX):
             continue
         error = job.last_error or "no error recorded"
-        notes[Path(job.key.removeprefix("stack:"))] = {
+        notes[Path(job.key.removeprefix(STACK_KEY_PREFIX))] = {
             "queued": f"queued for reconstruction (job {job.id}), not yet reconstructed",
             "running": f"being reconstructed (job {job.id})",
             "failed": f"the reconstruction failed (job {job.id}, attempt {job.attempts} of {job.max_attempts}, "

@@ -90,6 +90,8 @@ POSITION_KEPT_ALARMS = frozenset({2, 4, 5, 11})
 def loses_position(code: int | None) -> bool:
     """Whether ALARM:`code` leaves the controller's position no longer the base's (None: no alarm)."""
     return code is not None and code not in POSITION_KEPT_ALARMS
+
+
 ALARM_SUBSTATE_BIT = 1 << 10  # grblHAL $10 bit: the status report says Alarm:N, not just Alarm
 
 STATES = ("Idle", "Run", "Hold", "Jog", "Alarm", "Door", "Check", "Home", "Sleep", "Tool")
