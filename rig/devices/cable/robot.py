@@ -97,6 +97,7 @@ class CableRobot:
         self._ref_mm: np.ndarray | None = None  # machine position of the switch trip points (homed)
         self._force_origin = bool(force_set_origin)  # the firmware build, for a controller homed earlier
         self._window_mm: tuple[np.ndarray, np.ndarray] | None = None  # grbl's soft limits, if on
+        self._warned_no_alarm_code = False  # the $10 bit 10 warning, once per robot (checked before and at $H)
 
     @property
     def geometry(self) -> CableRobotGeometry:
@@ -160,7 +161,8 @@ class CableRobot:
                 f"{self._ctrl.name} is in Alarm {why}: the base was left away from its parking fixture, and homing "
                 "where it hangs would set a wrong reference (every later pose tag would be off). Park the base in "
                 "its fixture (jog it there or lower it by hand), then run again with --parked", code)
-        if code is None and not int(settings.get(10, 0)) & ALARM_SUBSTATE_BIT:
+        if code is None and not int(settings.get(10, 0)) & ALARM_SUBSTATE_BIT and not self._warned_no_alarm_code:
+            self._warned_no_alarm_code = True
             logger.warning("%s does not report its alarm code ($10 bit 10, alarm substate, is off): homing where the "
                            "base is, as after a power-up; set that bit so that rig can refuse to home a base left "
                            "away from its fixture by an alarm", self._ctrl.name)
