@@ -220,6 +220,9 @@ class _DefaultCommandGroup(click.Group):
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
         if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
             args = [self.default, *args]
+        elif args and args[0] in self.commands and Path(args[0]).exists():  # as git warns of an ambiguous name
+            warn(f"'{args[0]}' is read as the subcommand 'rig {ctx.info_name} {args[0]}', although a file or folder "
+                 f"of that name is here: to use it as input, write ./{args[0]}")
         return super().parse_args(ctx, args)
 
 

@@ -190,3 +190,16 @@ def test_plan_show_preview_says_what_it_draws(tmp_path):
     assert "(path in shot order, stacks numbered, unreachable shots as red crosses)" in r.output
     image = cv2.imread(str(png))
     assert image.shape[1] > 2.5 * image.shape[0]  # 3D view, top view, height by shot side by side
+
+
+def test_a_folder_named_like_a_calibrate_subcommand_is_pointed_out(tmp_path, monkeypatch):
+    """`rig calibrate camera` with a photo folder called camera here: the word is the subcommand
+    (as it always was), and the warning says how to mean the folder instead."""
+    (tmp_path / "camera").mkdir()
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(main, ["calibrate", "camera", "--board", "9x6", "--square-mm", "25"])
+    assert r.exit_code == 2 and "Missing argument 'IMAGES...'" in r.output
+    assert ("'camera' is read as the subcommand 'rig calibrate camera', although a file or folder of that name is "
+            "here: to use it as input, write ./camera") in r.output
+    r = CliRunner().invoke(main, ["calibrate", "./camera", "--board", "9x6", "--square-mm", "25"])
+    assert r.exit_code == 2 and "no image files in ./camera" in r.output and "subcommand" not in r.output
