@@ -2,9 +2,14 @@
 
 States and transitions (anything else is a bug and raises CaptureError):
 
-    idle -> checking -> homing -> running -> done
+    idle -> checking -> homing -> running -> parking -> done
     checking -> faulted (a shot is unreachable: refused before any motion)
-    homing | running -> faulted (any device fault, e-stop, lost port, unreachable pose)
+    homing | running | parking -> faulted (any device fault, e-stop, lost port, unreachable pose)
+
+After the last shot the base returns to its parking fixture (as a CNC job ends at its park
+position): a base left hanging over the bed would be homed where it hangs after a power cut. The
+stack is complete once it is back; a fault on the way leaves it incomplete with every shot in
+it, and resuming it only homes (which parks first) and completes it.
 
 On a fault the engine stops every motion (`hardware.safe_stop()`), marks the stack incomplete with
 the reason and the shot, and re-raises as `CaptureFault`. `run()` on a resumed writer continues
@@ -39,6 +44,7 @@ class State(enum.Enum):
     CHECKING = "checking"
     HOMING = "homing"
     RUNNING = "running"
+    PARKING = "parking"
     DONE = "done"
     FAULTED = "faulted"
 
@@ -47,7 +53,8 @@ _TRANSITIONS = {
     State.IDLE: {State.CHECKING},
     State.CHECKING: {State.HOMING, State.FAULTED},
     State.HOMING: {State.RUNNING, State.FAULTED},
-    State.RUNNING: {State.DONE, State.FAULTED},
+    State.RUNNING: {State.PARKING, State.FAULTED},
+    State.PARKING: {State.DONE, State.FAULTED},
     State.DONE: set(),
     State.FAULTED: set(),
 }
@@ -70,6 +77,7 @@ class Hardware(Protocol):
     def solve_shot(self, shot: Shot) -> ShotSolution: ...
     def home(self, assume_parked: bool = False, position_lost: str | None = None) -> None: ...
     def move_to(self, solution: ShotSolution) -> None: ...
+    def park(self) -> None: ...
     def measure_pose(self) -> MeasuredPose: ...
     def settle(self, duration_s: float) -> None: ...
     def capture(self) -> np.ndarray: ...
@@ -155,8 +163,12 @@ class CaptureEngine:
                 logger.debug("shot %d/%d written", shot.index + 1, total)
                 if self.progress:
                     self.progress(len(writer.done_indices), total)
+            self._to(State.PARKING)
+            self.hardware.park()
         except (RigError, OSError) as exc:
-            reason = f"{type(exc).__name__} {_where(current, writer.done_indices)}: {exc}"
+            where = ("while returning to the parking fixture after the last shot" if self.state is State.PARKING else
+                     _where(current, writer.done_indices))
+            reason = f"{type(exc).__name__} {where}: {exc}"
             stopping(type(exc).__name__)
             stop_error = self._safe_stop()
             if stop_error:

@@ -75,8 +75,7 @@ class RigHardware:
             logger.info("arm EEPROM written: %s", written)
         self.arm.set_torque(True)
         self._arm_ready = True
-        self.arm.set_goal_positions_rad(rest)
-        self.arm.wait_until_stopped(arm_cfg.move_timeout_s)
+        self._arm_to(rest)
         self._last_base_xyz_m = self.robot.home(park_speed_m_s=self._cable_cfg.max_speed_m_s,
                                                 park_accel_m_s2=self._cable_cfg.max_accel_m_s2,
                                                 assume_parked=assume_parked, position_lost=position_lost)
@@ -120,6 +119,19 @@ class RigHardware:
             _end_watch(done, ended, watcher)
         if fault:
             raise fault[0]
+        self.arm.wait_until_stopped(self._arm_cfg.move_timeout_s)
+
+    def park(self) -> None:
+        """After the last shot: the arm to its rest pose (hanging straight down, as for homing), then
+        the base back into its parking fixture, so that a power cut before the next capture finds it
+        where homing expects it."""
+        self._require_winches_back()
+        self._arm_to({i: 0.0 for i in self._ids})
+        self._last_base_xyz_m = self.robot.park(self._cable_cfg.max_speed_m_s, self._cable_cfg.max_accel_m_s2)
+        logger.info("parked: base at %s m", np.round(self._last_base_xyz_m, 4).tolist())
+
+    def _arm_to(self, goals_rad: dict[int, float]) -> None:
+        self.arm.set_goal_positions_rad(goals_rad)
         self.arm.wait_until_stopped(self._arm_cfg.move_timeout_s)
 
     def measure_pose(self) -> MeasuredPose:

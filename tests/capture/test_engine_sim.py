@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from capture.engine import CaptureEngine, CaptureFault, State
-from capture.plans import Plan, Shot, load_plan_params, make_plan, params_from_json
+from capture.plans import load_plan_params, make_plan
 from capture.run import resume_capture, run_capture, stack_header
 from capture.signals import CaptureStopped
 from capture.stack import StackWriter, read_stack
@@ -289,3 +289,34 @@ def test_after_an_alarm_mid_bed_the_next_capture_refuses_to_home_until_the_base_
     assert result.shots_taken == 8 and not record.exists()
     resume_capture(tmp_path / "a")  # homed since: no --parked needed
     assert read_stack(tmp_path / "a").complete
+
+
+def test_the_base_returns_to_its_parking_fixture_after_the_last_shot(fast_sim, small_plan_file, tmp_path):
+    """A base left hanging over the bed after a capture would be homed where it hangs after a
+    power cut (grblHAL powers up asking for $H): the capture ends with the winches' true payout
+    back where homing left it, and only then is the stack complete."""
+    payout = {}
+
+    def record(done, sims):
+        payout.setdefault(done, sims.grbl.sim_true_payout_mm())
+        payout["sims"] = sims
+
+    result, engine = run_with_sim(fast_sim(), small_plan_file, tmp_path / "s", inject=record)
+    assert engine.state is State.DONE and result.shots_taken == 8 and read_stack(tmp_path / "s").complete
+    last_shot = payout[8]
+    end = payout["sims"].grbl.sim_true_payout_mm()
+    assert np.abs(last_shot - payout[0]).max() > 50.0  # the last shot is far from the fixture
+    np.testing.assert_allclose(end, payout[0], atol=0.05)  # back in the fixture, to the winches' step
+
+
+def test_a_fault_on_the_way_back_leaves_every_shot_and_a_resume_completes(fast_sim, small_plan_file, tmp_path):
+    def alarm_after_the_last_shot(done, sims):
+        if done == 8:
+            sims.grbl.sim_raise_alarm(1)  # a hard limit trips on the return trip
+
+    with pytest.raises(CaptureFault, match="GrblAlarm while returning to the parking fixture after the last shot"):
+        run_with_sim(fast_sim(), small_plan_file, tmp_path / "s", inject=alarm_after_the_last_shot)
+    stack = read_stack(tmp_path / "s")
+    assert not stack.complete and len(stack.images) == 8 and stack.manifest["position_lost"]
+    result = resume_capture(tmp_path / "s", assume_parked=True)  # the operator parked it
+    assert result.shots_taken == 8 and read_stack(tmp_path / "s").complete

@@ -193,11 +193,7 @@ class CableRobot:
         if status.state == "Idle":
             if self._ref_mm is None:  # homed by an earlier process: the origin its build sets
                 self._ref_mm = np.full(4, pulloff if self._force_origin else 0.0)
-            parked = base_position_from_lengths(self._geom, self._home_lengths_m + self._drum_scale * pulloff / 1000.0, self._home_xyz_m)
-            here = self._position_from_status(status)
-            if np.linalg.norm(here - parked) > 1e-3:
-                logger.info("homing: base at %s m, returning to its parking fixture first", format_xyz(here))
-                self.move_to(parked, park_speed_m_s, park_accel_m_s2, self._ctrl_timeout_for(here, parked, park_speed_m_s))
+            self._park(status, pulloff, park_speed_m_s, park_accel_m_s2, "homing")
         self._ref_mm = None
         self._known_xyz_m = None
         self._ctrl.home(timeout_s)
@@ -213,6 +209,24 @@ class CableRobot:
                     np.round(origin, 3).tolist(), np.round(self._ref_mm, 3).tolist())
         self._stop_event.clear()
         return self.position_m()
+
+    def park(self, max_speed_m_s: float, max_accel_m_s2: float) -> np.ndarray:
+        """Bring the homed base back into its parking fixture (where `home` left it, the pull-off
+        `$27` from the switch points) and return its position: a base left hanging over the bed
+        would be homed where it hangs after a power cut (grblHAL powers up asking for `$H`)."""
+        if not self.homed:
+            raise HardwareFault(f"{self._ctrl.name}: cannot park a base that is not homed (its position is unknown)")
+        return self._park(self._ctrl.status(), self._ctrl.settings().get(27, 0.0), max_speed_m_s, max_accel_m_s2,
+                          "parking")
+
+    def _park(self, status: GrblStatus, pulloff_mm: float, speed_m_s: float, accel_m_s2: float, why: str) -> np.ndarray:
+        parked = base_position_from_lengths(self._geom, self._home_lengths_m + self._drum_scale * pulloff_mm / 1000.0,
+                                            self._home_xyz_m)
+        here = self._position_from_status(status)
+        if np.linalg.norm(here - parked) <= 1e-3:
+            return here
+        logger.info("%s: base at %s m, returning to its parking fixture", why, format_xyz(here))
+        return self.move_to(parked, speed_m_s, accel_m_s2, self._ctrl_timeout_for(here, parked, speed_m_s))
 
     @staticmethod
     def _ctrl_timeout_for(start: np.ndarray, end: np.ndarray, speed_m_s: float) -> float:
