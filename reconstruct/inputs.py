@@ -43,7 +43,7 @@ from reconstruct.view_intrinsics import (
     read_given_intrinsics,
 )
 from rig.core.camera import Intrinsics
-from rig.core.images import IMAGE_SUFFIXES, image_files, image_size_px
+from rig.core.images import IMAGE_SUFFIXES, image_files, image_problem, image_size_px
 
 logger = logging.getLogger(__name__)
 
@@ -105,8 +105,9 @@ class LoadedImage:
 
 def dataset_from_folder(folder: str | Path, intrinsics_file: str | Path | None = None,
                         gps_priors: bool | None = None) -> Dataset:
-    """Dataset from a folder of images; with `gps_priors` (None: when every photo has one) the
-    photos' EXIF GPS positions, in east-north-up metres at the first photo, are position priors."""
+    """Dataset from a folder of images; with `gps_priors` (None: when every readable photo has
+    one) the photos' EXIF GPS positions, in east-north-up metres at the first photo, are position
+    priors (`_with_gps_priors`)."""
     if not Path(folder).is_dir():
         raise InputError(f"{folder}: not a directory")
     paths = image_files(folder)
@@ -168,22 +169,36 @@ def _distinct_files(paths: list[Path]) -> tuple[list[Path], list[tuple[str, str]
 
 
 def _with_gps_priors(dataset: Dataset, paths: list[Path], required: bool) -> Dataset:
-    """`dataset` with its photos' EXIF GPS as position priors when every photo has a fix; a
-    photo without one is an error when `required`, else the dataset stays without priors."""
-    fixes = [exif_gps(p) for p in paths]
-    missing = [p.name for p, f in zip(paths, fixes) if f is None]
+    """`dataset` with its photos' EXIF GPS as position priors when every readable photo has a fix.
+    A file that cannot be read whole (`image_problem`: empty, truncated, no image) is skipped with
+    a warning naming it, as ODM and COLMAP skip a broken photo, rather than turning the priors off
+    for the folder. A readable photo without a fix is an error when `required`, else the dataset
+    stays without priors; so does a folder where no file is readable (each load says why)."""
+    problems = {p.name: image_problem(p) for p in paths}
+    bad = [(n, r) for n, r in problems.items() if r is not None]
+    readable = [p for p in paths if problems[p.name] is None]
+    if not readable:
+        return dataset
+    fixes = [exif_gps(p) for p in readable]
+    missing = [p.name for p, f in zip(readable, fixes) if f is None]
     if missing:
         if required:
             raise InputError(f"{dataset.source}: --gps-priors needs EXIF GPS on every photo; "
                              f"{len(missing)} have none (or no altitude): {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
-        if len(missing) < len(paths):  # the model then comes out in its own frame: say so
+        if len(missing) < len(readable):  # the model then comes out in its own frame: say so
             logger.warning("folder %s: %d of %d photos without a usable EXIF GPS position (%s%s): no position priors, "
                            "the model will not be georeferenced (--gps-priors makes this an error)", dataset.source,
-                           len(missing), len(paths), ", ".join(missing[:5]), " ..." if len(missing) > 5 else "")
+                           len(missing), len(readable), ", ".join(missing[:5]), " ..." if len(missing) > 5 else "")
         return dataset
-    views = tuple(replace(v, prior_world_T_cam=T) for v, T in zip(dataset.views, position_priors(fixes)))
-    logger.info("folder %s: EXIF GPS of every photo as position priors", dataset.source)
-    return replace(dataset, views=views, prior_position_sigma_m=EXIF_GPS_SIGMA_M, prior_rotation_known=False)
+    if bad:
+        logger.warning("folder %s: %d unreadable files skipped, the EXIF GPS of the other %d photos used: %s",
+                       dataset.source, len(bad), len(readable), "; ".join(f"{n}: {r}" for n, r in bad[:5])
+                       + (" ..." if len(bad) > 5 else ""))
+    kept = [v for v in dataset.views if problems[v.name] is None]
+    views = tuple(replace(v, prior_world_T_cam=T) for v, T in zip(kept, position_priors(fixes)))
+    logger.info("folder %s: EXIF GPS of every readable photo as position priors", dataset.source)
+    return replace(dataset, views=views, prior_position_sigma_m=EXIF_GPS_SIGMA_M, prior_rotation_known=False,
+                   skipped=dataset.skipped + tuple(bad))
 
 
 def dataset_from_stack(stack_dir: str | Path, intrinsics_file: str | Path | None = None,

@@ -1,12 +1,19 @@
-"""Image files on disk: which suffixes count as images and their size from the file header, for every
-layer that reads photos (calibration, stack importers, the reconstruction's photo folders).
+"""Image files on disk: which suffixes count as images, their size from the file header and what
+is wrong with a file that cannot be decoded whole, for every layer that reads photos (calibration,
+stack importers, the reconstruction's photo folders).
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
+# how a whole file of the format ends (a JPEG's end-of-image marker, a PNG's IEND chunk); looked
+# for in the last _TAIL_BYTES, as some cameras pad after it. A drone's JPEG with a preview image
+# (DJI) is a Multi-Picture Object to Pillow, a JPEG to everyone else.
+_END_MARKERS = {"JPEG": b"\xff\xd9", "MPO": b"\xff\xd9", "PNG": b"IEND\xaeB`\x82"}
+_TAIL_BYTES = 64
 
 
 def is_image_file(path: Path) -> bool:
@@ -37,3 +44,38 @@ def image_size_px(path: str | Path) -> tuple[int, int] | None:
             return int(im.size[0]), int(im.size[1])
     except pil_read_errors():
         return None
+
+
+def image_problem(path: str | Path) -> str | None:
+    """What is wrong with the image file `path` ("empty file (0 bytes)", "truncated JPEG ...",
+    "not an image ..."), None when it looks whole. Cheap for a whole file (its header and last
+    bytes are read); a JPEG or PNG without its end marker is decoded by Pillow to tell a
+    truncated file (OpenCV decodes what is there and only writes "Premature end of JPEG file" to
+    stderr, naming no file) from one with bytes after the marker."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        size = os.stat(path).st_size
+        if size == 0:
+            return "empty file (0 bytes)"
+        with open(path, "rb") as f:
+            f.seek(max(0, size - _TAIL_BYTES))
+            tail = f.read()
+    except OSError as exc:
+        return f"cannot read: {exc.strerror or exc}"
+    fmt = None
+    try:
+        with Image.open(path) as im:
+            fmt = "JPEG" if im.format == "MPO" else im.format
+            end = _END_MARKERS.get(im.format)
+            if end is None or end in tail:
+                return None
+            im.load()
+    except UnidentifiedImageError:
+        return f"not an image ({size} bytes, no JPEG, PNG, TIFF or BMP header)"
+    except pil_read_errors() as exc:
+        if fmt is None:
+            return f"cannot read the image header: {exc}"
+        what = "truncated" if "truncated" in str(exc) else "damaged"
+        return f"{what} {fmt} ({size} bytes, no end-of-image marker): {exc}"
+    return None

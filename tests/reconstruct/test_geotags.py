@@ -92,3 +92,46 @@ def test_folder_with_gps_gets_position_priors_unless_off(tmp_path):
     assert load_dataset(tmp_path).prior_kind == "none"
     with pytest.raises(InputError, match="im3.jpg"):
         load_dataset(tmp_path, gps_priors=True)
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated", "empty"])
+def test_an_unreadable_photo_is_skipped_and_the_others_keep_their_gps(tmp_path, caplog, damage):
+    """One corrupt file in a drone folder turned the GPS priors off for every photo (a warning,
+    the model in its own frame); ODM and COLMAP users expect that file skipped, by name."""
+    offsets = [(0.0, 0.0, 30.0), (5.0, 0.0, 30.0), (10.0, 1.0, 30.0)]
+    for k, (lat, lon, alt) in enumerate(_enu_fixes(offsets)):
+        write_geotagged_jpeg(tmp_path / f"im{k}.jpg", lat, lon, alt, seed=k)
+    bad = tmp_path / "im1b.jpg"
+    if damage == "truncated":  # an interrupted copy: the EXIF (with its GPS) is there, the pixels end early
+        write_geotagged_jpeg(bad, *_enu_fixes([(2.0, 0.0, 30.0)])[0], seed=9)
+        bad.write_bytes(bad.read_bytes()[:-200])
+    else:
+        bad.write_bytes(b"" if damage == "empty" else b"\xff\xd8\xff not a jpeg" * 10)
+    with caplog.at_level("WARNING", logger="reconstruct.inputs"):
+        ds = load_dataset(tmp_path)
+    assert ds.prior_kind == "position" and ds.prior_position_sigma_m == 3.0
+    assert [v.name for v in ds.views] == ["im0.jpg", "im1.jpg", "im2.jpg"]
+    np.testing.assert_allclose([v.prior_world_T_cam[:3, 3] for v in ds.views], offsets - np.array(offsets[0]), atol=1e-3)
+    reason = {"garbage": "not an image (", "truncated": "truncated JPEG (", "empty": "empty file (0 bytes)"}[damage]
+    assert len(ds.skipped) == 1 and ds.skipped[0][0] == "im1b.jpg" and ds.skipped[0][1].startswith(reason)
+    assert f"1 unreadable files skipped, the EXIF GPS of the other 3 photos used: im1b.jpg: {reason}" in caplog.text
+    assert load_dataset(tmp_path, gps_priors=True).prior_kind == "position"  # required: still no error for it
+    assert load_dataset(tmp_path, gps_priors=False).skipped == ()  # no priors: the load reports it, as before
+
+
+def test_a_readable_photo_without_gps_still_turns_the_priors_off_beside_an_unreadable_one(tmp_path):
+    for k, (lat, lon, alt) in enumerate(_enu_fixes([(0.0, 0.0, 30.0), (5.0, 0.0, 30.0)])):
+        write_geotagged_jpeg(tmp_path / f"im{k}.jpg", lat, lon, alt, seed=k)
+    cv2.imwrite(str(tmp_path / "im2.jpg"), np.zeros((48, 64, 3), np.uint8))
+    (tmp_path / "im3.jpg").write_bytes(b"not a jpeg")
+    ds = load_dataset(tmp_path)
+    assert ds.prior_kind == "none" and len(ds.views) == 4  # the unreadable one is left to the load's reason
+    with pytest.raises(InputError, match=r"1 have none \(or no altitude\): im2.jpg$"):
+        load_dataset(tmp_path, gps_priors=True)
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for name in ("a.jpg", "b.jpg"):  # nothing readable: no priors, nothing skipped, every load says why
+        (broken / name).write_bytes(b"")
+    ds = load_dataset(broken)
+    assert ds.prior_kind == "none" and [v.name for v in ds.views] == ["a.jpg", "b.jpg"] and ds.skipped == ()
+
