@@ -5,8 +5,11 @@ stack importers, the reconstruction's photo folders).
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
+
+logger = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
 # how a whole file of the format ends (a JPEG's end-of-image marker, a PNG's IEND chunk); looked
@@ -14,6 +17,7 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
 # (DJI) is a Multi-Picture Object to Pillow, a JPEG to everyone else.
 _END_MARKERS = {"JPEG": b"\xff\xd9", "MPO": b"\xff\xd9", "PNG": b"IEND\xaeB`\x82"}
 _TAIL_BYTES = 64
+_LISTED = 10  # names a warning lists before "... and N more"
 
 
 def is_image_file(path: Path) -> bool:
@@ -22,8 +26,17 @@ def is_image_file(path: Path) -> bool:
 
 
 def image_files(folder: str | Path) -> list[Path]:
-    """The image files directly inside the directory `folder`, sorted by name."""
-    return sorted(p for p in Path(folder).iterdir() if is_image_file(p))
+    """The image files directly inside the directory `folder`, sorted by name. Broken symbolic
+    links with an image suffix (their target gone: an unmounted drive, a moved folder) are left
+    out and named in one warning, not dropped silently."""
+    entries = sorted(Path(folder).iterdir())
+    broken = [p for p in entries if p.suffix.lower() in IMAGE_SUFFIXES and p.is_symlink() and not p.exists()]
+    if broken:
+        names = [f"{p.name} -> {os.readlink(p)}" for p in broken[:_LISTED]]
+        more = f" ... and {len(broken) - _LISTED} more" if len(broken) > _LISTED else ""
+        logger.warning("%s: %d broken symbolic links skipped (the file they point to is missing): %s%s",
+                       folder, len(broken), ", ".join(names), more)
+    return [p for p in entries if is_image_file(p)]
 
 
 def pil_read_errors() -> tuple[type[Exception], ...]:

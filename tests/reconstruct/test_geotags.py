@@ -135,3 +135,23 @@ def test_a_readable_photo_without_gps_still_turns_the_priors_off_beside_an_unrea
     ds = load_dataset(broken)
     assert ds.prior_kind == "none" and [v.name for v in ds.views] == ["a.jpg", "b.jpg"] and ds.skipped == ()
 
+
+def test_brighton_folder_with_a_damaged_photo_and_a_broken_link_keeps_its_gps(shared_data, tmp_path, caplog):
+    """The 18 DJI photos (read in place through links) with a garbage file and a dangling link
+    beside them: the same 18 position priors as the clean folder, each stray file named."""
+    photos = sorted((shared_data("odm_brighton_beach") / "images").iterdir())
+    clean, dirty = tmp_path / "clean", tmp_path / "dirty"
+    for folder in (clean, dirty):
+        folder.mkdir()
+        for p in photos:
+            (folder / p.name).symlink_to(p)
+    (dirty / "DJI_9999.JPG").write_bytes(b"\xff\xd8\xff\xe1" + bytes(500))  # a copy stopped inside the EXIF
+    (dirty / "DJI_0000.JPG").symlink_to(tmp_path / "unmounted" / "DJI_0000.JPG")
+    with caplog.at_level("WARNING"):
+        ds = load_dataset(dirty)
+    want = load_dataset(clean)
+    assert ds.prior_kind == want.prior_kind == "position" and len(ds.views) == 18
+    np.testing.assert_array_equal([v.prior_world_T_cam for v in ds.views], [v.prior_world_T_cam for v in want.views])
+    assert [n for n, _ in ds.skipped] == ["DJI_9999.JPG"]
+    assert "1 unreadable files skipped, the EXIF GPS of the other 18 photos used: DJI_9999.JPG: " in caplog.text
+    assert f"1 broken symbolic links skipped (the file they point to is missing): DJI_0000.JPG -> {tmp_path}" in caplog.text

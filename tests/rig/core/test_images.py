@@ -1,10 +1,11 @@
-"""Image files: what is wrong with a damaged one (named for the message)."""
+"""Image files: what is wrong with a damaged one (named for the message), and broken links in a
+photo folder named in one warning instead of dropped silently."""
 
 import cv2
 import numpy as np
 from PIL import Image
 
-from rig.core.images import image_problem
+from rig.core.images import image_files, image_problem
 
 
 def _noise(seed, w=64, h=48):
@@ -44,3 +45,16 @@ def test_a_truncated_multi_picture_jpeg_is_named_as_a_jpeg(tmp_path):
     path.write_bytes(data[: len(data) // 4])
     assert image_problem(path).startswith(f"truncated JPEG ({len(data) // 4} bytes, no end-of-image marker): ")
 
+
+def test_broken_links_are_named_in_one_warning(tmp_path, caplog):
+    cv2.imwrite(str(tmp_path / "a.png"), _noise(1))
+    (tmp_path / "b.png").symlink_to(tmp_path / "a.png")
+    (tmp_path / "c.JPG").symlink_to(tmp_path / "gone" / "c.JPG")
+    (tmp_path / "d.png").symlink_to(tmp_path / "d.png")  # a loop
+    (tmp_path / "notes.txt").symlink_to(tmp_path / "gone.txt")  # no image either way: not reported
+    with caplog.at_level("WARNING", logger="rig.core.images"):
+        assert [p.name for p in image_files(tmp_path)] == ["a.png", "b.png"]
+    assert len(caplog.records) == 1
+    assert caplog.records[0].getMessage() == (f"{tmp_path}: 2 broken symbolic links skipped (the file they point to "
+                                              f"is missing): c.JPG -> {tmp_path / 'gone' / 'c.JPG'}, "
+                                              f"d.png -> {tmp_path / 'd.png'}")

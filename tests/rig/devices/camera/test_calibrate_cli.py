@@ -134,3 +134,15 @@ def test_the_odd_sized_view_is_rejected_not_the_majority(tmp_path):
                                   "--out", str(tmp_path / "K.yaml")])
     assert r.exit_code == 3, r.output
     assert "from 10 of 11 images" in r.output and "a_odd.png: size 800x600 differs from most views' 640x480" in r.output
+
+
+def test_a_broken_link_in_the_folder_is_named_not_dropped_silently(tmp_path):
+    views = render_board_views(TRUE, 9, 6, 0.025, 6, np.random.default_rng(5), max_tilt_deg=50)
+    folder = _write(views, tmp_path / "views")
+    (folder / "v06.png").symlink_to(tmp_path / "card" / "v06.png")  # the card is not mounted
+    r = CliRunner().invoke(main, ["calibrate", str(folder), "--board", "9x6", "--square-mm", "25",
+                                  "--out", str(tmp_path / "K.yaml")])
+    assert r.exit_code == 0, r.output
+    assert "from 6 of 6 images" in r.output
+    assert (f"WARNING rig.core.images: {folder}: 1 broken symbolic links skipped (the file they point to is missing): "
+            f"v06.png -> {tmp_path / 'card' / 'v06.png'}") in r.output
