@@ -20,7 +20,7 @@ import numpy as np
 from rig.core.camera import Intrinsics, project_points
 from rig.core.errors import CalibrationError
 from rig.core.geometry import invert_transform, look_at
-from rig.core.images import image_size_px
+from rig.core.images import image_problem, image_size_px
 from rig.core.intrinsics_file import write_intrinsics_file
 from rig.devices.camera.render import render
 from rig.devices.camera.scene import checkerboard_corners_m, make_checkerboard_scene
@@ -75,10 +75,17 @@ def find_board_corners(image: np.ndarray, cols: int, rows: int) -> np.ndarray | 
     return corners.reshape(-1, 2).astype(np.float64)
 
 
-def _load(item: np.ndarray | str | Path, index: int) -> tuple[str, np.ndarray | None]:
+def _load(item: np.ndarray | str | Path, index: int) -> tuple[str, np.ndarray | None, str | None]:
+    """(name, image or None, why not). A damaged file is refused before OpenCV decodes it: a
+    truncated JPEG came back half grey, was rejected as 'no board found' and the only mention of
+    the damage was libjpeg's 'Premature end of JPEG file' on stderr, naming no file."""
     if isinstance(item, np.ndarray):
-        return f"image[{index}]", item
-    return str(item), cv2.imread(str(item), cv2.IMREAD_COLOR)
+        return f"image[{index}]", item, None
+    problem = image_problem(item)
+    if problem is not None:
+        return str(item), None, problem
+    image = cv2.imread(str(item), cv2.IMREAD_COLOR)
+    return str(item), image, None if image is not None else "OpenCV cannot decode the image file"
 
 
 def _most_common_size(items: Sequence[np.ndarray | str | Path]) -> tuple[int, int] | None:
@@ -132,7 +139,8 @@ def calibrate(images_or_paths: Sequence[np.ndarray | str | Path], cols: int, row
     k3 fits noise on a mild lens. `target` (default: a chessboard of `cols` x `rows` inner
     corners and `square_mm`) names the pattern (`rig.devices.camera.targets`).
 
-    Views that cannot be read, have another size than most views, or show no board
+    Views that cannot be read (a damaged file is named with what is wrong: empty, truncated, not an
+    image), have another size than most views, or show no board
     are rejected with a reason; after a first solve, views whose RMS error exceeds
     `max_view_rms_px` are rejected and the solve repeated. Raises CalibrationError naming the
     rejected files when fewer than `min_views` views remain.
@@ -141,9 +149,10 @@ def calibrate(images_or_paths: Sequence[np.ndarray | str | Path], cols: int, row
     names, object_pts, image_pts, rejected = [], [], [], []
     size = _most_common_size(images_or_paths)
     for index, item in enumerate(images_or_paths):
-        name, image = _load(item, index)
+        name, image, problem = _load(item, index)
         if image is None:
-            rejected.append((name, "cannot read image file"))
+            logger.info("calibration: %s skipped: %s", name, problem)
+            rejected.append((name, problem))
             continue
         h, w = image.shape[:2]
         if size is None:  # no header could be read ahead: the first decoded view sets it

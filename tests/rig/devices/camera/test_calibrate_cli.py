@@ -146,3 +146,31 @@ def test_a_broken_link_in_the_folder_is_named_not_dropped_silently(tmp_path):
     assert "from 6 of 6 images" in r.output
     assert (f"WARNING rig.core.images: {folder}: 1 broken symbolic links skipped (the file they point to is missing): "
             f"v06.png -> {tmp_path / 'card' / 'v06.png'}") in r.output
+
+
+def test_a_truncated_or_empty_jpeg_is_named_with_what_is_wrong_and_the_rest_calibrate(tmp_path):
+    """A truncated JPEG decoded half grey and was rejected as 'no 9x6 inner-corner board found'
+    (libjpeg's 'Premature end of JPEG file' on stderr named no file); an empty one was 'cannot read
+    image file'. As with OpenCV's own tools the other views still calibrate."""
+    views = render_board_views(TRUE, 9, 6, 0.025, 8, np.random.default_rng(3), max_tilt_deg=50)
+    folder = tmp_path / "views"
+    folder.mkdir()
+    for i, v in enumerate(views):
+        cv2.imwrite(str(folder / f"v{i:02d}.jpg"), v)
+    whole = (folder / "v03.jpg").read_bytes()
+    (folder / "v03.jpg").write_bytes(whole[: len(whole) * 6 // 10])  # the board's lower rows are cut off
+    (folder / "v05.jpg").write_bytes(b"")
+    r = CliRunner().invoke(main, ["calibrate", str(folder), "--board", "9x6", "--square-mm", "25",
+                                  "--out", str(tmp_path / "K.yaml")])
+    assert r.exit_code == 3, r.output
+    assert "from 6 of 8 images" in r.output and (tmp_path / "K.yaml").is_file()
+    fx = float(re.search(r"  fx (\S+) \+-", r.output).group(1))
+    assert abs(fx / 600 - 1) < 0.005
+    assert "rig: partial: 2 of 8 images not used" in r.output
+    assert (f"  {folder / 'v03.jpg'}: truncated JPEG ({len(whole) * 6 // 10} bytes, no end-of-image marker): "
+            "image file is truncated") in r.output
+    assert f"  {folder / 'v05.jpg'}: empty file (0 bytes)" in r.output
+    r = CliRunner().invoke(main, ["calibrate", *(str(folder / f"v0{i}.jpg") for i in (0, 1, 2, 3, 4)), "--board", "9x6",
+                                  "--square-mm", "25", "--out", str(tmp_path / "K2.yaml")])
+    assert r.exit_code == 2 and "needs >= 5 usable views of a 9x6 chessboard, got 4" in r.output, r.output
+    assert f"{folder / 'v03.jpg'}: truncated JPEG (" in r.output

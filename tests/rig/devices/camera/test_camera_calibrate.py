@@ -61,7 +61,7 @@ def test_calibration_rejects_and_raises_naming_files(tmp_path, views):
         calibrate([*paths, blank, small, missing], COLS, ROWS, 25.0)
     msg = str(info.value)
     assert "got 4" in msg and "blank.png: no 9x6 inner-corner board found" in msg
-    assert "small.png: size 320x240 differs" in msg and "missing.png: cannot read image file" in msg
+    assert "small.png: size 320x240 differs" in msg and "missing.png: cannot read: No such file or directory" in msg
     ok = calibrate([*paths, views[6], blank], COLS, ROWS, 25.0)
     assert ok.used_images == (*map(str, paths), "image[4]")
     assert ok.rejected_images == ((str(blank), "no 9x6 inner-corner board found"),)
