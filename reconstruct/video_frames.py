@@ -27,6 +27,7 @@ from reconstruct.aerial import KltConfig, MinEigenConfig, detect_min_eigen, trac
 from reconstruct.errors import InputError
 from reconstruct.progress import ProgressCallback
 from rig.core.atomic import atomic_write_bytes
+from rig.core.images import IMAGE_SUFFIXES, still_image_format
 
 logger = logging.getLogger(__name__)
 
@@ -164,7 +165,7 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
     """Extract frames by target `overlap` (0 < overlap < 1) or by `rate_hz` (> 0); exactly one.
 
     Returns the written frames and whether the video ended short of its listed frame count.
-    InputError for a missing/unreadable video. `progress` (`reconstruct.progress`) hears of
+    InputError for a missing/unreadable video or a photo (`_refuse_image`). `progress` (`reconstruct.progress`) hears of
     every frame read.
     """
     if (overlap is None) == (rate_hz is None):
@@ -177,6 +178,7 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
     if not video_path.is_file():
         raise InputError(f"video not found: {video_path}" if not video_path.exists() else
                          f"video {video_path} is not a regular file (a folder, pipe or device)")
+    _refuse_image(video_path)
     cap = _CountingCapture(cv2.VideoCapture(str(video_path)), progress)
     try:
         ok, frame = cap.read() if cap.isOpened() else (False, None)
@@ -194,6 +196,17 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
         cap.release()
     logger.info("kept %d frames of %s in %s", len(writer.paths), video_path, out_dir)
     return FrameSelection(tuple(writer.paths), cap.n, cap.total, writer.full())
+
+
+def _refuse_image(path: Path) -> None:
+    """InputError for a photo given as the video: OpenCV's FFmpeg backend opens a JPEG or PNG as a
+    video of one frame at 25 fps, and 'rig frames photo.png' wrote that frame and exited 0. Told
+    by the suffix, and by the content for a photo under a video's name."""
+    fmt = still_image_format(path)
+    if fmt is not None or path.suffix.lower() in IMAGE_SUFFIXES:
+        what = f"a {fmt} image" if fmt else f"an image file by its suffix ({path.suffix})"
+        raise InputError(f"{path} is {what}, not a video: rig frames takes a video file; give a folder "
+                         "of photos to rig reconstruct as it is")
 
 
 def _by_rate(cap, frame, writer: _Writer, fps: float, rate_hz: float) -> None:

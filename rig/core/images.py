@@ -92,3 +92,18 @@ def image_problem(path: str | Path) -> str | None:
         what = "truncated" if "truncated" in str(exc) else "damaged"
         return f"{what} {fmt} ({size} bytes, no end-of-image marker): {exc}"
     return None
+
+
+def still_image_format(path: str | Path) -> str | None:
+    """Pillow's name of the still-image format of the file `path` ("JPEG", "PNG", "TIFF" ...),
+    whatever its suffix; None when it is no image Pillow identifies or an animation (a GIF or
+    WebP of several frames, which video readers take as a video). A drone's MPO is a JPEG."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            if im.format == "MPO":
+                return "JPEG"
+            return im.format if getattr(im, "n_frames", 1) == 1 or im.format == "TIFF" else None
+    except pil_read_errors():
+        return None

@@ -99,3 +99,36 @@ def test_a_truncated_video_is_short_and_never_replaces_whole_frames(tmp_path):
     assert sorted(p.name for p in (tmp_path / "whole").iterdir()) == sorted(p.name for p in whole.paths)
     r = CliRunner().invoke(main, ["frames", str(video), "--rate", "1e308", "--out", str(tmp_path / "every")])
     assert r.exit_code == 0 and len(list((tmp_path / "every").iterdir())) == 40, r.output  # was an OverflowError
+
+
+@pytest.mark.parametrize("name, fmt", [("photo.png", "PNG"), ("photo.JPG", "JPEG"), ("photo.mp4", "JPEG"),
+                                       ("photo.tif", "TIFF")])
+def test_a_photo_is_refused_as_an_image_not_a_video(tmp_path, name, fmt):
+    """OpenCV's FFmpeg backend opens a photo as a video of one frame at 25 fps: `rig frames
+    photo.png` wrote frame_000000.png and exited 0. Told by the content, whatever the suffix."""
+    from PIL import Image
+
+    photo = tmp_path / name
+    Image.fromarray(np.random.default_rng(1).integers(0, 256, (H, W, 3), dtype=np.uint8)).save(photo, format=fmt)
+    with pytest.raises(InputError) as err:
+        select_frames(photo, tmp_path / "out", rate_hz=1.0)
+    assert str(err.value) == (f"{photo} is a {fmt} image, not a video: rig frames takes a video file; give a folder "
+                              "of photos to rig reconstruct as it is")
+    assert not (tmp_path / "out").exists()
+    junk = tmp_path / "junk.jpeg"
+    junk.write_bytes(b"not an image either")
+    with pytest.raises(InputError, match=r"junk.jpeg is an image file by its suffix \(.jpeg\), not a video"):
+        select_frames(junk, tmp_path / "out", rate_hz=1.0)
+
+
+def test_a_photo_given_to_rig_frames_exits_2_naming_it(tmp_path):
+    from click.testing import CliRunner
+
+    from rig.cli import main
+
+    photo = tmp_path / "DJI_0001.JPG"
+    cv2.imwrite(str(photo), np.zeros((H, W, 3), np.uint8))
+    r = CliRunner().invoke(main, ["frames", str(photo), "--rate", "1", "--out", str(tmp_path / "frames")])
+    assert r.exit_code == 2, r.output
+    assert f"rig: error: {photo} is a JPEG image, not a video: rig frames takes a video file" in r.output
+    assert not (tmp_path / "frames").exists()
