@@ -27,6 +27,7 @@ from reconstruct.aerial import KltConfig, MinEigenConfig, detect_min_eigen, trac
 from reconstruct.errors import InputError
 from reconstruct.progress import ProgressCallback
 from rig.core.atomic import atomic_write_bytes
+from rig.core.file_kind import not_a_regular_file
 from rig.core.images import IMAGE_SUFFIXES, still_image_format
 
 logger = logging.getLogger(__name__)
@@ -175,9 +176,9 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
     if rate_hz is not None and not rate_hz > 0:
         raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
     video_path = Path(video_path)
-    if not video_path.is_file():
-        raise InputError(f"video not found: {video_path}" if not video_path.exists() else
-                         f"video {video_path} is not a regular file (a folder, pipe or device)")
+    problem = not_a_regular_file(video_path)  # a named pipe would block the read for ever
+    if problem is not None:
+        raise InputError(f"video {video_path} {problem}")
     _refuse_image(video_path)
     cap = _CountingCapture(cv2.VideoCapture(str(video_path)), progress)
     try:

@@ -230,7 +230,7 @@ def calibrate_group() -> None:
 
 
 @calibrate_group.command("camera", short_help="Camera intrinsics from board photos.")
-@click.argument("images", nargs=-1, required=True, type=click.Path(exists=True))
+@click.argument("images", nargs=-1, required=True, type=click.Path())  # a dangling link is named below
 @click.option("--board", required=True, help="COLSxROWS: inner corners (chessboard), circles (circles, acircles: "
               "circles per row) or squares (charuco), e.g. 9x6.")
 @click.option("--square-mm", required=True, type=FiniteFloat(min=0, min_open=True), metavar="FLOAT", help="Side of one board square (or circle spacing) in mm.")
@@ -247,6 +247,7 @@ def calibrate_cmd(images, board, square_mm, pattern, marker_mm, dictionary, fit_
     Prints each parameter with its standard deviation, every view's reprojection error, and a
     warning when the views do not constrain the model; exit status 3 when views were rejected.
     """
+    from rig.core.file_kind import not_a_regular_file
     from rig.core.images import image_files
     from rig.devices.camera.calibrate import calibrate, write_calibration as write_intrinsics_file
     from rig.devices.camera.targets import TargetSpec
@@ -266,8 +267,9 @@ def calibrate_cmd(images, board, square_mm, pattern, marker_mm, dictionary, fit_
     paths: list[Path] = []
     for item in images:
         p = Path(item)
-        if not (p.is_dir() or p.is_file()):  # a named pipe would block the read for ever
-            raise click.BadParameter(f"{item} is neither a folder nor a regular file", param_hint="IMAGES")
+        problem = None if p.is_dir() else not_a_regular_file(p)  # a named pipe would block the read for ever
+        if problem is not None:
+            raise click.BadParameter(f"{item} {problem} (give image files or folders of them)", param_hint="IMAGES")
         paths += image_files(p) if p.is_dir() else [p]
     unique = {p.resolve(): p for p in paths}  # the same photo twice is not two views
     if len(unique) < len(paths):

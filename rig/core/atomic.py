@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import errno
 import os
-import stat
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
+
+from rig.core.file_kind import special_kind
 
 __all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_with", "atomic_writer", "creation_error", "fsync_directory",
            "umask_mode"]
@@ -56,15 +57,6 @@ def creation_error(path: Path, exc: OSError) -> OSError:
     return type(exc)(exc.errno, f"cannot write {path}: {exc.strerror or exc} in {path.parent}")
 
 
-def _special_kind(mode: int) -> str | None:
-    """What a file that is not a regular one is ("a folder", "a device" ...), None for a regular file."""
-    for test, kind in ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-                       (stat.S_ISFIFO, "a named pipe"), (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return kind
-    return None
-
-
 @contextmanager
 def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     """Yield a binary file; on a clean exit it replaces `path` durably, on an exception it is removed
@@ -74,10 +66,7 @@ def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     path = Path(path)
     if path.is_symlink():
         path = Path(os.path.realpath(path))
-    try:
-        kind = _special_kind(os.stat(path).st_mode)
-    except OSError:
-        kind = None  # missing (or unreadable): the write below says what is wrong
+    kind = special_kind(path)  # None when missing (or unreadable): the write below says what is wrong
     if kind is not None:
         raise (IsADirectoryError if kind == "a folder" else OSError)(
             errno.EISDIR if kind == "a folder" else errno.EINVAL, f"cannot write {path}: it is {kind}, not a file")

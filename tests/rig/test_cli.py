@@ -102,6 +102,6 @@ def test_frames_by_rate_and_errors(tmp_path):
     assert "6 frames written" in r.output
     assert len(list((tmp_path / "f").iterdir())) == 6
     r = run("frames", str(tmp_path / "missing.avi"), "--rate", "2", "--out", str(tmp_path / "g"))
-    assert r.exit_code == 2 and "video not found" in r.output
+    assert r.exit_code == 2 and f"video {tmp_path / 'missing.avi'} not found" in r.output, r.output
     r = run("frames", str(video), "--out", str(tmp_path / "g"))
     assert r.exit_code == 2 and "exactly one of --overlap and --rate" in r.output

@@ -120,9 +120,17 @@ def test_a_named_pipe_is_refused_not_read_for_ever(tmp_path):
     fifo = tmp_path / "fifo.png"
     os.mkfifo(fifo)
     r = CliRunner().invoke(main, ["calibrate", str(fifo), "--board", "9x6", "--square-mm", "25"])
-    assert r.exit_code == 2 and "is neither a folder nor a regular file" in r.output, r.output
+    assert r.exit_code == 2, r.output
+    assert f"{fifo} is a named pipe, not a regular file (give image files or folders of them)" in r.output
     r = CliRunner().invoke(main, ["frames", str(fifo), "--rate", "1", "--out", str(tmp_path / "f")])
-    assert r.exit_code == 2 and "is not a regular file (a folder, pipe or device)" in r.output, r.output
+    assert r.exit_code == 2 and f"rig: error: video {fifo} is a named pipe, not a regular file" in r.output, r.output
+    link = tmp_path / "v00.png"  # named on the command line, a dangling link is an error, not a warning
+    link.symlink_to(tmp_path / "card" / "v00.png")
+    r = CliRunner().invoke(main, ["calibrate", str(link), "--board", "9x6", "--square-mm", "25"])
+    assert r.exit_code == 2, r.output
+    assert f"{link} is a broken symbolic link (its target {tmp_path / 'card' / 'v00.png'} is missing)" in r.output
+    r = CliRunner().invoke(main, ["frames", str(tmp_path / "none.mp4"), "--rate", "1", "--out", str(tmp_path / "f")])
+    assert r.exit_code == 2 and f"rig: error: video {tmp_path / 'none.mp4'} not found" in r.output, r.output
 
 
 def test_the_odd_sized_view_is_rejected_not_the_majority(tmp_path):
