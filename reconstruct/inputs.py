@@ -173,14 +173,17 @@ def _with_gps_priors(dataset: Dataset, paths: list[Path], required: bool) -> Dat
     A file that cannot be read whole (`image_problem`: empty, truncated, no image) is skipped with
     a warning naming it, as ODM and COLMAP skip a broken photo, rather than turning the priors off
     for the folder. A readable photo without a fix is an error when `required`, else the dataset
-    stays without priors; so does a folder where no file is readable (each load says why)."""
+    stays without priors; so does a folder where no file is readable (each load says why). A
+    folder without any GPS is left as it is, its files unchecked (their loads say what is wrong)."""
+    fixes = {p.name: exif_gps(p) for p in paths}
+    if not required and not any(fixes.values()):
+        return dataset
     problems = {p.name: image_problem(p) for p in paths}
     bad = [(n, r) for n, r in problems.items() if r is not None]
     readable = [p for p in paths if problems[p.name] is None]
     if not readable:
         return dataset
-    fixes = [exif_gps(p) for p in readable]
-    missing = [p.name for p, f in zip(readable, fixes) if f is None]
+    missing = [p.name for p in readable if fixes[p.name] is None]
     if missing:
         if required:
             raise InputError(f"{dataset.source}: --gps-priors needs EXIF GPS on every photo; "
@@ -195,7 +198,8 @@ def _with_gps_priors(dataset: Dataset, paths: list[Path], required: bool) -> Dat
                        dataset.source, len(bad), len(readable), "; ".join(f"{n}: {r}" for n, r in bad[:5])
                        + (" ..." if len(bad) > 5 else ""))
     kept = [v for v in dataset.views if problems[v.name] is None]
-    views = tuple(replace(v, prior_world_T_cam=T) for v, T in zip(kept, position_priors(fixes)))
+    priors = position_priors([fixes[p.name] for p in readable])
+    views = tuple(replace(v, prior_world_T_cam=T) for v, T in zip(kept, priors))
     logger.info("folder %s: EXIF GPS of every readable photo as position priors", dataset.source)
     return replace(dataset, views=views, prior_position_sigma_m=EXIF_GPS_SIGMA_M, prior_rotation_known=False,
                    skipped=dataset.skipped + tuple(bad))
