@@ -166,8 +166,8 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
     """Extract frames by target `overlap` (0 < overlap < 1) or by `rate_hz` (> 0); exactly one.
 
     Returns the written frames and whether the video ended short of its listed frame count.
-    InputError for a missing/unreadable video or a photo (`_refuse_image`). `progress` (`reconstruct.progress`) hears of
-    every frame read.
+    InputError for a missing/unreadable video or a photo (`_refuse_image`). `progress`
+    (`reconstruct.progress`) hears of every frame read.
     """
     if (overlap is None) == (rate_hz is None):
         raise ValueError(f"give exactly one of overlap and rate_hz, got overlap={overlap}, rate_hz={rate_hz}")
