@@ -27,6 +27,8 @@ from reconstruct.aerial import KltConfig, MinEigenConfig, detect_min_eigen, trac
 from reconstruct.errors import InputError
 from reconstruct.progress import ProgressCallback
 from rig.core.atomic import atomic_write_bytes
+from rig.core.file_kind import not_a_regular_file
+from rig.core.images import IMAGE_SUFFIXES, still_image_format
 
 logger = logging.getLogger(__name__)
 
@@ -164,8 +166,8 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
     """Extract frames by target `overlap` (0 < overlap < 1) or by `rate_hz` (> 0); exactly one.
 
     Returns the written frames and whether the video ended short of its listed frame count.
-    InputError for a missing/unreadable video. `progress` (`reconstruct.progress`) hears of
-    every frame read.
+    InputError for a missing/unreadable video or a photo (`_refuse_image`). `progress`
+    (`reconstruct.progress`) hears of every frame read.
     """
     if (overlap is None) == (rate_hz is None):
         raise ValueError(f"give exactly one of overlap and rate_hz, got overlap={overlap}, rate_hz={rate_hz}")
@@ -174,9 +176,10 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
     if rate_hz is not None and not rate_hz > 0:
         raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
     video_path = Path(video_path)
-    if not video_path.is_file():
-        raise InputError(f"video not found: {video_path}" if not video_path.exists() else
-                         f"video {video_path} is not a regular file (a folder, pipe or device)")
+    problem = not_a_regular_file(video_path)  # a named pipe would block the read for ever
+    if problem is not None:
+        raise InputError(f"video {video_path} {problem}")
+    _refuse_image(video_path)
     cap = _CountingCapture(cv2.VideoCapture(str(video_path)), progress)
     try:
         ok, frame = cap.read() if cap.isOpened() else (False, None)
@@ -194,6 +197,17 @@ def select_frames(video_path: str | Path, out_dir: str | Path, overlap: float | 
         cap.release()
     logger.info("kept %d frames of %s in %s", len(writer.paths), video_path, out_dir)
     return FrameSelection(tuple(writer.paths), cap.n, cap.total, writer.full())
+
+
+def _refuse_image(path: Path) -> None:
+    """InputError for a photo given as the video: OpenCV's FFmpeg backend opens a JPEG or PNG as a
+    video of one frame at 25 fps, and 'rig frames photo.png' wrote that frame and exited 0. Told
+    by the suffix, and by the content for a photo under a video's name."""
+    fmt = still_image_format(path)
+    if fmt is not None or path.suffix.lower() in IMAGE_SUFFIXES:
+        what = f"a {fmt} image" if fmt else f"an image file by its suffix ({path.suffix})"
+        raise InputError(f"{path} is {what}, not a video: rig frames takes a video file; give a folder "
+                         "of photos to rig reconstruct as it is")
 
 
 def _by_rate(cap, frame, writer: _Writer, fps: float, rate_hz: float) -> None:
