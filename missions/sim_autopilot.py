@@ -5,6 +5,11 @@ The model keeps its own hidden truth, which the ground side never sees: a GPS bi
 shutter latency between the trigger (where CAMERA_FEEDBACK reports the vehicle's estimate) and the
 exposure (where the photo is really taken). `shots` records the true camera pose of every exposure.
 
+The geofence (`sim_fence`, when the vehicle has one) is checked at 25 Hz against the vehicle's own
+position estimate (truth plus its GPS bias), also while disarmed, and a new breach is answered as
+ArduCopter answers it (RTL, LAND, BRAKE; SmartRTL is not modelled, so its fall-backs are taken).
+`sim_gust` blows the vehicle off its track: a wind it cannot hold against, for a while.
+
 Frames: `position_enu_m` is east-north-up metres from the true home; yaw is the compass heading
 (degrees clockwise from north); the camera looks straight down, image top towards the heading.
 """
@@ -21,11 +26,13 @@ import pymap3d
 from missions.geotag import nadir_world_T_cam
 from missions.items import (MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_DO_SET_CAM_TRIGG_DIST, MAV_CMD_NAV_LAND,
                             MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT, MissionItem)
+from missions.sim_fence import CHECK_PERIOD_S, Fence, copter_response, fence_names
 
 logger = logging.getLogger(__name__)
 
 NAV_COMMANDS = {MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH}
-MODE_GUIDED, MODE_AUTO, MODE_RTL, MODE_LAND = 4, 3, 6, 9  # ArduCopter custom modes
+MODE_GUIDED, MODE_AUTO, MODE_RTL, MODE_LAND, MODE_BRAKE = 4, 3, 6, 9, 17  # ArduCopter custom modes
+SEVERITY_CRITICAL, SEVERITY_NOTICE = 2, 5  # MAV_SEVERITY of the STATUSTEXTs it sends
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,12 +107,16 @@ class Autopilot:
     trigger_distance_m: float = 0.0
     shots: list[ShotTruth] = field(default_factory=list)
     triggers: list[Trigger] = field(default_factory=list)
-    events: list[tuple] = field(default_factory=list)  # ("reached", seq) | ("current", seq) | ("trigger", Trigger) | ("exposure", ShotTruth) | ("landed",)
+    events: list[tuple] = field(default_factory=list)  # ("reached", seq) | ("current", seq) | ("trigger", Trigger) | ("exposure", ShotTruth) | ("landed",) | ("text", severity, text) | ("fence",)
+    fence: Fence | None = None
     _target: np.ndarray | None = None
     _target_after_climb: np.ndarray | None = None
     _landing: bool = False
     _since_trigger_m: float = 0.0
     _pending: list[_Pending] = field(default_factory=list)
+    _next_fence_check_s: float = 0.0
+    _gust_en_m_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    _gust_until_s: float = 0.0
 
     def __post_init__(self) -> None:
         self.speed_m_s = self.params.default_speed_m_s
@@ -132,12 +143,34 @@ class Autopilot:
         noise = self.rng.normal(0.0, self.params.gps_noise_m)
         return self.position_enu_m + np.asarray(self.params.gps_bias_enu_m) + noise
 
+    def filtered_estimate_enu_m(self) -> np.ndarray:
+        """The estimate the flight controller navigates and fences by: truth plus the GPS bias
+        (its filter smooths the per-fix noise away)."""
+        return self.position_enu_m + np.asarray(self.params.gps_bias_enu_m)
+
     # -- commands --------------------------------------------------------------------------------
     def arm(self, on: bool, force: bool = False) -> bool:
         if not on and self.in_air and not force:
             return False
+        if on and not self.armed and self.fence is not None and not force:
+            self.fence.check(self.filtered_estimate_enu_m(), self.time_s)
+            if self.fence.breaches:  # ArduPilot's pre-arm check of the fence
+                self.events.append(("text", SEVERITY_CRITICAL, f"Arm: Vehicle breaching {fence_names(self.fence.breaches)}"))
+                return False
         self.armed = on
         return True
+
+    def sim_gust(self, velocity_en_m_s, duration_s: float) -> None:
+        """Test hook: from now on, for `duration_s` of sim time, a wind the vehicle cannot hold
+        against moves it at `velocity_en_m_s` (east, north) on top of its own motion while in the air."""
+        self._gust_en_m_s = np.asarray(velocity_en_m_s, np.float64).reshape(2)
+        self._gust_until_s = self.time_s + float(duration_s)
+
+    def brake(self) -> None:
+        self.mode = MODE_BRAKE
+        self._target = None
+        self._target_after_climb = None
+        self._landing = False
 
     def start_mission(self, first_seq: int = 0) -> bool:
         if not self.armed or len(self.mission) < 2:
@@ -211,8 +244,9 @@ class Autopilot:
                 self.events.append(("reached", self.current_seq))
                 self.mission_complete = True
             return
-        if self.mode == MODE_RTL:
-            self.land()
+        if self.mode == MODE_RTL:  # ArduCopter's RTL descends over home in RTL mode, then disarms
+            self._target = np.array([self.position_enu_m[0], self.position_enu_m[1], 0.0])
+            self._landing = True
             return
         if self.mode == MODE_AUTO:
             self.events.append(("reached", self.current_seq))
@@ -222,7 +256,54 @@ class Autopilot:
 
     # -- kinematics ------------------------------------------------------------------------------
     def step(self, dt_s: float) -> None:
-        """Advance `dt_s` of sim time: move towards the target, trigger and expose the camera."""
+        """Advance `dt_s` of sim time: move towards the target (and with a gust), trigger and expose
+        the camera, check the fence."""
+        self._drift(dt_s)
+        self._move(dt_s)
+        self._check_fence()
+
+    def _drift(self, dt_s: float) -> None:
+        blow_s = min(dt_s, self._gust_until_s - self.time_s)
+        if blow_s > 0 and self.in_air:
+            self.position_enu_m = self.position_enu_m + np.append(self._gust_en_m_s * blow_s, 0.0)
+
+    def _check_fence(self) -> None:
+        """ArduCopter's fence check: new breaches are announced (STATUSTEXT, FENCE_STATUS) and, when
+        armed, answered per FENCE_ACTION; a cleared breach is announced."""
+        fence = self.fence
+        if fence is None or self.time_s < self._next_fence_check_s:
+            return
+        self._next_fence_check_s = self.time_s + CHECK_PERIOD_S
+        before = fence.breaches
+        new = fence.check(self.filtered_estimate_enu_m(), self.time_s)
+        if not new and before and not fence.breaches and self.in_air:
+            self.events.append(("text", SEVERITY_NOTICE, "Fence breach cleared"))
+        if new:
+            self.events.append(("fence",))
+        if not new or not self.armed:
+            return
+        if self.in_air:
+            self.events.append(("text", SEVERITY_NOTICE, f"{fence_names(new)} breached"))
+        for response in copter_response(fence.action, fence.breach_distance(new), landed=not self.in_air):
+            if self._failsafe(response):
+                logger.info("sim vehicle: %s breached at t=%.1f s, %s", fence_names(new), self.time_s, response)
+                break
+
+    def _failsafe(self, response: str) -> bool:
+        """Enter the mode `response` names (or disarm); False for one the sim does not fly."""
+        if response == "RTL":
+            self.return_to_launch()
+        elif response == "LAND":
+            self.land()
+        elif response == "BRAKE":
+            self.brake()
+        elif response == "DISARM":
+            self.armed = False
+        else:
+            return False
+        return True
+
+    def _move(self, dt_s: float) -> None:
         t_end = self.time_s + dt_s
         while self.time_s < t_end - 1e-12:
             if self._target is None:

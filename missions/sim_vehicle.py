@@ -7,7 +7,13 @@ sends the heartbeats, so that, as on an autopilot's scheduler, a slow photo does
 
 Fault injection happens on the datagrams, seeded: loss in each direction, duplication, reordering
 (a datagram held back until the next one), and a link that drops (`sim_link_up = False`, or after
-the n-th uploaded item with `sim_drop_link_after_item`). Hooks for tests are prefixed `sim_`.
+the n-th uploaded item with `sim_drop_link_after_item`). Hooks for tests are prefixed `sim_`;
+`sim_gust` blows the vehicle off its track (out of its geofence, say).
+
+It keeps ArduPilot's fence parameters (`sim_params`, PARAM_SET / PARAM_REQUEST_READ) and acts on the
+uploaded geofence as ArduCopter does (`sim_fence`): FENCE_STATUS with the telemetry while the fence
+is enabled and at once on a breach, the geofence bit of SYS_STATUS, a STATUSTEXT, and the response
+(RTL by default) seen in the heartbeat's mode.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import re
 import socket
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -29,8 +36,10 @@ import piexif
 from missions.items import MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL_INT, MissionItem, deg_to_e7
 from missions.link import mavlink
 from missions.sim_autopilot import MODE_AUTO, Autopilot, ShotTruth, SimVehicleParams, Trigger
+from missions.sim_fence import ACTION_REPORT_ONLY, Fence, mavlink_breach_type, polygons_from_items
 from missions.sim_field import GrassField, drone_camera
 from missions.sim_mission_server import MissionServer
+from missions.sim_params import SimParams
 from rig.core.atomic import atomic_write_bytes
 from rig.devices.camera.sim_camera import SimCamera
 
@@ -70,7 +79,8 @@ class SimVehicle:
                  rng: np.random.Generator | None = None, faults: LinkFaults = LinkFaults(), time_scale: float = 1.0,
                  field: GrassField | None = None, photo_dir: str | Path | None = None,
                  signing_key: bytes | None = None, system_id: int = 1, max_items: int = 1000,
-                 request_timeout_s: float = 0.3, heartbeat_interval_s: float = 1.0) -> None:
+                 request_timeout_s: float = 0.3, heartbeat_interval_s: float = 1.0,
+                 parameters: Mapping[str, float] | None = None) -> None:
         if time_scale < 1:
             raise ValueError(f"time_scale must be >= 1, got {time_scale}")
         self.mode_url, host, port = parse_sim_url(url)
@@ -99,7 +109,9 @@ class SimVehicle:
             s = self._mav.signing
             s.secret_key, s.sign_outgoing, s.link_id = signing_key, True, 0
             s.timestamp = int((max(time.time(), 1420070400) - 1420070400) * 100_000)
-        self.autopilot = Autopilot(params, np.random.default_rng(self.rng.integers(2**63)))
+        self.parameters = SimParams(parameters)
+        self.fence = Fence(self.parameters.values)
+        self.autopilot = Autopilot(params, np.random.default_rng(self.rng.integers(2**63)), fence=self.fence)
         self.server = MissionServer(self._send, time.monotonic, self._home_item, max_items, request_timeout_s)
         self.server.sim_on_item = self._on_item_hook
         self._camera = SimCamera(field, self.intrinsics, lambda: self._exposing, np.random.default_rng(
@@ -154,6 +166,16 @@ class SimVehicle:
     def sim_fence(self) -> tuple[MissionItem, ...]:
         with self._lock:
             return self.server.fence
+
+    def sim_truth(self) -> tuple[float, int, np.ndarray]:
+        """(sim time s, flight mode, true position (3,) ENU m at home): hidden truth for tests."""
+        with self._lock:
+            return self.autopilot.time_s, self.autopilot.mode, self.autopilot.position_enu_m.copy()
+
+    def sim_gust(self, east_m_s: float, north_m_s: float, duration_s: float) -> None:
+        """Test hook: a wind the vehicle cannot hold against, for `duration_s` of sim time."""
+        with self._lock:
+            self.autopilot.sim_gust((east_m_s, north_m_s), duration_s)
 
     # -- datagrams -------------------------------------------------------------------------------
     def _send(self, msg) -> None:
@@ -242,8 +264,16 @@ class SimVehicle:
             self.server.handle(msg)
             if self.server.generation != before:
                 self.autopilot.mission = self.server.mission
+                self.fence.set_polygons(polygons_from_items(
+                    self.server.fence, lambda lat, lon: self.autopilot.geodetic_to_enu(lat, lon, 0.0)))
         elif kind == "COMMAND_LONG":
             self._command(msg)
+        elif kind in ("PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST"):
+            replies, changed = self.parameters.handle(msg)
+            if changed == "FENCE_ENABLE":
+                self.fence.enable(bool(self.parameters.values["FENCE_ENABLE"]))
+            for reply in replies:
+                self._send(reply)
 
     def _command(self, msg) -> None:
         ap, cmd, ok = self.autopilot, int(msg.command), True
@@ -263,6 +293,10 @@ class SimVehicle:
             ok = self._send_requested(int(msg.param1))
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             ap.mode = int(msg.param2)
+        elif cmd == mavlink.MAV_CMD_DO_FENCE_ENABLE:
+            ok = int(msg.param1) in (0, 1)
+            if ok:
+                self.fence.enable(bool(int(msg.param1)))
         else:
             result = mavlink.MAV_RESULT_UNSUPPORTED
             self._send(mavlink.MAVLink_command_ack_message(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -333,6 +367,24 @@ class SimVehicle:
         self._send(mavlink.MAVLink_extended_sys_state_message(0, landed))
         self._mission_current()
         self._gps_raw()
+        self._sys_status()
+        if self.fence.enabled:
+            self._fence_status()
+
+    def _sys_status(self) -> None:
+        """SYS_STATUS with the geofence bit as ArduPilot sets it: present when a fence exists,
+        enabled when enabled and not report-only, unhealthy while breached."""
+        bit, fence = mavlink.MAV_SYS_STATUS_GEOFENCE, self.fence
+        present = bit if fence.present() else 0
+        enabled = present if fence.enabled and fence.action != ACTION_REPORT_ONLY else 0
+        health = present if not fence.breaches else 0
+        self._send(mavlink.MAVLink_sys_status_message(present, enabled, health, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
+
+    def _fence_status(self) -> None:
+        fence = self.fence
+        self._send(mavlink.MAVLink_fence_status_message(
+            int(fence.breaches != 0), fence.breach_count, mavlink_breach_type(fence.breaches),
+            int(fence.breach_time_s * 1000) & 0xFFFFFFFF, mavlink.FENCE_MITIGATE_UNKNOWN))
 
     def _time_usec(self) -> int:
         return int((self._epoch_unix_s + self.autopilot.time_s) * 1e6)
@@ -350,6 +402,10 @@ class SimVehicle:
                 self._pending_photos.append(event[1])
             elif event[0] == "landed":
                 self._heartbeat()
+            elif event[0] == "text":
+                self._send(mavlink.MAVLink_statustext_message(event[1], event[2].encode()[:50], 0, 0))
+            elif event[0] == "fence":
+                self._fence_status()
 
     def _feedback(self, trig: Trigger) -> None:
         self.sent_feedback += 1

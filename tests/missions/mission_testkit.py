@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import pymap3d
 
-from missions.items import (MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_DO_SET_CAM_TRIGG_DIST, MAV_CMD_NAV_TAKEOFF,
-                            MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL_INT, MAV_FRAME_MISSION, MissionItem, deg_to_e7)
+from missions.items import (MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_DO_SET_CAM_TRIGG_DIST,
+                            MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT,
+                            MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT, MAV_FRAME_MISSION, MAV_MISSION_TYPE_FENCE,
+                            MissionItem, deg_to_e7)
 from missions.sim_autopilot import SimVehicleParams
 
 FAST = dict(item_timeout_s=0.05, retries=20)  # TransferConfig for loopback tests
@@ -34,6 +36,15 @@ def survey_items(params: SimVehicleParams, corners_en_m, altitude_m: float = 3.0
                                      param1=trigger_m, param3=1.0))
     items.append(MissionItem(seq=len(items), command=MAV_CMD_DO_SET_CAM_TRIGG_DIST, frame=MAV_FRAME_MISSION, param1=0.0))
     return items
+
+
+def fence_items(params: SimVehicleParams, corners_en_m) -> list[MissionItem]:
+    """An inclusion polygon through the corners (east, north metres from home), as the planner writes one."""
+    n = len(corners_en_m)
+    return [MissionItem(seq=i, command=MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, frame=MAV_FRAME_GLOBAL,
+                        current=int(i == 0), param1=float(n), x=latlon_e7(params, e, north)[0],
+                        y=latlon_e7(params, e, north)[1], mission_type=MAV_MISSION_TYPE_FENCE)
+            for i, (e, north) in enumerate(corners_en_m)]
 
 
 def many_items(params: SimVehicleParams, n: int) -> list[MissionItem]:
