@@ -1,7 +1,7 @@
 """The simulated vehicle: a MAVLink 2 autopilot on UDP loopback that the real ground code (and MAVSDK)
 talk to. One background thread receives datagrams, runs the mission server and the flight model
 (`sim_autopilot`) at `time_scale` times real time, sends telemetry, answers commands, and renders a
-photo of the grass field for every camera exposure onto its "SD card" directory; a second thread
+photo of the grass field for every camera exposure onto its "SD card" directory (`sim_card`); a second thread
 sends the heartbeats, so that, as on an autopilot's scheduler, a slow photo does not silence them
 (the flight model waits for the photo, so every photo is on the card when the vehicle lands).
 
@@ -18,7 +18,6 @@ is enabled and at once on a breach, the geofence bit of SYS_STATUS, a STATUSTEXT
 
 from __future__ import annotations
 
-import io
 import logging
 import re
 import socket
@@ -26,22 +25,18 @@ import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
-import cv2
 import numpy as np
-import piexif
 
 from missions.items import MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL_INT, MissionItem, deg_to_e7
 from missions.link import mavlink
 from missions.sim_autopilot import MODE_AUTO, Autopilot, ShotTruth, SimVehicleParams, Trigger
+from missions.sim_card import SimCard
 from missions.sim_fence import ACTION_REPORT_ONLY, Fence, mavlink_breach_type, polygons_from_items
 from missions.sim_field import GrassField, drone_camera
 from missions.sim_mission_server import MissionServer
 from missions.sim_params import SimParams
-from rig.core.atomic import atomic_write_bytes
-from rig.devices.camera.sim_camera import SimCamera
 
 logger = logging.getLogger(__name__)
 
@@ -114,23 +109,21 @@ class SimVehicle:
         self.autopilot = Autopilot(params, np.random.default_rng(self.rng.integers(2**63)), fence=self.fence)
         self.server = MissionServer(self._send, time.monotonic, self._home_item, max_items, request_timeout_s)
         self.server.sim_on_item = self._on_item_hook
-        self._camera = SimCamera(field, self.intrinsics, lambda: self._exposing, np.random.default_rng(
-            self.rng.integers(2**63)), noise_sigma=1.5, name="sim-drone-camera") if field is not None else None
-        self._exposing = np.eye(4)
+        self._epoch_unix_s = time.time()
+        self.card = SimCard(field, self.photo_dir, self.intrinsics, self.focal_length_mm, np.random.default_rng(
+            self.rng.integers(2**63)), self._epoch_unix_s, params.camera_clock_offset_s) if field is not None else None
         self._held: bytes | None = None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._beat_thread: threading.Thread | None = None
         self._pending_photos: list[ShotTruth] = []
         self._stop = threading.Event()
-        self._epoch_unix_s = time.time()
-        self.photos_written: list[Path] = []
         self.sent_feedback = 0
 
     # -- lifetime --------------------------------------------------------------------------------
     def start(self) -> "SimVehicle":
-        if self._camera is not None:
-            self._camera.open()
+        if self.card is not None:
+            self.card.open()
         self._thread = threading.Thread(target=self._run, name="sim-vehicle", daemon=True)
         self._thread.start()
         self._beat_thread = threading.Thread(target=self._beat, name="sim-vehicle-heartbeat", daemon=True)
@@ -156,6 +149,10 @@ class SimVehicle:
         """The true exposures so far (hidden truth for tests)."""
         with self._lock:
             return list(self.autopilot.shots)
+
+    @property
+    def photos_written(self) -> list[Path]:
+        return self.card.photos_written if self.card is not None else []
 
     @property
     def sim_mission(self) -> tuple[MissionItem, ...]:
@@ -251,7 +248,9 @@ class SimVehicle:
                     next_telemetry = now + 0.25
                     self._telemetry()
             while self._pending_photos:  # outside the lock: the heartbeats go on meanwhile
-                self._photo(self._pending_photos.pop(0))
+                shot = self._pending_photos.pop(0)
+                if self.card is not None:
+                    self.card.write(shot)
 
     def _handle(self, msg) -> None:
         kind = msg.get_type()
@@ -413,31 +412,6 @@ class SimVehicle:
             int((self._epoch_unix_s + trig.time_s) * 1e6), 0, 0, trig.img_idx, deg_to_e7(trig.lat_deg),
             deg_to_e7(trig.lon_deg), float(trig.alt_msl_m), float(trig.alt_rel_m), 0.0, 0.0, float(trig.yaw_deg),
             self.focal_length_mm, mavlink.CAMERA_FEEDBACK_PHOTO, trig.img_idx))
-
-    def _photo(self, shot: ShotTruth) -> None:
-        if self._camera is None or self.photo_dir is None:
-            return
-        self._exposing = shot.world_T_cam
-        height_m = max(float(shot.world_T_cam[2, 3]), 0.1)
-        half_fov_diag = np.hypot(self.intrinsics.width_px, self.intrinsics.height_px) / 2 / self.intrinsics.K[0, 0]
-        self._camera.scene = self.field.near(shot.world_T_cam[:2, 3], height_m * half_fov_diag * 1.2)
-        image = self._camera.capture()
-        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])
-        if not ok:
-            logger.error("sim vehicle: could not encode photo %d", shot.img_idx)
-            return
-        taken = (datetime.fromtimestamp(self._epoch_unix_s, timezone.utc)
-                 + timedelta(seconds=shot.time_s + self.params.camera_clock_offset_s))
-        exif = {"Exif": {piexif.ExifIFD.DateTimeOriginal: taken.strftime("%Y:%m:%d %H:%M:%S").encode(),
-                         piexif.ExifIFD.SubSecTimeOriginal: f"{taken.microsecond // 1000:03d}".encode(),
-                         piexif.ExifIFD.OffsetTimeOriginal: b"+00:00",
-                         piexif.ExifIFD.FocalLength: (int(round(self.focal_length_mm * 100)), 100)},
-                "0th": {piexif.ImageIFD.Make: b"rig-sim", piexif.ImageIFD.Model: b"grass-cam"}}
-        out = io.BytesIO()
-        piexif.insert(piexif.dump(exif), bytes(buf), out)
-        path = self.photo_dir / f"IMG_{shot.img_idx:04d}.JPG"
-        atomic_write_bytes(path, out.getvalue())
-        self.photos_written.append(path)
 
 
 class _Sink:
