@@ -79,6 +79,7 @@ class SimVehicle:
         if time_scale < 1:
             raise ValueError(f"time_scale must be >= 1, got {time_scale}")
         self.mode_url, host, port = parse_sim_url(url)
+        self.parameters = SimParams(parameters)  # before the socket: a bad name is refused with nothing open
         self.params = params
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.faults = faults
@@ -104,7 +105,6 @@ class SimVehicle:
             s = self._mav.signing
             s.secret_key, s.sign_outgoing, s.link_id = signing_key, True, 0
             s.timestamp = int((max(time.time(), 1420070400) - 1420070400) * 100_000)
-        self.parameters = SimParams(parameters)
         self.fence = Fence(self.parameters.values)
         self.autopilot = Autopilot(params, np.random.default_rng(self.rng.integers(2**63)), fence=self.fence)
         self.server = MissionServer(self._send, time.monotonic, self._home_item, max_items, request_timeout_s)
