@@ -4,6 +4,11 @@ or land and wait until the vehicle is down and disarmed. The result is a `Flight
 `missions.geotag` turns into a geotagged stack.
 
 Commands go as COMMAND_LONG, resent (confirmation counting up) until a COMMAND_ACK arrives.
+
+A geofence breach the vehicle reports (`missions.fence_watch`) is followed, not fought: rig lets
+the vehicle's own response (RTL, by ArduPilot's default) bring it down, keeps every photo reported
+until then, and the log says the survey was cut short (`FlightLog.incomplete_reason`), so the
+stack it becomes is marked incomplete rather than passed off as the planned survey.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import Literal
 import numpy as np
 
 from missions.errors import LinkLost, LinkTimeout, MissionError
+from missions.fence_watch import FenceBreach, FenceWatch, Whereabouts
 from missions.link import MavLink, mavlink
 from rig.core.camera import Intrinsics
 
@@ -64,7 +70,8 @@ class CameraInfo:
 class FlightLog:
     """What a flight produced: home (lat, lon degrees, alt MSL m), the feedback records in image
     order, the reached item seqs, the GPS accuracy the vehicle claimed ((horizontal, vertical) m, or
-    None), the camera (or None when it does not describe itself) and how the flight ended."""
+    None), the camera (or None when it does not describe itself), how the flight ended and the
+    geofence breaches the vehicle reported."""
 
     home: tuple[float, float, float]
     feedback: tuple[FeedbackRecord, ...]
@@ -72,6 +79,17 @@ class FlightLog:
     gps_accuracy_m: tuple[float, float] | None
     camera: CameraInfo | None
     ended_with: str
+    fence_breaches: tuple[FenceBreach, ...] = ()
+
+    @property
+    def incomplete_reason(self) -> str | None:
+        """Why this flight is not the planned survey (None when it is, as far as the vehicle said)."""
+        if not self.fence_breaches:
+            return None
+        cut = any(b.left_the_mission for b in self.fence_breaches)
+        return ("; ".join(b.describe() for b in self.fence_breaches)
+                + ("; the survey was cut short: only the photos taken before are here" if cut
+                   else "; photos may lie outside the fence"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,11 +130,16 @@ class Flight:
         self.progress = progress
         self.state = _State()
         self.latest: dict[str, object] = {}  # the last message of each type
+        vehicle = link.vehicle
+        self.fence = FenceWatch(vehicle.mav_type if vehicle is not None else None, link.clock)
 
     # -- plumbing --------------------------------------------------------------------------------
     def _absorb(self, msg) -> None:
         s, kind = self.state, msg.get_type()
         self.latest[kind] = msg
+        breach = self.fence.absorb(msg, self._whereabouts)
+        if breach is not None:
+            self._tell("breach", len(self.fence.breaches()))
         if kind == "CAMERA_FEEDBACK":
             if msg.img_idx not in s.feedback:
                 s.feedback[msg.img_idx] = FeedbackRecord(int(msg.img_idx), int(msg.time_usec), msg.lat / 1e7,
@@ -140,6 +163,13 @@ class Flight:
             s.landed_state = int(msg.landed_state)
         elif kind == "GPS_RAW_INT" and getattr(msg, "h_acc", 0):
             s.gps_accuracy_m = (msg.h_acc / 1000.0, msg.v_acc / 1000.0)
+
+    def _whereabouts(self) -> Whereabouts:
+        pos = self.latest.get("GLOBAL_POSITION_INT")
+        if pos is None:
+            return Whereabouts(None, None, None, self.state.current, len(self.state.feedback))
+        return Whereabouts(pos.lat / 1e7, pos.lon / 1e7, pos.relative_alt / 1000.0, self.state.current,
+                           len(self.state.feedback))
 
     def _tell(self, event: str, value: int) -> None:
         if self.progress is not None:
@@ -210,13 +240,19 @@ class Flight:
         ended = "mission"
         if s.armed:
             ended = self.config.end
+            self.fence.following = False  # what the vehicle does now, it does because rig said so
             self.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH if ended == "rtl" else mavlink.MAV_CMD_NAV_LAND)
             logger.info("mission complete: %s", "returning to launch" if ended == "rtl" else "landing")
             self._wait(lambda m: s.seen_armed and not s.armed and s.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
                        self.config.timeout_s, "landing and disarming")
-        logger.info("flight done: %d photos, %d items reached", len(s.feedback), len(s.reached))
+        breaches = self.fence.breaches()
+        responses = [b for b in breaches if b.left_the_mission]
+        if responses:
+            ended = f"fence breach, {' then '.join(responses[0].modes)}"
+        logger.info("flight done: %d photos, %d items reached, %d geofence breaches", len(s.feedback), len(s.reached),
+                    len(breaches))
         return FlightLog(home, tuple(s.feedback[k] for k in sorted(s.feedback)), tuple(s.reached), s.gps_accuracy_m,
-                         camera, ended)
+                         camera, ended, breaches)
 
 
 def fly(link: MavLink, config: FlightConfig = FlightConfig(),
@@ -227,5 +263,7 @@ def fly(link: MavLink, config: FlightConfig = FlightConfig(),
         return flight.run()
     except LinkLost as exc:
         s = flight.state
-        raise LinkLost(f"{exc}; during the flight (at item {s.current}, {len(s.feedback)} photos reported): the "
+        breaches = flight.fence.breaches()
+        after = f", after the vehicle reported: {breaches[-1].headline()}" if breaches else ""
+        raise LinkLost(f"{exc}; during the flight (at item {s.current}, {len(s.feedback)} photos reported{after}): the "
                        "vehicle goes on under its own failsafe, its photos stay on its card") from None

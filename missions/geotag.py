@@ -182,7 +182,8 @@ def pose_prior_sigmas(log: FlightLog) -> dict:
 def write_geotagged_stack(out: str | Path, log: FlightLog, photos: list[Path], stack_id: str,
                           mission_name: str = "survey") -> Matching:
     """Write the stack at `out` from the flight `log` and the camera's `photos`; returns the matching.
-    The stack is COMPLETE only when every photo met its feedback record and vice versa."""
+    The stack is COMPLETE only when every photo met its feedback record and vice versa, and the
+    flight was not cut short (a geofence breach): what was taken is kept, marked incomplete."""
     photos = [Path(p) for p in photos if Path(p).suffix.lower() in PHOTO_SUFFIXES]
     if not photos:
         raise GeotagError(f"no JPEG photos to geotag for stack {out}")
@@ -219,7 +220,7 @@ def write_geotagged_stack(out: str | Path, log: FlightLog, photos: list[Path], s
         name = writer.add_encoded_image(index, with_gps_exif(m.photo.read_bytes(), fb), "jpg", record)
         geo_lines.append(f"{Path(name).name} {fb.lon_deg:.9f} {fb.lat_deg:.9f} {fb.alt_msl_m:.3f}")
     atomic_write_text(Path(out) / "geo.txt", "\n".join(geo_lines) + "\n")
-    problems = []
+    problems = [log.incomplete_reason] if log.incomplete_reason else []
     if matching.photos_without_feedback:
         problems.append(f"{len(matching.photos_without_feedback)} photos had no CAMERA_FEEDBACK "
                         f"({', '.join(p.name for p in matching.photos_without_feedback[:5])})")

@@ -206,7 +206,9 @@ def _items_to_send(mission_file: str) -> tuple:
 def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, item_timeout, retries, wait_heartbeat, link_timeout):
     """Upload and verify MISSION_FILE, fly it, and geotag the photos into the stack OUT.
 
-    Exit status 3 when photos and triggers do not all match (each unmatched one is listed).
+    Exit status 3 when photos and triggers do not all match (each unmatched one is listed), or
+    when the vehicle reported a geofence breach: the stack then keeps the photos taken until the
+    vehicle's response (RTL by ArduPilot's default) and is marked incomplete.
     """
     from missions.errors import MissionError
     from missions.flight import FlightConfig, fly
@@ -235,8 +237,7 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, it
         with on_interrupt("during the flight, the ground link is closed",
                             "the vehicle goes on with its mission under its own failsafe (take over with the RC or a "
                             f"ground station); its photos stay on its card, nothing was written to {out}"):
-            log = fly(link, FlightConfig(end=end, timeout_s=flight_timeout),
-                      lambda event, value: click.echo(f"  {event} {value}", err=True) if event == "reached" else None)
+            log = fly(link, FlightConfig(end=end, timeout_s=flight_timeout), _tell_flight)
     finally:
         link.close()
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
@@ -244,12 +245,38 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, it
                                      Path(mission_file).stem)
     click.echo(f"flew {mission_file}: {len(log.feedback)} triggers, {len(matching.matches)} geotagged photos in {out}"
                f" (ended with {log.ended_with})")
+    breaches = [b.describe() for b in log.fence_breaches]
     problems = [f"photo {p.name}: no CAMERA_FEEDBACK matched it (not geotagged)" for p in matching.photos_without_feedback]
     problems += [f"trigger image {f.img_idx}: no photo on the card" for f in matching.feedback_without_photo]
+    if breaches:
+        cut = "cut short by" if any(b.left_the_mission for b in log.fence_breaches) else "flown through"
+        exit_partial(f"stack {out} is incomplete: the survey was {cut} a geofence breach; its {len(matching.matches)} "
+                     "geotagged photos are kept", breaches + problems[:20])
     if problems:
         exit_partial(f"stack {out} is incomplete: {len(matching.photos_without_feedback)} photos without feedback, "
                      f"{len(matching.feedback_without_photo)} triggers without a photo", problems[:20])
     click.echo(f"next: rig reconstruct {out}")
+
+
+def _param_values(texts: tuple[str, ...]) -> dict[str, float]:
+    out = {}
+    for text in texts:
+        name, sep, value = text.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or not name.strip() or not math.isfinite(number):
+            raise click.BadParameter(f"expected NAME=VALUE with a finite number, got {text!r}", param_hint="--param")
+        out[name.strip().upper()] = number
+    return out
+
+
+def _tell_flight(event: str, value: int) -> None:
+    if event == "reached":
+        click.echo(f"  reached {value}", err=True)
+    elif event == "breach":
+        click.secho(f"  geofence breach {value} reported by the vehicle: following its response", err=True, fg="yellow")
 
 
 @main.group("sim", short_help="Simulated devices.")
@@ -287,7 +314,10 @@ def _floats(text: str | None, n: int, name: str) -> tuple[float, ...] | None:
               help="On exit, write the true exposures and the field's cut fraction here (JSON).")
 @click.option("--signing-key", type=click.Path(dir_okay=False), default=None)
 @click.option("--duration", type=POSITIVE_S, default=None, help="Stop after this many real seconds.")
-def sim_vehicle_cmd(url, home, time_scale, loss, duplicate, reorder, seed, photos, field_m, truth, signing_key, duration):
+@click.option("--param", "param_values", multiple=True, metavar="NAME=VALUE",
+              help="A starting parameter value, e.g. FENCE_ENABLE=1 to enforce the uploaded geofence (repeatable).")
+def sim_vehicle_cmd(url, home, time_scale, loss, duplicate, reorder, seed, photos, field_m, truth, signing_key, duration,
+                    param_values):
     """Run the simulated drone until Ctrl-C (exit status 130) or --duration (0)."""
     import numpy as np
 
@@ -314,9 +344,14 @@ def sim_vehicle_cmd(url, home, time_scale, loss, duplicate, reorder, seed, photo
         parse_sim_url(url)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--connect") from None
-    sim = SimVehicle(url, params=params, rng=rng, faults=LinkFaults(loss, loss, duplicate, reorder),
-                     time_scale=time_scale, field=field, photo_dir=photos,
-                     signing_key=read_signing_key(signing_key) if signing_key else None)
+    parameters = _param_values(param_values)
+    faults = LinkFaults(loss, loss, duplicate, reorder)
+    try:
+        sim = SimVehicle(url, params=params, rng=rng, faults=faults,
+                         time_scale=time_scale, field=field, photo_dir=photos,
+                         signing_key=read_signing_key(signing_key) if signing_key else None, parameters=parameters)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--param") from None
     t0 = time.monotonic()
     interrupted = False
     with sim:

@@ -5,6 +5,8 @@ exposure positions), not against what the tags were computed from."""
 from __future__ import annotations
 
 import json
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -12,14 +14,14 @@ import piexif
 import pymap3d
 import pytest
 from click.testing import CliRunner
-from mission_testkit import FAST, survey_items
+from mission_testkit import FAST, fence_items, survey_items
 
 from capture.stack import read_stack
 from missions.flight import fly
 from missions.geotag import write_geotagged_stack
 from missions.link import MavLink
-from missions.session import upload
-from missions.sim_autopilot import SimVehicleParams
+from missions.session import put_fence, upload
+from missions.sim_autopilot import MODE_AUTO, MODE_RTL, SimVehicleParams
 from missions.sim_field import make_grass_field
 from missions.transfer import TransferConfig
 
@@ -136,8 +138,9 @@ def test_missing_photo_leaves_the_stack_incomplete(tmp_path, start_sim):
     assert "IMG_0005.JPG" in stack.manifest["incomplete_reason"]
 
 
-def _fly_grass_cli(start_sim, tmp_path):
-    """`rig mission fly grass.yaml` against the simulated vehicle: (click result, plan, sim, params)."""
+def _fly_grass_cli(start_sim, tmp_path, parameters=None, during=None):
+    """`rig mission fly grass.yaml` against the simulated vehicle: (click result, plan, sim, params).
+    `parameters`: the vehicle's starting parameters; `during(sim)` runs in a thread meanwhile."""
     from missions.mission_file import load_mission
     from missions.planner import plan_mission
     from rig.cli import main
@@ -150,7 +153,9 @@ def _fly_grass_cli(start_sim, tmp_path):
                              np.random.default_rng(6))
     card = tmp_path / "card"
     card.mkdir()
-    sim = start_sim(params=params, time_scale=200.0, field=field, photo_dir=card)
+    sim = start_sim(params=params, time_scale=200.0, field=field, photo_dir=card, parameters=parameters)
+    if during is not None:
+        threading.Thread(target=during, args=(sim,), daemon=True).start()
     result = CliRunner().invoke(main, ["mission", "fly", str(GRASS), "--connect", f"udpout:127.0.0.1:{sim.port}",
                                        "--out", str(tmp_path / "stack"), "--photos", str(card),
                                        "--item-timeout", "0.1"], catch_exceptions=False)
@@ -192,6 +197,30 @@ def test_rig_mission_fly_with_a_photo_missing_exits_partial(start_sim, tmp_path,
     assert "  trigger image " in result.output and ": no photo on the card" in result.output
 
 
+@pytest.mark.slow
+def test_rig_mission_fly_reports_a_geofence_breach_and_keeps_the_photos(start_sim, tmp_path):
+    """`rig mission fly grass.yaml` with the vehicle's fence enforced and a gust out of it after the
+    fifth photo: exit status 3, the breach named (fence, place, RTL), the stack incomplete."""
+    def gust_after_five(sim) -> None:
+        while len(sim.sim_shots) < 5:
+            time.sleep(0.001)
+        sim.sim_gust(0.0, 5.0, 6.0)  # 30 m north: the fence is the field grown by 8 m
+
+    result, plan, sim, _ = _fly_grass_cli(start_sim, tmp_path, {"FENCE_ENABLE": 1}, gust_after_five)
+    assert result.exit_code == 3, result.output
+    stack = read_stack(tmp_path / "stack")
+    assert f"rig: partial: stack {tmp_path / 'stack'} is incomplete: the survey was cut short by a geofence breach; " \
+           f"its {len(stack.images)} geotagged photos are kept" in result.output
+    assert "geofence breach 1 reported by the vehicle: following its response" in result.output
+    assert "  geofence breached: Polygon fence at " in result.output
+    assert "the vehicle left its mission and switched to RTL" in result.output
+    assert "(ended with fence breach, RTL)" in result.output and "next: rig reconstruct" not in result.output
+    assert not stack.complete and 5 <= len(stack.images) == len(sim.sim_shots) < plan.photo_count
+    assert stack.manifest["incomplete_reason"].startswith("geofence breached: Polygon fence")
+    _, mode, landed = sim.sim_truth()
+    assert mode == MODE_RTL and np.hypot(*landed[:2]) < 0.05 and not sim.autopilot.armed
+
+
 def test_link_lost_during_the_flight(start_sim, tmp_path):
     from missions.errors import LinkLost
 
@@ -207,3 +236,82 @@ def test_link_lost_during_the_flight(start_sim, tmp_path):
             fly(link, progress=drop)
     reported = int(str(err.value).split(" photos reported")[0].rsplit(" ", 1)[1])
     assert reported >= 3 and reported < len(sim.sim_shots) + 1
+
+
+FENCED_FIELD = [(-3.0, -3.0), (15.0, -3.0), (15.0, 5.0), (-3.0, 5.0)]  # the survey runs along y = 1 m
+
+
+def _track_truth(sim, stop: threading.Event, track: list) -> None:
+    """Sample the sim's true position (and flight mode) until `stop`: the ground side never sees it."""
+    while not stop.is_set():
+        track.append(sim.sim_truth())
+        time.sleep(0.002)
+
+
+def test_a_gust_out_of_the_geofence_ends_in_rtl_and_rig_reports_it(start_sim, tmp_path):
+    """FENCE_ENABLE 1: a gust blows the vehicle out of the uploaded polygon mid-survey; the vehicle
+    switches to RTL and lands at home (the sim's truth), rig reports the breach (which fence, where,
+    RTL) and the stack keeps the photos taken before, marked incomplete."""
+    field = make_grass_field((-3.0, -3.0, 15.0, 5.0), np.random.default_rng(8))
+    card = tmp_path / "card"
+    card.mkdir()
+    sim = start_sim(time_scale=20.0, field=field, photo_dir=card, parameters={"FENCE_ENABLE": 1})
+    stop, track = threading.Event(), []
+    watcher = threading.Thread(target=_track_truth, args=(sim, stop, track), daemon=True)
+    with MavLink(f"udpout:127.0.0.1:{sim.port}") as link:
+        upload(link, survey_items(PARAMS, [(1.0, 1.0), (12.0, 1.0)]), TransferConfig(**FAST))
+        put_fence(link, fence_items(PARAMS, FENCED_FIELD), TransferConfig(**FAST))
+
+        def gust(event: str, value: int) -> None:
+            if event == "photo" and value == 5:
+                sim.sim_gust(0.0, 3.0, 3.0)  # 9 m north; the fence is 4 m north of the track
+
+        watcher.start()
+        try:
+            log = fly(link, progress=gust)
+        finally:
+            stop.set()
+            watcher.join()
+    modes = [mode for _, mode, _ in track]
+    first_rtl = modes.index(MODE_RTL)
+    assert set(modes[first_rtl:]) == {MODE_RTL} and modes[first_rtl - 1] == MODE_AUTO
+    north_est = [p[1] + PARAMS.gps_bias_enu_m[1] for _, _, p in track]  # what the vehicle fences by
+    assert max(north_est[:first_rtl]) < 5.0 + 0.2 and north_est[first_rtl] > 5.0  # its flight took it out
+    t_out = max(t for t, _, p in track if p[1] + PARAMS.gps_bias_enu_m[1] > 5.0)
+    home_bound = [np.hypot(*p[:2]) for t, mode, p in track[first_rtl:] if p[2] > 1.0 and t > t_out]
+    assert home_bound and home_bound[-1] < home_bound[0] - 3.0  # heading home once back inside
+    _, mode, landed = sim.sim_truth()
+    assert mode == MODE_RTL and np.hypot(*landed[:2]) < 0.05 and landed[2] < 0.01  # landed at home
+    assert not sim.autopilot.armed
+
+    (breach,) = log.fence_breaches
+    assert breach.fences == "Polygon fence" and breach.modes == ("RTL",) and breach.breach_count == 1
+    lat, lon = breach.where.lat_deg, breach.where.lon_deg
+    e, n, _ = pymap3d.geodetic2enu(lat, lon, 0.0, PARAMS.home_lat_deg, PARAMS.home_lon_deg, 0.0)
+    # where: the vehicle's last reported position when rig heard of it, a point of its true track
+    assert min(np.hypot(p[0] - e, p[1] - n) for _, _, p in track[:first_rtl + 1]) < 0.2
+    assert log.ended_with == "fence breach, RTL" and "switched to RTL" in log.incomplete_reason
+    photos = len(log.feedback)
+    assert 5 <= photos < 20 and len(sim.sim_shots) == photos  # 23 planned
+
+    matching = write_geotagged_stack(tmp_path / "stack", log, sorted(card.iterdir()), "t-fence")
+    stack = read_stack(tmp_path / "stack")
+    assert len(matching.matches) == photos == len(stack.images) and not stack.complete
+    assert stack.manifest["status"] == "incomplete"
+    assert "geofence breached: Polygon fence" in stack.manifest["incomplete_reason"]
+    assert "the survey was cut short" in stack.manifest["incomplete_reason"]
+
+
+def test_an_unenforced_geofence_is_no_breach(start_sim):
+    """FENCE_ENABLE 0 (ArduPilot's default): the vehicle keeps the fence but does not act on it."""
+    sim = start_sim(time_scale=40.0)
+    with MavLink(f"udpout:127.0.0.1:{sim.port}") as link:
+        upload(link, survey_items(PARAMS, [(1.0, 1.0), (12.0, 1.0)]), TransferConfig(**FAST))
+        put_fence(link, fence_items(PARAMS, FENCED_FIELD), TransferConfig(**FAST))
+
+        def gust(event: str, value: int) -> None:
+            if event == "photo" and value == 5:
+                sim.sim_gust(0.0, 3.0, 3.0)
+
+        log = fly(link, progress=gust)
+    assert log.fence_breaches == () and log.incomplete_reason is None and log.ended_with == "rtl"

@@ -47,7 +47,9 @@ def test_sim_vehicle_options_out_of_range_are_usage_errors():
                           (["--time-scale", "0"], "'--time-scale': 0.0 is not in the range x>=1.0"),
                           (["--connect", "tcp:127.0.0.1:5760"], "'tcp:127.0.0.1:5760': expected udpin:HOST:PORT"),
                           (["--connect", "udpin:0.0.0.0:99999"], "(port 0..65535)"),
-                          (["--home", "95,0,0"], "latitude 95 / longitude 0 out of range")]:
+                          (["--home", "95,0,0"], "latitude 95 / longitude 0 out of range"),
+                          (["--param", "FENCE_NOPE=1"], "parameter 'FENCE_NOPE' is not one it has"),
+                          (["--param", "FENCE_ENABLE"], "expected NAME=VALUE with a finite number")]:
         result = CliRunner().invoke(main, ["sim", "vehicle", *args, "--duration", "0.1"])
         assert result.exit_code == 2 and message in result.output and result.exception is not None \
             and not isinstance(result.exception, (ValueError, OverflowError)), (args, result.output)
