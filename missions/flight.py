@@ -207,18 +207,25 @@ class Flight:
                           f"({self.config.command_retries + 1} tries, {self.config.command_timeout_s} s apart)")
 
     def request(self, msg_id: int, kind: str, optional: bool = False):
-        """REQUEST_MESSAGE `msg_id` and return the `kind` message (None if `optional` and refused)."""
+        """REQUEST_MESSAGE `msg_id` and return the `kind` message (None if `optional` and refused);
+        requested again when the message does not follow the acknowledgement (a lossy link)."""
         self.latest.pop(kind, None)
-        try:
-            self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id))
-        except VehicleRefused:
-            if optional:
-                return None
-            raise
-        if kind not in self.latest:
-            self._wait(lambda m: kind in self.latest, self.config.command_timeout_s * (self.config.command_retries + 1),
-                       kind)
-        return self.latest[kind]
+        tries = self.config.command_retries + 1
+        for _ in range(tries):
+            try:
+                self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id))
+            except VehicleRefused:
+                if optional:
+                    return None
+                raise
+            if kind not in self.latest:
+                try:
+                    self._wait(lambda m: kind in self.latest, self.config.command_timeout_s, kind)
+                except LinkTimeout:
+                    continue
+            return self.latest[kind]
+        raise LinkTimeout(f"flight: the vehicle acknowledged the request for {kind} but never sent it "
+                          f"({tries} requests, {self.config.command_timeout_s} s apart)")
 
     # -- the flight ------------------------------------------------------------------------------
     def run(self) -> FlightLog:

@@ -17,12 +17,13 @@ from click.testing import CliRunner
 from mission_testkit import FAST, fence_items, survey_items
 
 from capture.stack import read_stack
-from missions.flight import fly
+from missions.flight import FlightConfig, fly
 from missions.geotag import write_geotagged_stack
 from missions.link import MavLink
 from missions.session import put_fence, upload
 from missions.sim_autopilot import MODE_AUTO, MODE_RTL, SimVehicleParams
 from missions.sim_field import make_grass_field
+from missions.sim_vehicle import LinkFaults
 from missions.transfer import TransferConfig
 
 PARAMS = SimVehicleParams()
@@ -315,3 +316,23 @@ def test_an_unenforced_geofence_is_no_breach(start_sim):
 
         log = fly(link, progress=gust)
     assert log.fence_breaches == () and log.incomplete_reason is None and log.ended_with == "rtl"
+
+
+def test_a_breach_is_reported_over_a_lossy_link(start_sim):
+    """20% of the datagrams lost each way: the breach's first FENCE_STATUS or its STATUSTEXT may be
+    lost, the streamed FENCE_STATUS and the heartbeats still tell it (one breach, RTL). Commands are
+    resent after 0.05 s: at 20 times real time a MISSION_START resent after a lost ACK would
+    otherwise come after the breach and, as on ArduPilot, resume the mission."""
+    sim = start_sim(time_scale=20.0, faults=LinkFaults(0.2, 0.2), parameters={"FENCE_ENABLE": 1})
+    with MavLink(f"udpout:127.0.0.1:{sim.port}", heartbeat_timeout_s=5.0) as link:
+        upload(link, survey_items(PARAMS, [(1.0, 1.0), (12.0, 1.0)]), TransferConfig(**FAST))
+        put_fence(link, fence_items(PARAMS, FENCED_FIELD), TransferConfig(**FAST))
+
+        def gust(event: str, value: int) -> None:
+            if event == "photo" and value == 8:
+                sim.sim_gust(0.0, 3.0, 3.0)
+
+        log = fly(link, FlightConfig(command_timeout_s=0.05), progress=gust)
+    (breach,) = log.fence_breaches
+    assert breach.modes == ("RTL",) and breach.fences in ("Polygon fence", "boundary fence (polygon or circle)")
+    assert log.ended_with == "fence breach, RTL" and sim.fence.breach_count == 1
