@@ -118,6 +118,7 @@ class _State:
     seen_active: bool = False
     seen_armed: bool = False
     landed_state: int = 0
+    texts: list[tuple[float, str]] = field(default_factory=list)  # (link clock, STATUSTEXT) heard
 
 
 class Flight:
@@ -161,6 +162,8 @@ class Flight:
             s.seen_armed |= s.armed
         elif kind == "EXTENDED_SYS_STATE":
             s.landed_state = int(msg.landed_state)
+        elif kind == "STATUSTEXT":
+            s.texts.append((self.link.clock(), str(msg.text).rstrip("\0").strip()))
         elif kind == "GPS_RAW_INT" and getattr(msg, "h_acc", 0):
             s.gps_accuracy_m = (msg.h_acc / 1000.0, msg.v_acc / 1000.0)
 
@@ -189,9 +192,11 @@ class Flight:
         raise LinkTimeout(f"flight: {what} did not happen within {timeout_s:.1f} s")
 
     def command(self, command: int, *params: float) -> None:
-        """COMMAND_LONG until acknowledged; VehicleRefused unless ACCEPTED."""
+        """COMMAND_LONG until acknowledged; VehicleRefused unless ACCEPTED, with what the vehicle
+        said meanwhile (ArduPilot explains a refused arming in a STATUSTEXT, which may follow the ACK)."""
         p = list(params) + [0.0] * (7 - len(params))
         sysid, compid = self.link.target
+        sent_at = self.link.clock()
         for confirmation in range(self.config.command_retries + 1):
             self.link.send(mavlink.MAVLink_command_long_message(sysid, compid, command, confirmation, *p))
             try:
@@ -201,10 +206,23 @@ class Flight:
                 continue
             if ack.result != mavlink.MAV_RESULT_ACCEPTED:
                 name = mavlink.enums["MAV_RESULT"][ack.result].name if ack.result in mavlink.enums["MAV_RESULT"] else ack.result
-                raise VehicleRefused(f"vehicle refused command {mavlink.enums['MAV_CMD'][command].name}: {name}")
+                said = self._said_since(sent_at, wait=command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+                raise VehicleRefused(f"vehicle refused command {mavlink.enums['MAV_CMD'][command].name}: {name}"
+                                     + (f" (the vehicle said: {'; '.join(said[-3:])})" if said else ""))
             return
         raise LinkTimeout(f"vehicle never acknowledged command {mavlink.enums['MAV_CMD'][command].name} "
                           f"({self.config.command_retries + 1} tries, {self.config.command_timeout_s} s apart)")
+
+    def _said_since(self, since: float, wait: bool) -> list[str]:
+        """The vehicle's STATUSTEXTs since `since`; with `wait`, up to 0.5 s for one when none came yet."""
+        def said() -> list[str]:
+            return [text for t, text in self.state.texts if t >= since]
+        if wait and not said():
+            try:
+                self._wait(lambda m: bool(said()), 0.5, "a STATUSTEXT")
+            except LinkTimeout:
+                pass
+        return said()
 
     def request(self, msg_id: int, kind: str, optional: bool = False):
         """REQUEST_MESSAGE `msg_id` and return the `kind` message (None if `optional` and refused);

@@ -336,3 +336,17 @@ def test_a_breach_is_reported_over_a_lossy_link(start_sim):
     (breach,) = log.fence_breaches
     assert breach.modes == ("RTL",) and breach.fences in ("Polygon fence", "boundary fence (polygon or circle)")
     assert log.ended_with == "fence breach, RTL" and sim.fence.breach_count == 1
+
+
+def test_a_vehicle_outside_its_geofence_will_not_arm_and_says_why(start_sim):
+    """Home outside the enforced fence: ArduPilot's pre-arm refusal and its STATUSTEXT reach the user."""
+    from missions.flight import VehicleRefused
+
+    sim = start_sim(time_scale=20.0, parameters={"FENCE_ENABLE": 1})
+    with MavLink(f"udpout:127.0.0.1:{sim.port}") as link:
+        upload(link, survey_items(PARAMS, [(4.0, 4.0), (12.0, 4.0)]), TransferConfig(**FAST))
+        put_fence(link, fence_items(PARAMS, [(2.0, 2.0), (15.0, 2.0), (15.0, 8.0), (2.0, 8.0)]), TransferConfig(**FAST))
+        with pytest.raises(VehicleRefused, match=r"COMPONENT_ARM_DISARM: MAV_RESULT_DENIED \(the vehicle said: "
+                                                 r"Arm: Vehicle breaching Polygon fence\)"):
+            fly(link)
+    assert not sim.autopilot.armed
