@@ -139,8 +139,9 @@ class FenceWatch:
 
     # -- internals -------------------------------------------------------------------------------
     def _heartbeat(self, msg) -> None:
-        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return
+        if (msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID
+                or not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+            return  # a camera's or gimbal's heartbeat says nothing of the flight mode
         number = int(msg.custom_mode)
         name = (self.mode_names or {}).get(number, f"mode {number}")
         if name == self._mode:

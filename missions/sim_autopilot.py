@@ -107,7 +107,9 @@ class Autopilot:
     trigger_distance_m: float = 0.0
     shots: list[ShotTruth] = field(default_factory=list)
     triggers: list[Trigger] = field(default_factory=list)
-    events: list[tuple] = field(default_factory=list)  # ("reached", seq) | ("current", seq) | ("trigger", Trigger) | ("exposure", ShotTruth) | ("landed",) | ("text", severity, text) | ("fence",)
+    # ("reached", seq) | ("current", seq) | ("trigger", Trigger) | ("exposure", ShotTruth) | ("landed",)
+    # | ("text", severity, text): a STATUSTEXT | ("fence",): a FENCE_STATUS now
+    events: list[tuple] = field(default_factory=list)
     fence: Fence | None = None
     _target: np.ndarray | None = None
     _target_after_climb: np.ndarray | None = None
@@ -155,7 +157,8 @@ class Autopilot:
         if on and not self.armed and self.fence is not None and not force:
             self.fence.check(self.filtered_estimate_enu_m(), self.time_s)
             if self.fence.breaches:  # ArduPilot's pre-arm check of the fence
-                self.events.append(("text", SEVERITY_CRITICAL, f"Arm: Vehicle breaching {fence_names(self.fence.breaches)}"))
+                why = f"Arm: Vehicle breaching {fence_names(self.fence.breaches)}"
+                self.events.append(("text", SEVERITY_CRITICAL, why))
                 return False
         self.armed = on
         return True

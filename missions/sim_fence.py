@@ -194,5 +194,6 @@ def copter_response(action: int, breach_distance_m: float, landed: bool) -> tupl
         return ("DISARM",)
     if breach_distance_m > GIVE_UP_DISTANCE_M:
         return ("LAND",)
-    return {ACTION_LAND: ("LAND",), ACTION_SMART_RTL_OR_RTL: ("SMART_RTL", "RTL", "LAND"),
-            ACTION_BRAKE: ("BRAKE", "LAND"), ACTION_SMART_RTL_OR_LAND: ("SMART_RTL", "LAND")}.get(action, ("RTL", "LAND"))
+    modes = {ACTION_LAND: ("LAND",), ACTION_SMART_RTL_OR_RTL: ("SMART_RTL", "RTL", "LAND"),
+             ACTION_BRAKE: ("BRAKE", "LAND"), ACTION_SMART_RTL_OR_LAND: ("SMART_RTL", "LAND")}
+    return modes.get(action, ("RTL", "LAND"))  # ArduCopter's default, also for an action it does not know

@@ -95,6 +95,14 @@ def test_sys_status_counts_only_from_a_vehicle_without_fence_status():
     assert feed(other, fence_status(0, 0), sys_status(True)) == []
 
 
+def test_a_cameras_heartbeat_is_no_flight_mode():
+    camera = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_CAMERA, mavlink.MAV_AUTOPILOT_INVALID,
+                                               mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, 4, 3)
+    watch = FenceWatch(QUAD, Clock())
+    feed(watch, heartbeat(3), fence_status(1, 1), camera, heartbeat(6))
+    assert watch.breaches()[0].modes == ("RTL",)
+
+
 def test_plane_modes_are_named_by_its_own_table():
     watch = FenceWatch(PLANE, Clock())
     feed(watch, heartbeat(10), fence_status(1, 1), heartbeat(11))
