@@ -4,6 +4,11 @@ or land and wait until the vehicle is down and disarmed. The result is a `Flight
 `missions.geotag` turns into a geotagged stack.
 
 Commands go as COMMAND_LONG, resent (confirmation counting up) until a COMMAND_ACK arrives.
+
+A geofence breach the vehicle reports (`missions.fence_watch`) is followed, not fought: rig lets
+the vehicle's own response (RTL, by ArduPilot's default) bring it down, keeps every photo reported
+until then, and the log says the survey was cut short (`FlightLog.incomplete_reason`), so the
+stack it becomes is marked incomplete rather than passed off as the planned survey.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import Literal
 import numpy as np
 
 from missions.errors import LinkLost, LinkTimeout, MissionError
+from missions.fence_watch import FenceBreach, FenceWatch, Whereabouts
 from missions.link import MavLink, mavlink
 from rig.core.camera import Intrinsics
 
@@ -64,7 +70,8 @@ class CameraInfo:
 class FlightLog:
     """What a flight produced: home (lat, lon degrees, alt MSL m), the feedback records in image
     order, the reached item seqs, the GPS accuracy the vehicle claimed ((horizontal, vertical) m, or
-    None), the camera (or None when it does not describe itself) and how the flight ended."""
+    None), the camera (or None when it does not describe itself), how the flight ended and the
+    geofence breaches the vehicle reported."""
 
     home: tuple[float, float, float]
     feedback: tuple[FeedbackRecord, ...]
@@ -72,6 +79,17 @@ class FlightLog:
     gps_accuracy_m: tuple[float, float] | None
     camera: CameraInfo | None
     ended_with: str
+    fence_breaches: tuple[FenceBreach, ...] = ()
+
+    @property
+    def incomplete_reason(self) -> str | None:
+        """Why this flight is not the planned survey (None when it is, as far as the vehicle said)."""
+        if not self.fence_breaches:
+            return None
+        cut = any(b.left_the_mission for b in self.fence_breaches)
+        return ("; ".join(b.describe() for b in self.fence_breaches)
+                + ("; the survey was cut short: only the photos taken before are here" if cut
+                   else "; photos may lie outside the fence"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,6 +118,7 @@ class _State:
     seen_active: bool = False
     seen_armed: bool = False
     landed_state: int = 0
+    texts: list[tuple[float, str]] = field(default_factory=list)  # (link clock, STATUSTEXT) heard
 
 
 class Flight:
@@ -112,11 +131,16 @@ class Flight:
         self.progress = progress
         self.state = _State()
         self.latest: dict[str, object] = {}  # the last message of each type
+        vehicle = link.vehicle
+        self.fence = FenceWatch(vehicle.mav_type if vehicle is not None else None, link.clock)
 
     # -- plumbing --------------------------------------------------------------------------------
     def _absorb(self, msg) -> None:
         s, kind = self.state, msg.get_type()
         self.latest[kind] = msg
+        breach = self.fence.absorb(msg, self._whereabouts)
+        if breach is not None:
+            self._tell("breach", len(self.fence.breaches()))
         if kind == "CAMERA_FEEDBACK":
             if msg.img_idx not in s.feedback:
                 s.feedback[msg.img_idx] = FeedbackRecord(int(msg.img_idx), int(msg.time_usec), msg.lat / 1e7,
@@ -138,8 +162,17 @@ class Flight:
             s.seen_armed |= s.armed
         elif kind == "EXTENDED_SYS_STATE":
             s.landed_state = int(msg.landed_state)
+        elif kind == "STATUSTEXT":
+            s.texts.append((self.link.clock(), str(msg.text).rstrip("\0").strip()))
         elif kind == "GPS_RAW_INT" and getattr(msg, "h_acc", 0):
             s.gps_accuracy_m = (msg.h_acc / 1000.0, msg.v_acc / 1000.0)
+
+    def _whereabouts(self) -> Whereabouts:
+        pos = self.latest.get("GLOBAL_POSITION_INT")
+        if pos is None:
+            return Whereabouts(None, None, None, self.state.current, len(self.state.feedback))
+        return Whereabouts(pos.lat / 1e7, pos.lon / 1e7, pos.relative_alt / 1000.0, self.state.current,
+                           len(self.state.feedback))
 
     def _tell(self, event: str, value: int) -> None:
         if self.progress is not None:
@@ -159,9 +192,11 @@ class Flight:
         raise LinkTimeout(f"flight: {what} did not happen within {timeout_s:.1f} s")
 
     def command(self, command: int, *params: float) -> None:
-        """COMMAND_LONG until acknowledged; VehicleRefused unless ACCEPTED."""
+        """COMMAND_LONG until acknowledged; VehicleRefused unless ACCEPTED, with what the vehicle
+        said meanwhile (ArduPilot explains a refused arming in a STATUSTEXT, which may follow the ACK)."""
         p = list(params) + [0.0] * (7 - len(params))
         sysid, compid = self.link.target
+        sent_at = self.link.clock()
         for confirmation in range(self.config.command_retries + 1):
             self.link.send(mavlink.MAVLink_command_long_message(sysid, compid, command, confirmation, *p))
             try:
@@ -171,24 +206,44 @@ class Flight:
                 continue
             if ack.result != mavlink.MAV_RESULT_ACCEPTED:
                 name = mavlink.enums["MAV_RESULT"][ack.result].name if ack.result in mavlink.enums["MAV_RESULT"] else ack.result
-                raise VehicleRefused(f"vehicle refused command {mavlink.enums['MAV_CMD'][command].name}: {name}")
+                said = self._said_since(sent_at, wait=command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+                raise VehicleRefused(f"vehicle refused command {mavlink.enums['MAV_CMD'][command].name}: {name}"
+                                     + (f" (the vehicle said: {'; '.join(said[-3:])})" if said else ""))
             return
         raise LinkTimeout(f"vehicle never acknowledged command {mavlink.enums['MAV_CMD'][command].name} "
                           f"({self.config.command_retries + 1} tries, {self.config.command_timeout_s} s apart)")
 
+    def _said_since(self, since: float, wait: bool) -> list[str]:
+        """The vehicle's STATUSTEXTs since `since`; with `wait`, up to 0.5 s for one when none came yet."""
+        def said() -> list[str]:
+            return [text for t, text in self.state.texts if t >= since]
+        if wait and not said():
+            try:
+                self._wait(lambda m: bool(said()), 0.5, "a STATUSTEXT")
+            except LinkTimeout:
+                pass
+        return said()
+
     def request(self, msg_id: int, kind: str, optional: bool = False):
-        """REQUEST_MESSAGE `msg_id` and return the `kind` message (None if `optional` and refused)."""
+        """REQUEST_MESSAGE `msg_id` and return the `kind` message (None if `optional` and refused);
+        requested again when the message does not follow the acknowledgement (a lossy link)."""
         self.latest.pop(kind, None)
-        try:
-            self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id))
-        except VehicleRefused:
-            if optional:
-                return None
-            raise
-        if kind not in self.latest:
-            self._wait(lambda m: kind in self.latest, self.config.command_timeout_s * (self.config.command_retries + 1),
-                       kind)
-        return self.latest[kind]
+        tries = self.config.command_retries + 1
+        for _ in range(tries):
+            try:
+                self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id))
+            except VehicleRefused:
+                if optional:
+                    return None
+                raise
+            if kind not in self.latest:
+                try:
+                    self._wait(lambda m: kind in self.latest, self.config.command_timeout_s, kind)
+                except LinkTimeout:
+                    continue
+            return self.latest[kind]
+        raise LinkTimeout(f"flight: the vehicle acknowledged the request for {kind} but never sent it "
+                          f"({tries} requests, {self.config.command_timeout_s} s apart)")
 
     # -- the flight ------------------------------------------------------------------------------
     def run(self) -> FlightLog:
@@ -210,13 +265,19 @@ class Flight:
         ended = "mission"
         if s.armed:
             ended = self.config.end
+            self.fence.following = False  # what the vehicle does now, it does because rig said so
             self.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH if ended == "rtl" else mavlink.MAV_CMD_NAV_LAND)
             logger.info("mission complete: %s", "returning to launch" if ended == "rtl" else "landing")
             self._wait(lambda m: s.seen_armed and not s.armed and s.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
                        self.config.timeout_s, "landing and disarming")
-        logger.info("flight done: %d photos, %d items reached", len(s.feedback), len(s.reached))
+        breaches = self.fence.breaches()
+        responses = [b for b in breaches if b.left_the_mission]
+        if responses:
+            ended = f"fence breach, {' then '.join(responses[0].modes)}"
+        logger.info("flight done: %d photos, %d items reached, %d geofence breaches", len(s.feedback), len(s.reached),
+                    len(breaches))
         return FlightLog(home, tuple(s.feedback[k] for k in sorted(s.feedback)), tuple(s.reached), s.gps_accuracy_m,
-                         camera, ended)
+                         camera, ended, breaches)
 
 
 def fly(link: MavLink, config: FlightConfig = FlightConfig(),
@@ -227,5 +288,7 @@ def fly(link: MavLink, config: FlightConfig = FlightConfig(),
         return flight.run()
     except LinkLost as exc:
         s = flight.state
-        raise LinkLost(f"{exc}; during the flight (at item {s.current}, {len(s.feedback)} photos reported): the "
+        breaches = flight.fence.breaches()
+        after = f", after the vehicle reported: {breaches[-1].headline()}" if breaches else ""
+        raise LinkLost(f"{exc}; during the flight (at item {s.current}, {len(s.feedback)} photos reported{after}): the "
                        "vehicle goes on under its own failsafe, its photos stay on its card") from None

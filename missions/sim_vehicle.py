@@ -1,38 +1,42 @@
 """The simulated vehicle: a MAVLink 2 autopilot on UDP loopback that the real ground code (and MAVSDK)
 talk to. One background thread receives datagrams, runs the mission server and the flight model
 (`sim_autopilot`) at `time_scale` times real time, sends telemetry, answers commands, and renders a
-photo of the grass field for every camera exposure onto its "SD card" directory; a second thread
+photo of the grass field for every camera exposure onto its "SD card" directory (`sim_card`); a second thread
 sends the heartbeats, so that, as on an autopilot's scheduler, a slow photo does not silence them
 (the flight model waits for the photo, so every photo is on the card when the vehicle lands).
 
 Fault injection happens on the datagrams, seeded: loss in each direction, duplication, reordering
 (a datagram held back until the next one), and a link that drops (`sim_link_up = False`, or after
-the n-th uploaded item with `sim_drop_link_after_item`). Hooks for tests are prefixed `sim_`.
+the n-th uploaded item with `sim_drop_link_after_item`). Hooks for tests are prefixed `sim_`;
+`sim_gust` blows the vehicle off its track (out of its geofence, say).
+
+It keeps ArduPilot's fence parameters (`sim_params`, PARAM_SET / PARAM_REQUEST_READ) and acts on the
+uploaded geofence as ArduCopter does (`sim_fence`): FENCE_STATUS with the telemetry while the fence
+is enabled and at once on a breach, the geofence bit of SYS_STATUS, a STATUSTEXT, and the response
+(RTL by default) seen in the heartbeat's mode.
 """
 
 from __future__ import annotations
 
-import io
 import logging
 import re
 import socket
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
-from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
-import cv2
 import numpy as np
-import piexif
 
 from missions.items import MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL_INT, MissionItem, deg_to_e7
 from missions.link import mavlink
 from missions.sim_autopilot import MODE_AUTO, Autopilot, ShotTruth, SimVehicleParams, Trigger
+from missions.sim_card import SimCard
+from missions.sim_fence import ACTION_REPORT_ONLY, Fence, mavlink_breach_type, polygons_from_items
 from missions.sim_field import GrassField, drone_camera
 from missions.sim_mission_server import MissionServer
-from rig.core.atomic import atomic_write_bytes
-from rig.devices.camera.sim_camera import SimCamera
+from missions.sim_params import SimParams
 
 logger = logging.getLogger(__name__)
 
@@ -70,10 +74,12 @@ class SimVehicle:
                  rng: np.random.Generator | None = None, faults: LinkFaults = LinkFaults(), time_scale: float = 1.0,
                  field: GrassField | None = None, photo_dir: str | Path | None = None,
                  signing_key: bytes | None = None, system_id: int = 1, max_items: int = 1000,
-                 request_timeout_s: float = 0.3, heartbeat_interval_s: float = 1.0) -> None:
+                 request_timeout_s: float = 0.3, heartbeat_interval_s: float = 1.0,
+                 parameters: Mapping[str, float] | None = None) -> None:
         if time_scale < 1:
             raise ValueError(f"time_scale must be >= 1, got {time_scale}")
         self.mode_url, host, port = parse_sim_url(url)
+        self.parameters = SimParams(parameters)  # before the socket: a bad name is refused with nothing open
         self.params = params
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.faults = faults
@@ -99,26 +105,25 @@ class SimVehicle:
             s = self._mav.signing
             s.secret_key, s.sign_outgoing, s.link_id = signing_key, True, 0
             s.timestamp = int((max(time.time(), 1420070400) - 1420070400) * 100_000)
-        self.autopilot = Autopilot(params, np.random.default_rng(self.rng.integers(2**63)))
+        self.fence = Fence(self.parameters.values)
+        self.autopilot = Autopilot(params, np.random.default_rng(self.rng.integers(2**63)), fence=self.fence)
         self.server = MissionServer(self._send, time.monotonic, self._home_item, max_items, request_timeout_s)
         self.server.sim_on_item = self._on_item_hook
-        self._camera = SimCamera(field, self.intrinsics, lambda: self._exposing, np.random.default_rng(
-            self.rng.integers(2**63)), noise_sigma=1.5, name="sim-drone-camera") if field is not None else None
-        self._exposing = np.eye(4)
+        self._epoch_unix_s = time.time()
+        self.card = SimCard(field, self.photo_dir, self.intrinsics, self.focal_length_mm, np.random.default_rng(
+            self.rng.integers(2**63)), self._epoch_unix_s, params.camera_clock_offset_s) if field is not None else None
         self._held: bytes | None = None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._beat_thread: threading.Thread | None = None
         self._pending_photos: list[ShotTruth] = []
         self._stop = threading.Event()
-        self._epoch_unix_s = time.time()
-        self.photos_written: list[Path] = []
         self.sent_feedback = 0
 
     # -- lifetime --------------------------------------------------------------------------------
     def start(self) -> "SimVehicle":
-        if self._camera is not None:
-            self._camera.open()
+        if self.card is not None:
+            self.card.open()
         self._thread = threading.Thread(target=self._run, name="sim-vehicle", daemon=True)
         self._thread.start()
         self._beat_thread = threading.Thread(target=self._beat, name="sim-vehicle-heartbeat", daemon=True)
@@ -146,6 +151,10 @@ class SimVehicle:
             return list(self.autopilot.shots)
 
     @property
+    def photos_written(self) -> list[Path]:
+        return self.card.photos_written if self.card is not None else []
+
+    @property
     def sim_mission(self) -> tuple[MissionItem, ...]:
         with self._lock:
             return self.server.mission
@@ -154,6 +163,16 @@ class SimVehicle:
     def sim_fence(self) -> tuple[MissionItem, ...]:
         with self._lock:
             return self.server.fence
+
+    def sim_truth(self) -> tuple[float, int, np.ndarray]:
+        """(sim time s, flight mode, true position (3,) ENU m at home): hidden truth for tests."""
+        with self._lock:
+            return self.autopilot.time_s, self.autopilot.mode, self.autopilot.position_enu_m.copy()
+
+    def sim_gust(self, east_m_s: float, north_m_s: float, duration_s: float) -> None:
+        """Test hook: a wind the vehicle cannot hold against, for `duration_s` of sim time."""
+        with self._lock:
+            self.autopilot.sim_gust((east_m_s, north_m_s), duration_s)
 
     # -- datagrams -------------------------------------------------------------------------------
     def _send(self, msg) -> None:
@@ -229,7 +248,9 @@ class SimVehicle:
                     next_telemetry = now + 0.25
                     self._telemetry()
             while self._pending_photos:  # outside the lock: the heartbeats go on meanwhile
-                self._photo(self._pending_photos.pop(0))
+                shot = self._pending_photos.pop(0)
+                if self.card is not None:
+                    self.card.write(shot)
 
     def _handle(self, msg) -> None:
         kind = msg.get_type()
@@ -242,8 +263,16 @@ class SimVehicle:
             self.server.handle(msg)
             if self.server.generation != before:
                 self.autopilot.mission = self.server.mission
+                self.fence.set_polygons(polygons_from_items(
+                    self.server.fence, lambda lat, lon: self.autopilot.geodetic_to_enu(lat, lon, 0.0)))
         elif kind == "COMMAND_LONG":
             self._command(msg)
+        elif kind in ("PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST"):
+            replies, changed = self.parameters.handle(msg)
+            if changed == "FENCE_ENABLE":
+                self.fence.enable(bool(self.parameters.values["FENCE_ENABLE"]))
+            for reply in replies:
+                self._send(reply)
 
     def _command(self, msg) -> None:
         ap, cmd, ok = self.autopilot, int(msg.command), True
@@ -263,6 +292,10 @@ class SimVehicle:
             ok = self._send_requested(int(msg.param1))
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             ap.mode = int(msg.param2)
+        elif cmd == mavlink.MAV_CMD_DO_FENCE_ENABLE:
+            ok = int(msg.param1) in (0, 1)
+            if ok:
+                self.fence.enable(bool(int(msg.param1)))
         else:
             result = mavlink.MAV_RESULT_UNSUPPORTED
             self._send(mavlink.MAVLink_command_ack_message(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -333,6 +366,24 @@ class SimVehicle:
         self._send(mavlink.MAVLink_extended_sys_state_message(0, landed))
         self._mission_current()
         self._gps_raw()
+        self._sys_status()
+        if self.fence.enabled:
+            self._fence_status()
+
+    def _sys_status(self) -> None:
+        """SYS_STATUS with the geofence bit as ArduPilot sets it: present when a fence exists,
+        enabled when enabled and not report-only, unhealthy while breached."""
+        bit, fence = mavlink.MAV_SYS_STATUS_GEOFENCE, self.fence
+        present = bit if fence.present() else 0
+        enabled = present if fence.enabled and fence.action != ACTION_REPORT_ONLY else 0
+        health = present if not fence.breaches else 0
+        self._send(mavlink.MAVLink_sys_status_message(present, enabled, health, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
+
+    def _fence_status(self) -> None:
+        fence = self.fence
+        self._send(mavlink.MAVLink_fence_status_message(
+            int(fence.breaches != 0), fence.breach_count, mavlink_breach_type(fence.breaches),
+            int(fence.breach_time_s * 1000) & 0xFFFFFFFF, mavlink.FENCE_MITIGATE_UNKNOWN))
 
     def _time_usec(self) -> int:
         return int((self._epoch_unix_s + self.autopilot.time_s) * 1e6)
@@ -350,6 +401,10 @@ class SimVehicle:
                 self._pending_photos.append(event[1])
             elif event[0] == "landed":
                 self._heartbeat()
+            elif event[0] == "text":
+                self._send(mavlink.MAVLink_statustext_message(event[1], event[2].encode()[:50], 0, 0))
+            elif event[0] == "fence":
+                self._fence_status()
 
     def _feedback(self, trig: Trigger) -> None:
         self.sent_feedback += 1
@@ -357,31 +412,6 @@ class SimVehicle:
             int((self._epoch_unix_s + trig.time_s) * 1e6), 0, 0, trig.img_idx, deg_to_e7(trig.lat_deg),
             deg_to_e7(trig.lon_deg), float(trig.alt_msl_m), float(trig.alt_rel_m), 0.0, 0.0, float(trig.yaw_deg),
             self.focal_length_mm, mavlink.CAMERA_FEEDBACK_PHOTO, trig.img_idx))
-
-    def _photo(self, shot: ShotTruth) -> None:
-        if self._camera is None or self.photo_dir is None:
-            return
-        self._exposing = shot.world_T_cam
-        height_m = max(float(shot.world_T_cam[2, 3]), 0.1)
-        half_fov_diag = np.hypot(self.intrinsics.width_px, self.intrinsics.height_px) / 2 / self.intrinsics.K[0, 0]
-        self._camera.scene = self.field.near(shot.world_T_cam[:2, 3], height_m * half_fov_diag * 1.2)
-        image = self._camera.capture()
-        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])
-        if not ok:
-            logger.error("sim vehicle: could not encode photo %d", shot.img_idx)
-            return
-        taken = (datetime.fromtimestamp(self._epoch_unix_s, timezone.utc)
-                 + timedelta(seconds=shot.time_s + self.params.camera_clock_offset_s))
-        exif = {"Exif": {piexif.ExifIFD.DateTimeOriginal: taken.strftime("%Y:%m:%d %H:%M:%S").encode(),
-                         piexif.ExifIFD.SubSecTimeOriginal: f"{taken.microsecond // 1000:03d}".encode(),
-                         piexif.ExifIFD.OffsetTimeOriginal: b"+00:00",
-                         piexif.ExifIFD.FocalLength: (int(round(self.focal_length_mm * 100)), 100)},
-                "0th": {piexif.ImageIFD.Make: b"rig-sim", piexif.ImageIFD.Model: b"grass-cam"}}
-        out = io.BytesIO()
-        piexif.insert(piexif.dump(exif), bytes(buf), out)
-        path = self.photo_dir / f"IMG_{shot.img_idx:04d}.JPG"
-        atomic_write_bytes(path, out.getvalue())
-        self.photos_written.append(path)
 
 
 class _Sink:
