@@ -32,6 +32,10 @@ class VehicleRefused(RuntimeError, MissionError):
     """The vehicle answered a command with something other than MAV_RESULT_ACCEPTED."""
 
 
+class FenceNotEnforced(MissionError):
+    """The vehicle holds the uploaded geofence but would not act on it; raised before arming."""
+
+
 @dataclass(frozen=True, slots=True)
 class FeedbackRecord:
     """One CAMERA_FEEDBACK: the photo `img_idx`, its time (UTC microseconds), where the vehicle
@@ -95,12 +99,14 @@ class FlightLog:
 @dataclass(frozen=True, slots=True)
 class FlightConfig:
     """`end`: what to do after the last item ("rtl" or "land"); `timeout_s`: the whole flight;
-    `command_timeout_s` / `command_retries`: per COMMAND_LONG."""
+    `command_timeout_s` / `command_retries`: per COMMAND_LONG; `enforce_fence`: make sure before
+    arming that the vehicle acts on its geofence (`Flight.enforce_fence`)."""
 
     end: Literal["rtl", "land"] = "rtl"
     timeout_s: float = 3600.0
     command_timeout_s: float = 1.0
     command_retries: int = 5
+    enforce_fence: bool = False
 
     def __post_init__(self) -> None:
         if self.end not in ("rtl", "land"):
@@ -245,6 +251,37 @@ class Flight:
         raise LinkTimeout(f"flight: the vehicle acknowledged the request for {kind} but never sent it "
                           f"({tries} requests, {self.config.command_timeout_s} s apart)")
 
+    def _fence_enabled(self, fresh: bool) -> bool:
+        """Whether SYS_STATUS (the next one, if `fresh`) says the geofence is present and enabled."""
+        if fresh:
+            self.latest.pop("SYS_STATUS", None)
+        tries = self.config.command_timeout_s * (self.config.command_retries + 1)
+        if "SYS_STATUS" not in self.latest:
+            self._wait(lambda m: "SYS_STATUS" in self.latest, tries, "a SYS_STATUS (the geofence's state)")
+        status = self.latest["SYS_STATUS"]
+        bit = mavlink.MAV_SYS_STATUS_GEOFENCE
+        return bool(status.onboard_control_sensors_present & bit and status.onboard_control_sensors_enabled & bit)
+
+    def enforce_fence(self) -> None:
+        """Before arming: a geofence that ArduPilot keeps but does not act on (FENCE_ENABLE 0, its
+        default) is no fence, so it is enabled for this flight with MAV_CMD_DO_FENCE_ENABLE (as
+        MAVProxy's `fence enable`; the stored FENCE_ENABLE is left as it is), and SYS_STATUS must
+        then report it enabled; otherwise `FenceNotEnforced`, with nothing in the air."""
+        if self._fence_enabled(fresh=False):
+            logger.info("the vehicle enforces its geofence")
+            return
+        why = "SYS_STATUS still reports it disabled (FENCE_ACTION 0 only reports a breach)"
+        try:
+            self.command(mavlink.MAV_CMD_DO_FENCE_ENABLE, 1.0)
+            if self._fence_enabled(fresh=True):
+                logger.info("geofence enabled for this flight (MAV_CMD_DO_FENCE_ENABLE; FENCE_ENABLE unchanged)")
+                return
+        except VehicleRefused as exc:
+            why = str(exc)
+        raise FenceNotEnforced(f"not flying: the vehicle holds the uploaded geofence but does not enforce it, and "
+                               f"enabling it failed: {why}. Set FENCE_ENABLE 1 (and a FENCE_ACTION) on the vehicle, "
+                               "or fly it as it is with --fence-as-is")
+
     # -- the flight ------------------------------------------------------------------------------
     def run(self) -> FlightLog:
         home_msg = self.request(mavlink.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION")
@@ -255,6 +292,8 @@ class Flight:
             camera = CameraInfo(float(cam_msg.focal_length), float(cam_msg.sensor_size_h), float(cam_msg.sensor_size_v),
                                 int(cam_msg.resolution_h), int(cam_msg.resolution_v))
         self.request(mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, "GPS_RAW_INT", optional=True)
+        if self.config.enforce_fence:
+            self.enforce_fence()
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         logger.info("armed; starting the mission")
         self.command(mavlink.MAV_CMD_MISSION_START, 0.0, 0.0)

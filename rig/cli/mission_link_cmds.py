@@ -202,9 +202,17 @@ def _items_to_send(mission_file: str) -> tuple:
               help="What the vehicle does after the last item, unless the mission ends with RTL or LAND.")
 @click.option("--flight-timeout", type=POSITIVE_S, default=3600.0, show_default=True,
               help="Seconds from take-off to the end of the flight before rig gives up on it.")
+@click.option("--fence-as-is", is_flag=True,
+              help="Fly even if the vehicle does not enforce the mission's geofence (by default it is enabled "
+                   "for the flight, or rig does not take off).")
 @_link_options
-def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, item_timeout, retries, wait_heartbeat, link_timeout):
+def fly_cmd(mission_file, out, photos, end, flight_timeout, fence_as_is, url, signing_key, item_timeout, retries,
+            wait_heartbeat, link_timeout):
     """Upload and verify MISSION_FILE, fly it, and geotag the photos into the stack OUT.
+
+    A mission file's geofence must be enforced by the vehicle: one it keeps but does not act on
+    (ArduPilot's FENCE_ENABLE 0, its default) is enabled for the flight (MAV_CMD_DO_FENCE_ENABLE),
+    and rig does not take off when that fails, unless --fence-as-is.
 
     Exit status 3 when photos and triggers do not all match (each unmatched one is listed), or
     when the vehicle reported a geofence breach: the stack then keeps the photos taken until the
@@ -237,7 +245,8 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, url, signing_key, it
         with on_interrupt("during the flight, the ground link is closed",
                             "the vehicle goes on with its mission under its own failsafe (take over with the RC or a "
                             f"ground station); its photos stay on its card, nothing was written to {out}"):
-            log = fly(link, FlightConfig(end=end, timeout_s=flight_timeout), _tell_flight)
+            log = fly(link, FlightConfig(end=end, timeout_s=flight_timeout, enforce_fence=bool(fence) and not fence_as_is),
+                      _tell_flight)
     finally:
         link.close()
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
