@@ -17,6 +17,7 @@ loses it.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import secrets
 import socket
@@ -29,6 +30,8 @@ from typing import Any
 
 from rig.jobs.db import connect, db_path, write_transaction
 from rig.jobs.errors import LeaseLost, NoSuchJob, QueueError
+
+logger = logging.getLogger(__name__)
 
 STATES = ("queued", "running", "done", "failed", "dead")
 
@@ -140,10 +143,11 @@ class JobQueue:
         """Take the oldest ready job (queued or failed past its backoff, or running with an expired
         lease) and lease it to `owner` for `lease_s`; None when nothing is ready. A job whose
         expired lease was its last allowed attempt goes to dead instead."""
-        now = self.clock()
         token = secrets.token_hex(8)
         kinds = tuple(kinds) if kinds is not None else None
         with write_transaction(self.conn, self.path):
+            now = self.clock()  # read once the write lock is held: no other writer's time is later
+            self._reanchor(now)
             for row in self.conn.execute(
                     "SELECT id, attempts, max_attempts, lease_owner FROM jobs WHERE state = 'running' AND lease_expires < ?",
                     (now,)).fetchall():
@@ -277,6 +281,22 @@ class JobQueue:
                                 (claim.job.id, claim.token)).fetchone()
         if row is None:
             raise LeaseLost(f"job {claim.job.id}: lease of {claim.owner} is gone ({self._state_text(claim.job.id)})")
+
+    def _reanchor(self, now: float) -> None:
+        """Rows of unfinished jobs last written later than `now` were written before the clock
+        stepped back (an NTP correction at boot, a wrong RTC): their backoff and lease are kept
+        as long as they were, counted from now. Otherwise a queued job would wait for the clock to
+        catch up, and a job whose worker died would stay leased for as long as the step."""
+        rows = self.conn.execute("SELECT id, updated FROM jobs WHERE updated > ? AND state IN ('queued', 'running', "
+                                 "'failed')", (now,)).fetchall()
+        if not rows:
+            return
+        logger.warning("the clock is %.0f s behind the queue's last write to %d unfinished jobs (it was stepped back); "
+                       "their waits and leases now count from the present", max(r["updated"] for r in rows) - now, len(rows))
+        self.conn.execute(
+            "UPDATE jobs SET not_before = ? + MAX(not_before - updated, 0), "
+            "lease_expires = CASE WHEN lease_expires IS NULL THEN NULL ELSE ? + MAX(lease_expires - updated, 0) END, "
+            "updated = ? WHERE updated > ? AND state IN ('queued', 'running', 'failed')", (now, now, now, now))
 
     def _state_text(self, job_id: int) -> str:
         row = self.conn.execute("SELECT state, lease_owner FROM jobs WHERE id = ?", (job_id,)).fetchone()

@@ -153,3 +153,30 @@ def test_a_full_database_changes_nothing_and_says_so(tmp_path, clock):
     reopened = sqlite3.connect(tmp_path / "jobs.sqlite3")
     assert integrity_check(reopened) == ["ok"]
     reopened.close()
+
+
+def test_a_clock_stepped_back_neither_holds_queued_jobs_nor_a_dead_workers_lease(queue, clock):
+    """An NTP step back at boot (a wrong RTC corrected) must not leave a queued job waiting for
+    the clock to catch up, nor a job whose worker died holding its lease for as long: the wait
+    and the lease that were left are measured from the new time."""
+    waiting, _ = queue.add("k", "waiting", {})
+    dying, _ = queue.add("k", "dying", {})
+    backing_off, _ = queue.add("k", "backing-off", {})
+    first = queue.claim("w1", lease_s=30)
+    second = queue.claim("w1", lease_s=30)
+    third = queue.claim("w1", lease_s=30)
+    assert [first.job.id, second.job.id, third.job.id] == [waiting.id, dying.id, backing_off.id]
+    queue.give_back(first, "test")  # queued again
+    queue.fail(third, "EIO")  # waits 10 s
+    clock.t -= 86_400  # w1 died; the board comes back with its clock a day behind
+    got = queue.claim("w2", lease_s=30)
+    assert got is not None and got.job.id == waiting.id and got.job.not_before == clock.t
+    queue.complete(got, None)
+    assert queue.claim("w2", lease_s=30) is None  # the dead worker's lease: 30 s from now, not from a day ahead
+    assert queue.get(dying.id).lease_expires == clock.t + 30
+    assert queue.get(backing_off.id).not_before == clock.t + 10
+    clock.t += 31
+    retaken = queue.claim("w2", lease_s=30)
+    assert retaken.job.id == dying.id and "lease of w1 expired" in retaken.job.last_error
+    again = queue.claim("w2", lease_s=30)
+    assert again.job.id == backing_off.id and again.job.attempts == 2
