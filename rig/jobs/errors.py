@@ -1,7 +1,7 @@
 """Errors of the unattended layer (queue, worker, scans); all are RigErrors.
 
-`JobFailed` and `PermanentJobError` are what a job body raises to say how its failure should be
-treated: the first is retried with backoff up to the job's cap, the second goes straight to dead.
+A job body raises `PermanentJobError` for a failure that goes straight to dead; any other
+exception is retried with backoff up to the job's cap.
 """
 
 from __future__ import annotations

@@ -6,7 +6,8 @@ A stack job runs its steps in order into the attempt's work directory (which bec
 
 1. `reconstruct_step`: structure from motion on the stack (`reconstruct_stack`, the one adapter to
    the reconstruction's entry point); a run that registers no image fails the job for good, so
-   that an empty model never replaces the stack's earlier reconstruction;
+   that an empty model never replaces the stack's earlier reconstruction, as does any error of
+   the reconstruction but an OS error (a full disk is retried after its backoff);
 2. `analysis_step`: plant metrics for a plant's stack, the grass cut share for a survey
    (`rig.analysis.analyze.analyze_reconstruction`), written to `reconstruction/analysis/`; the
    nightly report reads them.
@@ -85,7 +86,9 @@ def reconstruct_step(payload: dict[str, Any], stack_dir: Path, work_dir: Path, r
         results["reconstruction"] = reconstruct_stack(stack_dir, work_dir, payload.get("max_image_px"),
                                                       None if workers is None else int(workers),
                                                       float(payload.get(BESIDE_MB) or 0.0))
-    except ReconstructError as exc:  # the same stack fails the same way again: no retry
+    except ReconstructError as exc:
+        if isinstance(exc, OSError):  # the board's disk (full, failing: the feature store's writes), not the stack
+            raise  # retried after its backoff
         raise PermanentJobError(f"reconstruction of {stack_dir} failed: {exc}") from None
 
 

@@ -92,3 +92,24 @@ def test_a_run_that_registers_nothing_fails_the_job_for_good(tmp_path):
         pipeline.reconstruct_step(job.payload, stack, work, {})
     text = str(err.value)
     assert text.startswith(f"reconstruction of {stack}: no image registered of 1; image ") and "skipped" in text, text
+
+
+def test_a_full_disk_during_the_reconstruction_is_retried_not_dead(tmp_path, monkeypatch):
+    """The feature store's write on a full disk (a StoreError, an OSError of the reconstruction)
+    says nothing about the stack: the job is retried after its backoff, once space is freed,
+    instead of going dead on its first attempt as a corrupt stack does."""
+    import reconstruct.pipeline
+    from reconstruct.feature_store import StoreError
+    from rig.jobs.body import run_body
+
+    def full_disk(stack_dir, out_dir, progress, **options):
+        raise StoreError(f"{out_dir}/features.db: cannot write 0001.png: database or disk is full")
+
+    monkeypatch.setattr(reconstruct.pipeline, "run_reconstruct", full_disk)
+    with JobQueue(tmp_path / "jobs.sqlite3") as q:
+        job, _ = pipeline.enqueue_stack(q, complete_stack(tmp_path / "a"))
+    work = tmp_path / "work"
+    work.mkdir()
+    outcome = run_body(pipeline.STACK_KIND.body, job.payload, str(work))
+    assert not outcome.ok and not outcome.permanent
+    assert outcome.error == f"StoreError: {work}/features.db: cannot write 0001.png: database or disk is full"
