@@ -54,9 +54,15 @@ def committed_marker(final: Path, job: Job) -> dict[str, Any] | None:
     return None
 
 
-def prepare_work_dir(final: Path, token: str) -> Path:
-    """An empty temporary directory for this attempt beside `final`; dead attempts' ones are removed."""
-    final.parent.mkdir(parents=True, exist_ok=True)
+def prepare_work_dir(final: Path, token: str, make_parent: bool = True) -> Path:
+    """An empty temporary directory for this attempt beside `final`; dead attempts' ones are
+    removed. `final`'s folder is made when missing unless `make_parent` is False, when its absence
+    is a PermanentJobError (an input folder that holds the output was deleted or moved)."""
+    if make_parent:
+        final.parent.mkdir(parents=True, exist_ok=True)
+    elif not final.parent.is_dir():
+        raise PermanentJobError(f"{final.parent}: the folder its output goes into is gone (deleted or moved?); "
+                                "nothing was written")
     for stale in final.parent.glob(f".{final.name}.tmp-*"):
         shutil.rmtree(stale, ignore_errors=True)
     for stale in final.parent.glob(f".{final.name}.old-*"):

@@ -125,7 +125,7 @@ def stack_job_body(payload: dict[str, Any], work_dir: Path) -> dict[str, Any]:
     return results
 
 
-STACK_KIND = JobKind("reconstruct", "rig.jobs.pipeline:stack_job_body")
+STACK_KIND = JobKind("reconstruct", "rig.jobs.pipeline:stack_job_body", makes_parent=False)  # out is in the stack
 KINDS = {STACK_KIND.name: STACK_KIND}
 
 

@@ -40,11 +40,14 @@ class JobKind:
     """A kind of job: its body ("module:function", run on the executor) and an optional `on_commit`
     ("module:function", called in the worker as on_commit(payload, output_dir, recovered) once the
     output is in place; it must be idempotent: it runs again if the worker died before marking the
-    job done)."""
+    job done). `makes_parent`: the folder the output goes into is made when missing; a kind whose
+    output lives inside its input (a stack's reconstruction) says False, and a job whose folder
+    was deleted or moved goes dead instead of leaving an empty one at the old path."""
 
     name: str
     body: str
     on_commit: str | None = None
+    makes_parent: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,7 +165,7 @@ class Worker:
                 logger.info("job %d: output %s was committed by attempt %s; recording it", job.id, final, marker.get("token"))
                 self._committed(claim, kind, final, marker.get("result"), recovered=True)
                 return False
-            work = outputs.prepare_work_dir(final, claim.token)
+            work = outputs.prepare_work_dir(final, claim.token, kind.makes_parent)
         except PermanentJobError as exc:
             self._fail(claim, str(exc), permanent=True)
             return False

@@ -355,3 +355,35 @@ def test_rig_worker_once_cli(tmp_path):
     shown = json.loads(run("queue", "show", "1", "--json").stdout)
     assert shown["state"] == "dead" and shown["last_error"].endswith("images missing: images/0000.png")
     assert json.loads(run("worker", "--once", "--json").stdout)["dead"] == 0  # nothing left: --once returns at once
+
+
+def test_a_stack_deleted_or_moved_after_queuing_goes_dead_and_is_not_made_again(tmp_path):
+    """The output of a stack job is inside its stack: a stack folder deleted or moved away before
+    the worker reaches it is named as gone, and no empty folder is left at its old path (where
+    it would also stop the stack being moved back)."""
+    import shutil
+
+    from capture.stack import StackWriter
+    from rig.jobs.pipeline import KINDS, enqueue_stack
+
+    db = tmp_path / "jobs.sqlite3"
+    with JobQueue(db) as q:
+        jobs = {}
+        for name in ("deleted", "moved"):
+            w = StackWriter.create(tmp_path / name, {"stack_id": name, "plant_id": "plant1",
+                                                     "plan": {"name": "p", "params": {}, "shots": [{"index": 0}]}})
+            w.add_image(0, np.zeros((8, 8, 3), np.uint8), {"world_T_cam": np.eye(4).tolist()})
+            w.mark_complete()
+            jobs[name], _ = enqueue_stack(q, tmp_path / name)
+    shutil.rmtree(tmp_path / "deleted")
+    os.rename(tmp_path / "moved", tmp_path / "elsewhere")
+    report = Worker(db, LocalExecutor(), KINDS, FAST).run("drain")
+    assert report.dead == 2 and report.done == 0
+    with JobQueue(db) as q:
+        for name, job in jobs.items():
+            dead = q.get(job.id)
+            assert dead.state == "dead" and dead.attempts == 1
+            assert dead.last_error == (f"{tmp_path / name}: the folder its output goes into is gone (deleted or moved?); "
+                                       "nothing was written")
+    assert not (tmp_path / "deleted").exists() and not (tmp_path / "moved").exists()
+    assert sorted(p.name for p in (tmp_path / "elsewhere").iterdir()) == ["COMPLETE", "images", "manifest.json"]
