@@ -21,6 +21,7 @@ import numpy as np
 from rig.analysis.scans import Scan, parse_utc
 from rig.analysis.settings import METRIC_NAMES, BedBand, GrowthBands
 from rig.core.atomic import atomic_write_text
+from rig.core.ids import file_stem
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,14 +167,14 @@ def series_csv(series: PlantSeries) -> str:
 
 
 def write_series(series: PlantSeries, out_dir: Path) -> dict[str, Path]:
-    """PLANT_growth.csv and PLANT_growth.png in `out_dir`."""
+    """PLANT_growth.csv and PLANT_growth.png in `out_dir` (PLANT: the plant id's `file_stem`)."""
     from rig.analysis.views import growth_png
 
     out_dir = Path(out_dir)
-    csv_path = out_dir / f"{series.plant_id}_growth.csv"
+    csv_path = out_dir / f"{file_stem(series.plant_id)}_growth.csv"
     atomic_write_text(csv_path, series_csv(series))
     rows = [(p.night, p.values) for p in series.points]
-    png = growth_png(out_dir / f"{series.plant_id}_growth.png", {series.plant_id: rows},
+    png = growth_png(out_dir / f"{file_stem(series.plant_id)}_growth.png", {series.plant_id: rows},
                      ("height", "hull_volume", "projected_area"), series.units, f"{series.plant_id}: growth over nights")
     return {"csv": csv_path, "png": png}
 

@@ -18,6 +18,7 @@ from rig.analysis.scans import Scan, find_scans
 from rig.analysis.settings import load_growth_bands
 from rig.analysis.views import growth_png
 from rig.core.atomic import atomic_write_bytes, atomic_write_text
+from rig.core.ids import file_stem
 
 logger = logging.getLogger(__name__)
 
@@ -92,7 +93,7 @@ def build_report(data_dir: str | Path, out_dir: str | Path, night: dt.date | Non
             rows = [(p.night, p.values) for p in ser.points]
             if not any(v.get("height") is not None for _, v in rows):
                 continue  # no good night yet: nothing to draw
-            name = f"curve_{pid}_{n.isoformat() if n else 'undated'}.png"
+            name = f"curve_{file_stem(pid)}_{n.isoformat() if n else 'undated'}.png"
             growth_png(assets / name, {pid: rows}, ("height", "hull_volume"), ser.units, f"{pid} up to {n}")
             curves[pid] = f"assets/{name}"
         html = night_page(n, tonight, pictures, series, curves, links, str(data_dir))

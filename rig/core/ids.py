@@ -8,11 +8,12 @@ directories, reconstruction outputs, the queue's temporary directories) relies o
 
 from __future__ import annotations
 
+import hashlib
 import re
 
 from rig.core.errors import RigError
 
-__all__ = ["IdError", "check_id", "is_valid_id"]
+__all__ = ["IdError", "check_id", "file_stem", "is_valid_id"]
 
 _ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 
@@ -36,3 +37,15 @@ def check_id(value: object, kind: str, where: str = "") -> str:
         f"{at}{kind} {value!r} is not a safe name: use 1-64 letters, digits, '.', '_' or '-', "
         f"starting with a letter or digit, without '..' (it becomes a directory name)"
     )
+
+
+def file_stem(value: str) -> str:
+    """A name for files made from `value` that is always one safe path component: `value` itself
+    when it is a safe id, else its characters outside the id's set (and any '..') replaced by '_'
+    and 8 hex digits of its SHA-256 added, so two ids that differ only there get two names. For
+    ids read where nobody checked them (a foreign or hand-edited manifest's plant id), which must
+    still name a file inside the folder it is written to."""
+    if is_valid_id(value):
+        return value
+    stem = re.sub(r"[^A-Za-z0-9._-]", "_", value).replace("..", "_").lstrip("._-")[:40]
+    return f"{stem or 'id'}-{hashlib.sha256(value.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
