@@ -171,7 +171,12 @@ def find_scans(data_dir: str | Path, night_starts_utc_hour: int = 12, reanalyse:
     for r in recons:
         inputs = (_read_json(r / "report.json") or {}).get("input")
         source = inputs.get("source") if isinstance(inputs, dict) else None
-        stack = Path(source).resolve() if isinstance(source, str) and source else r.parent.resolve()
+        named = Path(source).resolve() if isinstance(source, str) and source else None
+        parent = r.parent.resolve()
+        known = stacks.keys() | damaged
+        # the path report.json recorded, unless it names no stack here and the folder around the
+        # reconstruction is one: the data directory was moved since (a new disk, a restored backup)
+        stack = named if named in known else parent if parent in known else named or parent
         if stack in damaged:
             continue  # listed once, as the damaged stack
         if stack in stacks:

@@ -254,3 +254,18 @@ def test_odd_plant_ids_stay_inside_the_reports_assets(tmp_path):
     assert "<h2>../escape</h2>" in page and "<h2>pl\u00e4nt\u2603</h2>" in page
     for src in re.findall(r'<img src="([^"]+)"', page):
         assert (out / src).is_file(), src
+
+
+def test_a_moved_data_directory_keeps_each_stack_with_its_reconstruction(tmp_path):
+    """report.json names the stack by the path it had when it was reconstructed: once the data
+    directory was moved (a new disk, a backup restored, a copy on a laptop) every stack was a
+    failed scan 'not reconstructed' and its reconstruction a second, stand-alone scan."""
+    old = tmp_path / "old"
+    pts, cols = tray_and_cylinder(np.random.default_rng(1), SITES["plant1"], 0.04, 0.05, n_plant=1500, n_tray=2000)
+    write_recon(old / "stacks" / "s1", pts, cols, "plant1", "2026-12-01T02:00:00Z")
+    shutil.move(old, tmp_path / "new")
+    (scan,) = find_scans(tmp_path / "new")
+    assert scan.status == "ok" and scan.plant_id == "plant1", scan.reason
+    assert scan.stack_dir == (tmp_path / "new" / "stacks" / "s1").resolve()
+    assert scan.recon_dir == tmp_path / "new" / "stacks" / "s1" / "reconstruction"
+    assert scan.metrics["height"] == pytest.approx(0.05, abs=0.01)
