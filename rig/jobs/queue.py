@@ -271,8 +271,9 @@ class JobQueue:
 
     # ------------------------------------------------------------------ internals
     def _get(self, job_id: int) -> Job:
-        row = self.conn.execute("SELECT * FROM jobs WHERE id = ?", (int(job_id),)).fetchone()
-        if row is None:
+        job_id = int(job_id)
+        row = None if job_id >= 2 ** 63 else self.conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        if row is None:  # an id beyond SQLite's integers names no job either
             raise NoSuchJob(f"{self.path}: no job {job_id}")
         return _job(row)
 

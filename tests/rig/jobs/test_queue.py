@@ -180,3 +180,15 @@ def test_a_clock_stepped_back_neither_holds_queued_jobs_nor_a_dead_workers_lease
     assert retaken.job.id == dying.id and "lease of w1 expired" in retaken.job.last_error
     again = queue.claim("w2", lease_s=30)
     assert again.job.id == backing_off.id and again.job.attempts == 2
+
+
+@pytest.mark.parametrize("command", ["show", "retry", "cancel"])
+def test_a_job_id_beyond_sqlites_integers_is_no_such_job(tmp_path, monkeypatch, command):
+    """`rig queue show 99999999999999999999` ended in an OverflowError traceback."""
+    from click.testing import CliRunner
+
+    from rig.cli import main
+
+    monkeypatch.setenv("RIG_DATA_DIR", str(tmp_path))
+    r = CliRunner().invoke(main, ["queue", command, "99999999999999999999"])
+    assert r.exit_code == 2 and r.output == f"rig: error: {tmp_path / 'jobs.sqlite3'}: no job 99999999999999999999\n", r.output
