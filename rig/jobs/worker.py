@@ -129,7 +129,13 @@ class Worker:
                 self._ping()
                 if not self._stop.is_set() and not (mode == "once" and claimed):
                     while len(self._active) < self._room():
-                        started = self._start_next()
+                        try:
+                            started = self._start_next()
+                        except QueueError as exc:  # locked past the busy timeout, a full disk: the database's, for now
+                            if not self._active:
+                                raise  # nothing running: the worker ends saying why (systemd starts it again)
+                            logger.warning("no next job beside the running one for now: %s", exc)
+                            break
                         if started is None:
                             break
                         claimed += 1

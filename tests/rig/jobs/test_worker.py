@@ -387,3 +387,36 @@ def test_a_stack_deleted_or_moved_after_queuing_goes_dead_and_is_not_made_again(
                                        "nothing was written")
     assert not (tmp_path / "deleted").exists() and not (tmp_path / "moved").exists()
     assert sorted(p.name for p in (tmp_path / "elsewhere").iterdir()) == ["COMPLETE", "images", "manifest.json"]
+
+
+def test_a_database_locked_by_another_process_does_not_cost_the_running_job(tmp_path, monkeypatch):
+    """Beside a body in its one-core part the worker looks for a next job; a claim that found the
+    database locked longer than the busy timeout (another process's long write) ended the
+    worker's run, and the running job was given back, its work thrown away."""
+    import sqlite3
+
+    from rig.jobs import db as jobs_db
+
+    monkeypatch.setattr(jobs_db, "BUSY_TIMEOUT_MS", 200)
+    db, timeline = tmp_path / "jobs.sqlite3", str(tmp_path / "timeline.txt")
+    with JobQueue(db) as q:
+        (job,) = syn.add_jobs(q, tmp_path, 1, tmp_path / "side.log", mark_one_core=True, sleep_s=3.0, timeline=timeline)
+    worker = make_worker(db)
+    reports = []
+    thread = threading.Thread(target=lambda: reports.append(worker.run("drain")))
+    thread.start()
+    deadline = time.monotonic() + 60
+    while ("job-000", "start") not in syn.events(timeline) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    other = sqlite3.connect(db, isolation_level=None)
+    other.execute("BEGIN IMMEDIATE")  # held for 1.5 s: several of the worker's claims time out
+    time.sleep(1.5)
+    other.execute("COMMIT")
+    other.close()
+    thread.join(60)
+    (report,) = reports
+    assert report.done == 1 and report.given_back == 0
+    with JobQueue(db) as q:
+        done = q.get(job.id)
+    assert done.state == "done" and done.attempts == 1
+    syn.check_output(tmp_path / "out" / "job-000", 0, 4096)
