@@ -96,7 +96,7 @@ def connect(path: str | Path) -> sqlite3.Connection:
         conn.execute("PRAGMA foreign_keys = ON")
         _migrate(conn, path)
     except sqlite3.Error as exc:
-        raise QueueError(f"{path}: cannot open the jobs database: {exc}") from None
+        raise QueueError(f"{path}: cannot open the jobs database: {why(exc)}") from None
     except OSError as exc:
         raise QueueError(f"{path}: cannot create the jobs database: {exc}") from None
     return conn
@@ -123,7 +123,7 @@ def write_transaction(conn: sqlite3.Connection, where: str | Path) -> Iterator[s
     try:
         conn.execute("BEGIN IMMEDIATE")
     except sqlite3.Error as exc:
-        raise QueueError(f"{where}: cannot start a write: {exc}") from None
+        raise QueueError(f"{where}: cannot start a write: {why(exc)}") from None
     try:
         yield conn
         conn.execute("COMMIT")
@@ -133,8 +133,27 @@ def write_transaction(conn: sqlite3.Connection, where: str | Path) -> Iterator[s
         except sqlite3.Error:
             pass  # SQLite already rolled back (e.g. SQLITE_FULL ends the transaction itself)
         if isinstance(exc, sqlite3.Error):
-            raise QueueError(f"{where}: write failed, nothing changed: {exc}") from None
+            raise QueueError(f"{where}: write failed, nothing changed: {why(exc)}") from None
         raise
+
+
+@contextlib.contextmanager
+def reading(where: str | Path, what: str) -> Iterator[None]:
+    """SQLite errors of the reads in the block become a QueueError naming `where` and `what`."""
+    try:
+        yield
+    except sqlite3.Error as exc:
+        raise QueueError(f"{where}: cannot read {what}: {why(exc)}") from None
+
+
+def why(exc: sqlite3.Error) -> str:
+    """SQLite's words, and what to do when they say the file is damaged."""
+    damaged = ((getattr(exc, "sqlite_errorcode", None) or 0) & 0xFF) in _DAMAGED  # the primary code of an extended one
+    return f"{exc}; {DAMAGED_HINT}" if damaged else str(exc)
+
+
+_DAMAGED = (sqlite3.SQLITE_CORRUPT, sqlite3.SQLITE_NOTADB)
+DAMAGED_HINT = "the file is damaged: move it aside with its -wal and -shm files and queue the stacks again (rig queue add)"
 
 
 def integrity_check(conn: sqlite3.Connection) -> list[str]:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rig.jobs.db import connect, db_path, write_transaction
+from rig.jobs.db import connect, db_path, reading, write_transaction
 from rig.jobs.errors import LeaseLost, NoSuchJob, QueueError
 
 logger = logging.getLogger(__name__)
@@ -219,26 +219,33 @@ class JobQueue:
 
     # ------------------------------------------------------------------ operators
     def get(self, job_id: int) -> Job:
-        try:
+        with reading(self.path, f"job {job_id}"):
             return self._get(job_id)
-        except sqlite3.Error as exc:
-            raise QueueError(f"{self.path}: cannot read job {job_id}: {exc}") from None
 
     def list(self, states: Iterable[str] | None = None) -> list[Job]:
         sql, args = "SELECT * FROM jobs", ()
         if states:
             args = tuple(states)
             sql += f" WHERE state IN ({', '.join('?' * len(args))})"
-        return [_job(r) for r in self.conn.execute(sql + " ORDER BY id", args)]
+        with reading(self.path, "the jobs"):
+            return [_job(r) for r in self.conn.execute(sql + " ORDER BY id", args)]
 
     def events(self, job_id: int) -> list[dict[str, Any]]:
-        return [dict(r) for r in self.conn.execute(
-            "SELECT at, event, detail FROM job_events WHERE job_id = ? ORDER BY rowid", (job_id,))]
+        with reading(self.path, f"the history of job {job_id}"):
+            return [dict(r) for r in self.conn.execute(
+                "SELECT at, event, detail FROM job_events WHERE job_id = ? ORDER BY rowid", (job_id,))]
 
     def counts(self) -> dict[str, int]:
         out = dict.fromkeys(STATES, 0)
-        out.update({r[0]: r[1] for r in self.conn.execute("SELECT state, COUNT(*) FROM jobs GROUP BY state")})
+        with reading(self.path, "the job counts"):
+            out.update({r[0]: r[1] for r in self.conn.execute("SELECT state, COUNT(*) FROM jobs GROUP BY state")})
         return out
+
+    def job_of_key(self, key: str) -> tuple[int, str] | None:
+        """(id, state) of the job with `key`, None when there is none."""
+        with reading(self.path, f"the job of {key}"):
+            row = self.conn.execute("SELECT id, state FROM jobs WHERE key = ?", (key,)).fetchone()
+        return None if row is None else (row["id"], row["state"])
 
     def retry(self, job_id: int) -> Job:
         """Put a failed or dead job back to queued with its attempts reset."""

@@ -77,9 +77,9 @@ def resolve_stack(data_dir: Path, name_or_path: str) -> Path:
 def summarise(stack_dir: Path, queue: JobQueue | None = None) -> StackSummary:
     job_id = job_state = None
     if queue is not None:
-        row = queue.conn.execute("SELECT id, state FROM jobs WHERE key = ?", (stack_job_key(stack_dir),)).fetchone()
-        if row is not None:
-            job_id, job_state = row["id"], row["state"]
+        found = queue.job_of_key(stack_job_key(stack_dir))
+        if found is not None:
+            job_id, job_state = found
     try:
         stack = read_stack(stack_dir)
     except StackError as exc:
