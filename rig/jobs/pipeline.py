@@ -62,8 +62,11 @@ def reconstruct_stack(stack_dir: Path, out_dir: Path, max_image_px: int | None, 
     if outcome.status == FAILED:  # an empty model must not replace the stack's earlier reconstruction
         raise PermanentJobError(f"reconstruction of {stack_dir}: no image registered of {len(result.model.image_names)}"
                                 + "".join(f"; {p}" for p in outcome.problems[:5]))
+    if outcome.problems:  # done, with what it left out named where `rig queue show` and the journal show it
+        logger.warning("reconstruction of %s is partial: %s", stack_dir, "; ".join(outcome.problems))
     files = {kind: str(Path(path).resolve().relative_to(out_dir.resolve())) for kind, path in result.files.items()}
-    return {"registered": result.num_registered, "views": len(result.model.image_names), "files": files}
+    return {"registered": result.num_registered, "views": len(result.model.image_names), "files": files,
+            "status": outcome.status, "problems": list(outcome.problems)}
 
 
 def _one_core_marker(work_dir: Path) -> Callable[..., None]:

@@ -113,3 +113,28 @@ def test_a_full_disk_during_the_reconstruction_is_retried_not_dead(tmp_path, mon
     outcome = run_body(pipeline.STACK_KIND.body, job.payload, str(work))
     assert not outcome.ok and not outcome.permanent
     assert outcome.error == f"StoreError: {work}/features.db: cannot write 0001.png: database or disk is full"
+
+
+def test_images_the_reconstruction_skipped_are_named_in_the_jobs_result(tmp_path, monkeypatch, caplog):
+    """A stack with a corrupt image reconstructs from the others and its job is done: the image
+    it skipped was only in report.json, not in what `rig queue show` and the worker's log say."""
+    import types
+
+    import reconstruct.pipeline
+
+    def partial(stack_dir, out_dir, progress, **options):
+        (out_dir / "report.json").write_text("{}")
+        report = {"images": {"failed": [{"name": "0003.png", "reason": f"cannot decode {stack_dir}/images/0003.png"}]},
+                  "registration": {"num_registered": 7, "unregistered": []}}
+        return types.SimpleNamespace(report=report, num_registered=7, files={"report": out_dir / "report.json"},
+                                     model=types.SimpleNamespace(image_names=[f"{k:04d}.png" for k in range(8)]))
+
+    monkeypatch.setattr(reconstruct.pipeline, "run_reconstruct", partial)
+    stack = complete_stack(tmp_path / "a")
+    work = tmp_path / "work"
+    work.mkdir()
+    summary = pipeline.reconstruct_stack(stack, work, None, None)
+    problem = f"image 0003.png skipped: cannot decode {stack}/images/0003.png"
+    assert summary == {"registered": 7, "views": 8, "files": {"report": "report.json"}, "status": "partial",
+                       "problems": [problem]}
+    assert f"reconstruction of {stack} is partial: {problem}" in caplog.text
