@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import reprlib
 import types
 import typing
 from pathlib import Path
@@ -24,6 +25,15 @@ import numpy as np
 import yaml
 
 from rig.core.errors import ConfigError
+
+
+def _shown(value: Any) -> str:
+    """`value` as an error message shows it: its repr, cut short (a whole file read as one string
+    by mistake, a list of thousands of numbers, would otherwise be the message)."""
+    short = reprlib.Repr()  # Python 3.11 takes the limits as attributes only
+    short.maxlevel, short.maxdict, short.maxlist, short.maxtuple, short.maxset = 3, 6, 8, 8, 6
+    short.maxstring, short.maxother, short.maxlong = 60, 60, 40
+    return short.repr(value)
 
 
 class _Located(dict):
@@ -131,49 +141,49 @@ def _convert(tp: Any, value: Any, source: str, key_path: str, parent: Any, key: 
                 errors.append(str(exc))
         if len(errors) == 1:  # `X | None` given something that is not None: X's own reason, which names the key
             raise ConfigError(errors[0])
-        raise ConfigError(f"{where()}: expected {_type_name(tp)}, got {value!r}")
+        raise ConfigError(f"{where()}: expected {_type_name(tp)}, got {_shown(value)}")
     if origin is Literal:
         choices = get_args(tp)
         if value not in choices:
-            raise ConfigError(f"{where()}: expected one of {', '.join(map(repr, choices))}, got {value!r}")
+            raise ConfigError(f"{where()}: expected one of {', '.join(map(repr, choices))}, got {_shown(value)}")
         return value
     if dataclasses.is_dataclass(tp):
         return build(tp, value, source, key_path)
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where()}: expected true or false, got {value!r}")
+            raise ConfigError(f"{where()}: expected true or false, got {_shown(value)}")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where()}: expected an integer, got {value!r}")
+            raise ConfigError(f"{where()}: expected an integer, got {_shown(value)}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where()}: expected a number, got {value!r}")
+            raise ConfigError(f"{where()}: expected a number, got {_shown(value)}")
         try:
             number = float(value)
         except OverflowError:  # an integer beyond every float
             raise ConfigError(f"{where()}: expected a finite number, got {value!r:.40}") from None
         if not math.isfinite(number):
-            raise ConfigError(f"{where()}: expected a finite number, got {value!r}")
+            raise ConfigError(f"{where()}: expected a finite number, got {_shown(value)}")
         return number
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where()}: expected a string, got {value!r}")
+            raise ConfigError(f"{where()}: expected a string, got {_shown(value)}")
         return value
     if tp is np.ndarray:
         try:
             arr = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError, OverflowError):
-            raise ConfigError(f"{where()}: expected a numeric array, got {value!r}") from None
+            raise ConfigError(f"{where()}: expected a numeric array, got {_shown(value)}") from None
         if arr.dtype == object:
-            raise ConfigError(f"{where()}: expected a rectangular numeric array, got {value!r}")
+            raise ConfigError(f"{where()}: expected a rectangular numeric array, got {_shown(value)}")
         if not np.isfinite(arr).all():
-            raise ConfigError(f"{where()}: expected finite numbers, got {value!r}")
+            raise ConfigError(f"{where()}: expected finite numbers, got {_shown(value)}")
         return arr
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where()}: expected a list, got {value!r}")
+            raise ConfigError(f"{where()}: expected a list, got {_shown(value)}")
         args = get_args(tp)
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
@@ -185,7 +195,7 @@ def _convert(tp: Any, value: Any, source: str, key_path: str, parent: Any, key: 
         return tuple(_convert(item_tp, v, source, f"{key_path}[{i}]", parent, key) for i, v in enumerate(value))
     if origin is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{where()}: expected a mapping, got {value!r}")
+            raise ConfigError(f"{where()}: expected a mapping, got {_shown(value)}")
         _, val_tp = get_args(tp) or (str, Any)
         return {
             str(k): _convert(val_tp, v, source, f"{key_path}.{k}", value, str(k)) for k, v in value.items()
@@ -202,7 +212,7 @@ def build(cls: type, data: Any, source: str, key_path: str = "") -> Any:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: {label}: expected a mapping of {cls.__name__} fields, got {data!r}")
+        raise ConfigError(f"{source}: {label}: expected a mapping of {cls.__name__} fields, got {_shown(data)}")
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:

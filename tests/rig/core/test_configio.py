@@ -86,3 +86,17 @@ def test_merge_overrides_unhashable_keys_and_deep_nesting(tmp_path):
         load_yaml_text("? [a, b]\n: 1\n", "k.yaml")
     with pytest.raises(ConfigError, match=r"d.yaml: invalid YAML: nested too deeply"):
         load_yaml_text("name: " + "[" * 5000 + "]" * 5000 + "\n", "d.yaml")
+
+
+def test_a_file_that_is_no_mapping_is_named_without_its_whole_text(tmp_path):
+    """`rig scan --plan /etc/passwd` (any text file that YAML reads as one string) printed the
+    whole file on the error line; the value shown is cut to a readable length."""
+    text = " ".join(f"user{k}:x:{k}:{k}::/home/user{k}:/bin/sh" for k in range(200))
+    with pytest.raises(ConfigError) as err:
+        build(_File, load_yaml_text(text, "f.yaml"), "f.yaml")
+    message = str(err.value)
+    assert message.startswith("f.yaml: <top level>: expected a mapping of _File fields, got 'user0:x:0:0::/home/user0")
+    assert len(message) < 200 and "\n" not in message, message
+    with pytest.raises(ConfigError) as err:
+        _load("altitude_m: [" + ", ".join(map(str, range(500))) + "]\n")
+    assert len(str(err.value)) < 200, err.value
