@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import shutil
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
@@ -96,7 +97,7 @@ def connect(path: str | Path) -> sqlite3.Connection:
         conn.execute("PRAGMA foreign_keys = ON")
         _migrate(conn, path)
     except sqlite3.Error as exc:
-        raise QueueError(f"{path}: cannot open the jobs database: {why(exc)}") from None
+        raise QueueError(f"{path}: cannot open the jobs database: {why(exc)}{full_disk(path)}") from None
     except OSError as exc:
         raise QueueError(f"{path}: cannot create the jobs database: {exc}") from None
     return conn
@@ -123,7 +124,7 @@ def write_transaction(conn: sqlite3.Connection, where: str | Path) -> Iterator[s
     try:
         conn.execute("BEGIN IMMEDIATE")
     except sqlite3.Error as exc:
-        raise QueueError(f"{where}: cannot start a write: {why(exc)}") from None
+        raise QueueError(f"{where}: cannot start a write: {why(exc)}{full_disk(where)}") from None
     try:
         yield conn
         conn.execute("COMMIT")
@@ -133,7 +134,7 @@ def write_transaction(conn: sqlite3.Connection, where: str | Path) -> Iterator[s
         except sqlite3.Error:
             pass  # SQLite already rolled back (e.g. SQLITE_FULL ends the transaction itself)
         if isinstance(exc, sqlite3.Error):
-            raise QueueError(f"{where}: write failed, nothing changed: {why(exc)}") from None
+            raise QueueError(f"{where}: write failed, nothing changed: {why(exc)}{full_disk(where)}") from None
         raise
 
 
@@ -152,6 +153,18 @@ def why(exc: sqlite3.Error) -> str:
     return f"{exc}; {DAMAGED_HINT}" if damaged else str(exc)
 
 
+def full_disk(path: str | Path) -> str:
+    """'; the disk holding it is full (N kB free)' when the disk of the database at `path` has less
+    than FULL_BELOW_BYTES free, else ''. SQLite says 'disk I/O error' when it cannot make the WAL's
+    -shm file, which reads like a failing card, not a full one."""
+    try:
+        free = shutil.disk_usage(Path(path).parent).free
+    except OSError:
+        return ""
+    return f"; the disk holding it is full ({free // 1024} kB free)" if free < FULL_BELOW_BYTES else ""
+
+
+FULL_BELOW_BYTES = 1 << 20
 _DAMAGED = (sqlite3.SQLITE_CORRUPT, sqlite3.SQLITE_NOTADB)
 DAMAGED_HINT = "the file is damaged: move it aside with its -wal and -shm files and queue the stacks again (rig queue add)"
 

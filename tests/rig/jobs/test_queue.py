@@ -1,5 +1,6 @@
 """The SQLite queue: states, leases, attempts, backoff, the operator's calls, a full database."""
 
+import os
 import sqlite3
 
 import pytest
@@ -218,3 +219,28 @@ def test_a_damaged_database_is_one_error_naming_the_file_for_every_command(tmp_p
         r = CliRunner().invoke(main, args)
         assert r.exit_code == 2 and r.output.startswith(f"rig: error: {path}: "), (args, r.output)
         assert r.output.endswith(f"database disk image is malformed; {hint}\n") and r.output.count("\n") == 1, (args, r.output)
+
+
+def test_a_full_disk_is_named_as_such_when_the_database_cannot_be_opened(tiny_tmpfs, monkeypatch):
+    """On a full disk SQLite cannot make the WAL's -shm file and says 'disk I/O error' to every
+    command, `rig queue ls` too, which reads like a failing SD card: the error now says the disk
+    holding the database is full."""
+    from click.testing import CliRunner
+
+    from rig.cli import main
+
+    with JobQueue(tiny_tmpfs / "jobs.sqlite3") as q:
+        q.add("k", "a", {})
+    fd = os.open(tiny_tmpfs / "fill", os.O_WRONLY | os.O_CREAT)
+    try:
+        while os.write(fd, b"\0" * 4096):
+            pass
+    except OSError:  # the disk is full
+        pass
+    finally:
+        os.close(fd)
+    monkeypatch.setenv("RIG_DATA_DIR", str(tiny_tmpfs))
+    r = CliRunner().invoke(main, ["queue", "ls"])
+    assert r.exit_code == 2 and r.output.count("\n") == 1, r.output
+    assert r.output.startswith(f"rig: error: {tiny_tmpfs / 'jobs.sqlite3'}: cannot open the jobs database: ")
+    assert r.output.endswith("; the disk holding it is full (0 kB free)\n"), r.output

@@ -101,18 +101,6 @@ def test_full_disk_in_the_body_and_at_the_commit_leaves_the_queue_consistent(tmp
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["job-000"]
 
 
-@pytest.fixture
-def tiny_tmpfs(tmp_path):
-    """A 256 KiB tmpfs (root only): a real full disk."""
-    mnt = tmp_path / "tiny"
-    mnt.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mnt)],
-                                           capture_output=True).returncode != 0:
-        pytest.skip("mounting a tmpfs needs root: the injected-ENOSPC test covers the same path")
-    yield mnt
-    subprocess.run(["umount", "-l", str(mnt)], check=True)
-
-
 def test_outputs_on_a_really_full_disk(tmp_path, tiny_tmpfs):
     db = tmp_path / "jobs.sqlite3"
     with JobQueue(db, QueuePolicy(max_attempts=2)) as q:
