@@ -34,10 +34,11 @@ def unit(name: str) -> dict[str, list[str]]:
 
 
 def test_the_old_nightly_capture_units_are_gone():
-    assert sorted(p.name for p in UNITS.iterdir()) == ["rig-scan.service", "rig-scan.timer", "rig-worker.service"]
+    assert sorted(p.name for p in UNITS.iterdir()) == ["rig-report.service", "rig-report.timer", "rig-scan.service",
+                                                        "rig-scan.timer", "rig-worker.service"]
 
 
-@pytest.mark.parametrize("name", ["rig-worker.service", "rig-scan.service"])
+@pytest.mark.parametrize("name", ["rig-worker.service", "rig-scan.service", "rig-report.service"])
 def test_hardening(name):
     u = unit(name)
     for key, value in HARDENING.items():
@@ -113,3 +114,32 @@ def test_worker_notifies_systemd_and_stops_on_sigterm(tmp_path):
     assert proc.returncode == 0, err
     assert "SIGTERM: finishing or giving back the running job, then stopping" in err
     assert (tmp_path / "data" / "jobs.sqlite3").is_file()
+
+
+def test_the_report_unit_writes_the_report_each_morning(tmp_path):
+    """Nothing ran `rig report` unattended: the nightly pipeline ended at the analyses, and the
+    README's 'the worker calls build_report' was not so. rig-report.timer starts rig-report.service
+    each morning; its command, run with the unit's environment on a data directory, writes the
+    pages where the unit says."""
+    import numpy as np
+
+    sys.path.insert(0, str(REPO / "tests" / "rig" / "analysis"))
+    from synthetic import tray_and_cylinder, write_recon
+
+    t = unit("rig-report.timer")
+    assert t["OnCalendar"] == ["*-*-* 07:00:00"] and t["Unit"] == ["rig-report.service"]
+    u = unit("rig-report.service")
+    assert u["Type"] == ["oneshot"] and u["PrivateNetwork"] == ["yes"] and "DeviceAllow" not in u
+    data = tmp_path / "var-lib-rig"
+    pts, cols = tray_and_cylinder(np.random.default_rng(0), (1.2, 0.7, 0.0), 0.04, 0.05, n_plant=1500, n_tray=2000)
+    write_recon(data / "stacks" / "20261201T020000Z-plant1-circle15deg", pts, cols, "plant1", "2026-12-01T02:00:00Z")
+    unit_env = dict(kv.partition("=")[::2] for kv in u["Environment"])
+    assert unit_env["RIG_DATA_DIR"] == "/var/lib/rig" and unit_env["RIG_CONFIG"] == "/etc/rig/rig.yaml"
+    env = dict(os.environ, PYTHONPATH=str(REPO), RIG_DATA_DIR=str(data), MPLCONFIGDIR=str(tmp_path / "mpl"))
+    env.pop("RIG_CONFIG", None)  # /etc/rig/rig.yaml is the board's; the data directory is what the report reads
+    (command,) = u["ExecStart"]
+    args = command.replace("/var/lib/rig", str(data)).split()
+    assert args[0] == "/opt/rig/venv/bin/rig"
+    r = subprocess.run([sys.executable, "-m", "rig.cli", *args[1:]], env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (data / "report" / "index.html").is_file() and (data / "report" / "night-2026-11-30.html").is_file()
