@@ -408,3 +408,26 @@ def test_a_database_locked_by_another_process_does_not_cost_the_running_job(tmp_
         done = q.get(job.id)
     assert done.state == "done" and done.attempts == 1
     syn.check_output(tmp_path / "out" / "job-000", 0, 4096)
+
+
+def test_a_worker_killed_mid_job_leaves_none_of_its_bodys_processes(tmp_path):
+    """SIGKILL of the worker (the OOM killer, `kill -9`, a watchdog outside systemd): its job's
+    process dies with it (PR_SET_PDEATHSIG), but the processes that body had started (the
+    reconstruction's forkserver and pool workers) stayed under init for good, holding their
+    memory; a pool worker waits on a pipe whose other end it holds itself."""
+    db, pid_file = tmp_path / "jobs.sqlite3", tmp_path / "sleeper.pid"
+    with JobQueue(db) as q:
+        syn.add_jobs(q, tmp_path, 1, tmp_path / "side.log", sleep_s=60, sleeper_pid_file=str(pid_file))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), str(Path(__file__).parent)]))
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).parent / "crash_worker.py"), str(db), "forever", "0.5"],
+                            env=env, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not pid_file.is_file() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sleeper = int(pid_file.read_text())
+    proc.kill()
+    proc.wait(10)
+    gone = _gone(sleeper)
+    if not gone:
+        os.kill(sleeper, signal.SIGKILL)
+    assert gone, f"the body's process {sleeper} outlived the killed worker"
