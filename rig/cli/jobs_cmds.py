@@ -59,7 +59,8 @@ def queue_group() -> None:
 
 @queue_group.command("add", short_help="Queue the reconstruction of stacks.")
 @click.argument("stacks", nargs=-1, required=True, type=click.Path())
-@click.option("--requeue", is_flag=True, help="Put an already queued stack back to queued (e.g. after a repair).")
+@click.option("--requeue", is_flag=True, help="Put an already queued stack back to queued (e.g. after a repair); "
+                                             "one being reconstructed runs again once that attempt ends.")
 @config_option
 @json_option
 def queue_add(stacks, requeue, config_file, as_json) -> None:
@@ -85,7 +86,8 @@ def queue_add(stacks, requeue, config_file, as_json) -> None:
         _echo_json([{**job.to_json(), "created": created} for job, created in added])
     else:
         for job, created in added:
-            click.echo(f"{'queued' if created else 'already queued'}: job {job.id} ({job.state}) {job.payload['stack']}")
+            said = "queued" if created else "queued again" if requeue else "already queued"
+            click.echo(f"{said}: job {job.id} ({job.state}) {job.payload['stack']}")
     if refused and not added:
         exit_error(refused[0] if len(refused) == 1 else f"none of the {len(refused)} stacks was queued",
                    [] if len(refused) == 1 else refused)

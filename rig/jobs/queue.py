@@ -120,7 +120,9 @@ class JobQueue:
     # ------------------------------------------------------------------ producers
     def add(self, kind: str, key: str, payload: dict[str, Any], requeue: bool = False) -> tuple[Job, bool]:
         """Queue a job unless one with `key` exists; returns (job, created). With `requeue` an
-        existing job that is not running is put back to `queued` with its attempts reset."""
+        existing job is put back to `queued` with its attempts reset and the new payload; a running
+        one keeps running and is queued again when its attempt ends (its generation is bumped now,
+        so the output that attempt commits is not taken for the new run's)."""
         now = self.clock()
         text = json.dumps(payload, sort_keys=True)
         with write_transaction(self.conn, self.path):
@@ -136,6 +138,10 @@ class JobQueue:
                     "UPDATE jobs SET state = 'queued', attempts = 0, generation = generation + 1, not_before = ?, payload = ?, "
                     "last_error = NULL, finished = NULL, updated = ? WHERE id = ?", (now, text, now, row["id"]))
                 self._event(row["id"], now, "requeued", None)
+            elif requeue:
+                self.conn.execute("UPDATE jobs SET generation = generation + 1, payload = ?, updated = ? WHERE id = ?",
+                                  (text, now, row["id"]))
+                self._event(row["id"], now, "requeued", "while running: runs again when this attempt ends")
             return self._get(row["id"]), False
 
     # ------------------------------------------------------------------ workers
@@ -181,12 +187,15 @@ class JobQueue:
             if cur.rowcount != 1:
                 raise LeaseLost(f"job {claim.job.id}: lease of {claim.owner} is gone ({self._state_text(claim.job.id)})")
 
-    def complete(self, claim: Claim, result: dict[str, Any] | None = None) -> None:
+    def complete(self, claim: Claim, result: dict[str, Any] | None = None) -> Job:
+        """End the attempt as done, or queued again when the job was queued again while it ran."""
         now = self.clock()
         with write_transaction(self.conn, self.path):
             self._check(claim)
             self.conn.execute("UPDATE jobs SET result = ? WHERE id = ?", (json.dumps(result), claim.job.id))
-            self._finish(claim.job.id, "done", now, None)
+            if not self._run_again(claim, now):
+                self._finish(claim.job.id, "done", now, None)
+            return self._get(claim.job.id)
 
     def fail(self, claim: Claim, reason: str, permanent: bool = False) -> Job:
         """End the attempt as failed: retried after its backoff, or dead when `permanent` or the
@@ -195,6 +204,8 @@ class JobQueue:
         with write_transaction(self.conn, self.path):
             self._check(claim)
             attempts = self._get(claim.job.id).attempts
+            if self._run_again(claim, now):
+                return self._get(claim.job.id)
             if permanent or attempts >= claim.job.max_attempts:
                 why = reason if permanent else f"{reason} ({attempts} of {claim.job.max_attempts} attempts used)"
                 self._finish(claim.job.id, "dead", now, why)
@@ -305,6 +316,17 @@ class JobQueue:
             "UPDATE jobs SET not_before = ? + MAX(not_before - updated, 0), "
             "lease_expires = CASE WHEN lease_expires IS NULL THEN NULL ELSE ? + MAX(lease_expires - updated, 0) END, "
             "updated = ? WHERE updated > ? AND state IN ('queued', 'running', 'failed')", (now, now, now, now))
+
+    def _run_again(self, claim: Claim, now: float) -> bool:
+        """Queue the claimed job again, attempts reset, when it was queued again (`add(requeue=True)`)
+        while this attempt ran; False when it was not."""
+        if self._get(claim.job.id).generation == claim.job.generation:
+            return False
+        self.conn.execute("UPDATE jobs SET state = 'queued', attempts = 0, not_before = ?, last_error = NULL, "
+                          "lease_owner = NULL, lease_token = NULL, lease_expires = NULL, updated = ? WHERE id = ?",
+                          (now, now, claim.job.id))
+        self._event(claim.job.id, now, "requeued", f"attempt {claim.job.attempts} ended; queued again while it ran")
+        return True
 
     def _state_text(self, job_id: int) -> str:
         row = self.conn.execute("SELECT state, lease_owner FROM jobs WHERE id = ?", (job_id,)).fetchone()

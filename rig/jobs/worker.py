@@ -234,7 +234,7 @@ class Worker:
         try:
             if kind.on_commit:
                 resolve(kind.on_commit)(claim.job.payload, final, recovered)
-            self.queue.complete(claim, result)
+            job = self.queue.complete(claim, result)
         except LeaseLost as exc:
             self.report.lost += 1
             logger.warning("job %d: committed but not recorded: %s", claim.job.id, exc)
@@ -243,7 +243,8 @@ class Worker:
             self._fail(claim, f"output committed to {final} but not recorded: {type(exc).__name__}: {exc}")
             return
         self.report.done += 1
-        logger.info("job %d done: %s", claim.job.id, final)
+        logger.info("job %d done: %s%s", claim.job.id, final,
+                    "; it was queued again while it ran, and runs again" if job.state == "queued" else "")
 
     def _fail(self, claim: Claim, reason: str, permanent: bool = False) -> None:
         try:
@@ -255,7 +256,9 @@ class Worker:
         except QueueError as exc:  # the lease lapses and the job is taken again: nothing is lost
             logger.error("job %d: cannot record its failure (%s): %s", claim.job.id, reason, exc)
             return
-        if job.state == "dead":
+        if job.state == "queued":  # queued again while it ran (a repaired stack): not this attempt's failure
+            logger.info("job %d: attempt failed (%s), but it was queued again while it ran: runs again", job.id, reason)
+        elif job.state == "dead":
             self.report.dead += 1
             self.report.problems.append(f"job {job.id} dead: {job.last_error}")
             logger.error("job %d dead: %s", job.id, job.last_error)

@@ -244,3 +244,26 @@ def test_a_full_disk_is_named_as_such_when_the_database_cannot_be_opened(tiny_tm
     assert r.exit_code == 2 and r.output.count("\n") == 1, r.output
     assert r.output.startswith(f"rig: error: {tiny_tmpfs / 'jobs.sqlite3'}: cannot open the jobs database: ")
     assert r.output.endswith("; the disk holding it is full (0 kB free)\n"), r.output
+
+
+def test_a_job_queued_again_while_it_runs_runs_again_after(queue, clock):
+    """`rig stack verify --repair` re-shoots a stack and queues it again (requeue); when the
+    worker was reconstructing it meanwhile, the requeue changed nothing: the job ended done (or
+    dead: 'images missing' while the repair deleted them) with the pre-repair images, and the
+    repaired stack was never reconstructed, though the command said 'queued it again'."""
+    job, _ = queue.add("k", "stack", {"v": 1})
+    first = queue.claim("w", 30)
+    again, created = queue.add("k", "stack", {"v": 2}, requeue=True)
+    assert not created and again.state == "running" and again.generation == 1
+    queue.complete(first, {"from": "old images"})
+    rerun = queue.get(job.id)
+    assert rerun.state == "queued" and rerun.attempts == 0 and rerun.payload == {"v": 2}
+    assert queue.events(job.id)[-1]["event"] == "requeued"
+    second = queue.claim("w", 30)
+    assert second.job.generation == 1
+    queue.add("k", "stack", {"v": 3}, requeue=True)
+    assert queue.fail(second, "corrupt stack: images missing", permanent=True).state == "queued"
+    third = queue.claim("w", 30)
+    queue.complete(third, {"from": "repaired images"})
+    done = queue.get(job.id)
+    assert done.state == "done" and done.generation == 2 and done.result == {"from": "repaired images"}
