@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import shutil
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
@@ -96,7 +97,7 @@ def connect(path: str | Path) -> sqlite3.Connection:
         conn.execute("PRAGMA foreign_keys = ON")
         _migrate(conn, path)
     except sqlite3.Error as exc:
-        raise QueueError(f"{path}: cannot open the jobs database: {exc}") from None
+        raise QueueError(f"{path}: cannot open the jobs database: {why(exc)}{full_disk(path)}") from None
     except OSError as exc:
         raise QueueError(f"{path}: cannot create the jobs database: {exc}") from None
     return conn
@@ -123,7 +124,7 @@ def write_transaction(conn: sqlite3.Connection, where: str | Path) -> Iterator[s
     try:
         conn.execute("BEGIN IMMEDIATE")
     except sqlite3.Error as exc:
-        raise QueueError(f"{where}: cannot start a write: {exc}") from None
+        raise QueueError(f"{where}: cannot start a write: {why(exc)}{full_disk(where)}") from None
     try:
         yield conn
         conn.execute("COMMIT")
@@ -133,8 +134,39 @@ def write_transaction(conn: sqlite3.Connection, where: str | Path) -> Iterator[s
         except sqlite3.Error:
             pass  # SQLite already rolled back (e.g. SQLITE_FULL ends the transaction itself)
         if isinstance(exc, sqlite3.Error):
-            raise QueueError(f"{where}: write failed, nothing changed: {exc}") from None
+            raise QueueError(f"{where}: write failed, nothing changed: {why(exc)}{full_disk(where)}") from None
         raise
+
+
+@contextlib.contextmanager
+def reading(where: str | Path, what: str) -> Iterator[None]:
+    """SQLite errors of the reads in the block become a QueueError naming `where` and `what`."""
+    try:
+        yield
+    except sqlite3.Error as exc:
+        raise QueueError(f"{where}: cannot read {what}: {why(exc)}") from None
+
+
+def why(exc: sqlite3.Error) -> str:
+    """SQLite's words, and what to do when they say the file is damaged."""
+    damaged = ((getattr(exc, "sqlite_errorcode", None) or 0) & 0xFF) in _DAMAGED  # the primary code of an extended one
+    return f"{exc}; {DAMAGED_HINT}" if damaged else str(exc)
+
+
+def full_disk(path: str | Path) -> str:
+    """'; the disk holding it is full (N kB free)' when the disk of the database at `path` has less
+    than FULL_BELOW_BYTES free, else ''. SQLite says 'disk I/O error' when it cannot make the WAL's
+    -shm file, which reads like a failing card, not a full one."""
+    try:
+        free = shutil.disk_usage(Path(path).parent).free
+    except OSError:
+        return ""
+    return f"; the disk holding it is full ({free // 1024} kB free)" if free < FULL_BELOW_BYTES else ""
+
+
+FULL_BELOW_BYTES = 1 << 20
+_DAMAGED = (sqlite3.SQLITE_CORRUPT, sqlite3.SQLITE_NOTADB)
+DAMAGED_HINT = "the file is damaged: move it aside with its -wal and -shm files and queue the stacks again (rig queue add)"
 
 
 def integrity_check(conn: sqlite3.Connection) -> list[str]:

@@ -6,7 +6,8 @@ A stack job runs its steps in order into the attempt's work directory (which bec
 
 1. `reconstruct_step`: structure from motion on the stack (`reconstruct_stack`, the one adapter to
    the reconstruction's entry point); a run that registers no image fails the job for good, so
-   that an empty model never replaces the stack's earlier reconstruction;
+   that an empty model never replaces the stack's earlier reconstruction, as does any error of
+   the reconstruction but an OS error (a full disk is retried after its backoff);
 2. `analysis_step`: plant metrics for a plant's stack, the grass cut share for a survey
    (`rig.analysis.analyze.analyze_reconstruction`), written to `reconstruction/analysis/`; the
    nightly report reads them.
@@ -61,8 +62,11 @@ def reconstruct_stack(stack_dir: Path, out_dir: Path, max_image_px: int | None, 
     if outcome.status == FAILED:  # an empty model must not replace the stack's earlier reconstruction
         raise PermanentJobError(f"reconstruction of {stack_dir}: no image registered of {len(result.model.image_names)}"
                                 + "".join(f"; {p}" for p in outcome.problems[:5]))
+    if outcome.problems:  # done, with what it left out named where `rig queue show` and the journal show it
+        logger.warning("reconstruction of %s is partial: %s", stack_dir, "; ".join(outcome.problems))
     files = {kind: str(Path(path).resolve().relative_to(out_dir.resolve())) for kind, path in result.files.items()}
-    return {"registered": result.num_registered, "views": len(result.model.image_names), "files": files}
+    return {"registered": result.num_registered, "views": len(result.model.image_names), "files": files,
+            "status": outcome.status, "problems": list(outcome.problems)}
 
 
 def _one_core_marker(work_dir: Path) -> Callable[..., None]:
@@ -85,7 +89,9 @@ def reconstruct_step(payload: dict[str, Any], stack_dir: Path, work_dir: Path, r
         results["reconstruction"] = reconstruct_stack(stack_dir, work_dir, payload.get("max_image_px"),
                                                       None if workers is None else int(workers),
                                                       float(payload.get(BESIDE_MB) or 0.0))
-    except ReconstructError as exc:  # the same stack fails the same way again: no retry
+    except ReconstructError as exc:
+        if isinstance(exc, OSError):  # the board's disk (full, failing: the feature store's writes), not the stack
+            raise  # retried after its backoff
         raise PermanentJobError(f"reconstruction of {stack_dir} failed: {exc}") from None
 
 
@@ -122,7 +128,7 @@ def stack_job_body(payload: dict[str, Any], work_dir: Path) -> dict[str, Any]:
     return results
 
 
-STACK_KIND = JobKind("reconstruct", "rig.jobs.pipeline:stack_job_body")
+STACK_KIND = JobKind("reconstruct", "rig.jobs.pipeline:stack_job_body", makes_parent=False)  # out is in the stack
 KINDS = {STACK_KIND.name: STACK_KIND}
 
 

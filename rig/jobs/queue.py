@@ -17,6 +17,7 @@ loses it.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import secrets
 import socket
@@ -27,8 +28,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rig.jobs.db import connect, db_path, write_transaction
+from rig.jobs.db import connect, db_path, reading, write_transaction
 from rig.jobs.errors import LeaseLost, NoSuchJob, QueueError
+
+logger = logging.getLogger(__name__)
 
 STATES = ("queued", "running", "done", "failed", "dead")
 
@@ -117,7 +120,9 @@ class JobQueue:
     # ------------------------------------------------------------------ producers
     def add(self, kind: str, key: str, payload: dict[str, Any], requeue: bool = False) -> tuple[Job, bool]:
         """Queue a job unless one with `key` exists; returns (job, created). With `requeue` an
-        existing job that is not running is put back to `queued` with its attempts reset."""
+        existing job is put back to `queued` with its attempts reset and the new payload; a running
+        one keeps running and is queued again when its attempt ends (its generation is bumped now,
+        so the output that attempt commits is not taken for the new run's)."""
         now = self.clock()
         text = json.dumps(payload, sort_keys=True)
         with write_transaction(self.conn, self.path):
@@ -133,6 +138,10 @@ class JobQueue:
                     "UPDATE jobs SET state = 'queued', attempts = 0, generation = generation + 1, not_before = ?, payload = ?, "
                     "last_error = NULL, finished = NULL, updated = ? WHERE id = ?", (now, text, now, row["id"]))
                 self._event(row["id"], now, "requeued", None)
+            elif requeue:
+                self.conn.execute("UPDATE jobs SET generation = generation + 1, payload = ?, updated = ? WHERE id = ?",
+                                  (text, now, row["id"]))
+                self._event(row["id"], now, "requeued", "while running: runs again when this attempt ends")
             return self._get(row["id"]), False
 
     # ------------------------------------------------------------------ workers
@@ -140,10 +149,11 @@ class JobQueue:
         """Take the oldest ready job (queued or failed past its backoff, or running with an expired
         lease) and lease it to `owner` for `lease_s`; None when nothing is ready. A job whose
         expired lease was its last allowed attempt goes to dead instead."""
-        now = self.clock()
         token = secrets.token_hex(8)
         kinds = tuple(kinds) if kinds is not None else None
         with write_transaction(self.conn, self.path):
+            now = self.clock()  # read once the write lock is held: no other writer's time is later
+            self._reanchor(now)
             for row in self.conn.execute(
                     "SELECT id, attempts, max_attempts, lease_owner FROM jobs WHERE state = 'running' AND lease_expires < ?",
                     (now,)).fetchall():
@@ -177,12 +187,15 @@ class JobQueue:
             if cur.rowcount != 1:
                 raise LeaseLost(f"job {claim.job.id}: lease of {claim.owner} is gone ({self._state_text(claim.job.id)})")
 
-    def complete(self, claim: Claim, result: dict[str, Any] | None = None) -> None:
+    def complete(self, claim: Claim, result: dict[str, Any] | None = None) -> Job:
+        """End the attempt as done, or queued again when the job was queued again while it ran."""
         now = self.clock()
         with write_transaction(self.conn, self.path):
             self._check(claim)
             self.conn.execute("UPDATE jobs SET result = ? WHERE id = ?", (json.dumps(result), claim.job.id))
-            self._finish(claim.job.id, "done", now, None)
+            if not self._run_again(claim, now):
+                self._finish(claim.job.id, "done", now, None)
+            return self._get(claim.job.id)
 
     def fail(self, claim: Claim, reason: str, permanent: bool = False) -> Job:
         """End the attempt as failed: retried after its backoff, or dead when `permanent` or the
@@ -191,6 +204,8 @@ class JobQueue:
         with write_transaction(self.conn, self.path):
             self._check(claim)
             attempts = self._get(claim.job.id).attempts
+            if self._run_again(claim, now):
+                return self._get(claim.job.id)
             if permanent or attempts >= claim.job.max_attempts:
                 why = reason if permanent else f"{reason} ({attempts} of {claim.job.max_attempts} attempts used)"
                 self._finish(claim.job.id, "dead", now, why)
@@ -215,26 +230,33 @@ class JobQueue:
 
     # ------------------------------------------------------------------ operators
     def get(self, job_id: int) -> Job:
-        try:
+        with reading(self.path, f"job {job_id}"):
             return self._get(job_id)
-        except sqlite3.Error as exc:
-            raise QueueError(f"{self.path}: cannot read job {job_id}: {exc}") from None
 
     def list(self, states: Iterable[str] | None = None) -> list[Job]:
         sql, args = "SELECT * FROM jobs", ()
         if states:
             args = tuple(states)
             sql += f" WHERE state IN ({', '.join('?' * len(args))})"
-        return [_job(r) for r in self.conn.execute(sql + " ORDER BY id", args)]
+        with reading(self.path, "the jobs"):
+            return [_job(r) for r in self.conn.execute(sql + " ORDER BY id", args)]
 
     def events(self, job_id: int) -> list[dict[str, Any]]:
-        return [dict(r) for r in self.conn.execute(
-            "SELECT at, event, detail FROM job_events WHERE job_id = ? ORDER BY rowid", (job_id,))]
+        with reading(self.path, f"the history of job {job_id}"):
+            return [dict(r) for r in self.conn.execute(
+                "SELECT at, event, detail FROM job_events WHERE job_id = ? ORDER BY rowid", (job_id,))]
 
     def counts(self) -> dict[str, int]:
         out = dict.fromkeys(STATES, 0)
-        out.update({r[0]: r[1] for r in self.conn.execute("SELECT state, COUNT(*) FROM jobs GROUP BY state")})
+        with reading(self.path, "the job counts"):
+            out.update({r[0]: r[1] for r in self.conn.execute("SELECT state, COUNT(*) FROM jobs GROUP BY state")})
         return out
+
+    def job_of_key(self, key: str) -> tuple[int, str] | None:
+        """(id, state) of the job with `key`, None when there is none."""
+        with reading(self.path, f"the job of {key}"):
+            row = self.conn.execute("SELECT id, state FROM jobs WHERE key = ?", (key,)).fetchone()
+        return None if row is None else (row["id"], row["state"])
 
     def retry(self, job_id: int) -> Job:
         """Put a failed or dead job back to queued with its attempts reset."""
@@ -267,8 +289,9 @@ class JobQueue:
 
     # ------------------------------------------------------------------ internals
     def _get(self, job_id: int) -> Job:
-        row = self.conn.execute("SELECT * FROM jobs WHERE id = ?", (int(job_id),)).fetchone()
-        if row is None:
+        job_id = int(job_id)
+        row = None if job_id >= 2 ** 63 else self.conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        if row is None:  # an id beyond SQLite's integers names no job either
             raise NoSuchJob(f"{self.path}: no job {job_id}")
         return _job(row)
 
@@ -277,6 +300,33 @@ class JobQueue:
                                 (claim.job.id, claim.token)).fetchone()
         if row is None:
             raise LeaseLost(f"job {claim.job.id}: lease of {claim.owner} is gone ({self._state_text(claim.job.id)})")
+
+    def _reanchor(self, now: float) -> None:
+        """Rows of unfinished jobs last written later than `now` were written before the clock
+        stepped back (an NTP correction at boot, a wrong RTC): their backoff and lease are kept
+        as long as they were, counted from now. Otherwise a queued job would wait for the clock to
+        catch up, and a job whose worker died would stay leased for as long as the step."""
+        rows = self.conn.execute("SELECT id, updated FROM jobs WHERE updated > ? AND state IN ('queued', 'running', "
+                                 "'failed')", (now,)).fetchall()
+        if not rows:
+            return
+        logger.warning("the clock is %.0f s behind the queue's last write to %d unfinished jobs (it was stepped back); "
+                       "their waits and leases now count from the present", max(r["updated"] for r in rows) - now, len(rows))
+        self.conn.execute(
+            "UPDATE jobs SET not_before = ? + MAX(not_before - updated, 0), "
+            "lease_expires = CASE WHEN lease_expires IS NULL THEN NULL ELSE ? + MAX(lease_expires - updated, 0) END, "
+            "updated = ? WHERE updated > ? AND state IN ('queued', 'running', 'failed')", (now, now, now, now))
+
+    def _run_again(self, claim: Claim, now: float) -> bool:
+        """Queue the claimed job again, attempts reset, when it was queued again (`add(requeue=True)`)
+        while this attempt ran; False when it was not."""
+        if self._get(claim.job.id).generation == claim.job.generation:
+            return False
+        self.conn.execute("UPDATE jobs SET state = 'queued', attempts = 0, not_before = ?, last_error = NULL, "
+                          "lease_owner = NULL, lease_token = NULL, lease_expires = NULL, updated = ? WHERE id = ?",
+                          (now, now, claim.job.id))
+        self._event(claim.job.id, now, "requeued", f"attempt {claim.job.attempts} ended; queued again while it ran")
+        return True
 
     def _state_text(self, job_id: int) -> str:
         row = self.conn.execute("SELECT state, lease_owner FROM jobs WHERE id = ?", (job_id,)).fetchone()

@@ -40,11 +40,14 @@ class JobKind:
     """A kind of job: its body ("module:function", run on the executor) and an optional `on_commit`
     ("module:function", called in the worker as on_commit(payload, output_dir, recovered) once the
     output is in place; it must be idempotent: it runs again if the worker died before marking the
-    job done)."""
+    job done). `makes_parent`: the folder the output goes into is made when missing; a kind whose
+    output lives inside its input (a stack's reconstruction) says False, and a job whose folder
+    was deleted or moved goes dead instead of leaving an empty one at the old path."""
 
     name: str
     body: str
     on_commit: str | None = None
+    makes_parent: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,7 +129,13 @@ class Worker:
                 self._ping()
                 if not self._stop.is_set() and not (mode == "once" and claimed):
                     while len(self._active) < self._room():
-                        started = self._start_next()
+                        try:
+                            started = self._start_next()
+                        except QueueError as exc:  # locked past the busy timeout, a full disk: the database's, for now
+                            if not self._active:
+                                raise  # nothing running: the worker ends saying why (systemd starts it again)
+                            logger.warning("no next job beside the running one for now: %s", exc)
+                            break
                         if started is None:
                             break
                         claimed += 1
@@ -162,7 +171,7 @@ class Worker:
                 logger.info("job %d: output %s was committed by attempt %s; recording it", job.id, final, marker.get("token"))
                 self._committed(claim, kind, final, marker.get("result"), recovered=True)
                 return False
-            work = outputs.prepare_work_dir(final, claim.token)
+            work = outputs.prepare_work_dir(final, claim.token, kind.makes_parent)
         except PermanentJobError as exc:
             self._fail(claim, str(exc), permanent=True)
             return False
@@ -225,7 +234,7 @@ class Worker:
         try:
             if kind.on_commit:
                 resolve(kind.on_commit)(claim.job.payload, final, recovered)
-            self.queue.complete(claim, result)
+            job = self.queue.complete(claim, result)
         except LeaseLost as exc:
             self.report.lost += 1
             logger.warning("job %d: committed but not recorded: %s", claim.job.id, exc)
@@ -234,7 +243,8 @@ class Worker:
             self._fail(claim, f"output committed to {final} but not recorded: {type(exc).__name__}: {exc}")
             return
         self.report.done += 1
-        logger.info("job %d done: %s", claim.job.id, final)
+        logger.info("job %d done: %s%s", claim.job.id, final,
+                    "; it was queued again while it ran, and runs again" if job.state == "queued" else "")
 
     def _fail(self, claim: Claim, reason: str, permanent: bool = False) -> None:
         try:
@@ -246,7 +256,9 @@ class Worker:
         except QueueError as exc:  # the lease lapses and the job is taken again: nothing is lost
             logger.error("job %d: cannot record its failure (%s): %s", claim.job.id, reason, exc)
             return
-        if job.state == "dead":
+        if job.state == "queued":  # queued again while it ran (a repaired stack): not this attempt's failure
+            logger.info("job %d: attempt failed (%s), but it was queued again while it ran: runs again", job.id, reason)
+        elif job.state == "dead":
             self.report.dead += 1
             self.report.problems.append(f"job {job.id} dead: {job.last_error}")
             logger.error("job %d dead: %s", job.id, job.last_error)

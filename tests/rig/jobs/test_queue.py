@@ -1,5 +1,6 @@
 """The SQLite queue: states, leases, attempts, backoff, the operator's calls, a full database."""
 
+import os
 import sqlite3
 
 import pytest
@@ -153,3 +154,116 @@ def test_a_full_database_changes_nothing_and_says_so(tmp_path, clock):
     reopened = sqlite3.connect(tmp_path / "jobs.sqlite3")
     assert integrity_check(reopened) == ["ok"]
     reopened.close()
+
+
+def test_a_clock_stepped_back_neither_holds_queued_jobs_nor_a_dead_workers_lease(queue, clock):
+    """An NTP step back at boot (a wrong RTC corrected) must not leave a queued job waiting for
+    the clock to catch up, nor a job whose worker died holding its lease for as long: the wait
+    and the lease that were left are measured from the new time."""
+    waiting, _ = queue.add("k", "waiting", {})
+    dying, _ = queue.add("k", "dying", {})
+    backing_off, _ = queue.add("k", "backing-off", {})
+    first = queue.claim("w1", lease_s=30)
+    second = queue.claim("w1", lease_s=30)
+    third = queue.claim("w1", lease_s=30)
+    assert [first.job.id, second.job.id, third.job.id] == [waiting.id, dying.id, backing_off.id]
+    queue.give_back(first, "test")  # queued again
+    queue.fail(third, "EIO")  # waits 10 s
+    clock.t -= 86_400  # w1 died; the board comes back with its clock a day behind
+    got = queue.claim("w2", lease_s=30)
+    assert got is not None and got.job.id == waiting.id and got.job.not_before == clock.t
+    queue.complete(got, None)
+    assert queue.claim("w2", lease_s=30) is None  # the dead worker's lease: 30 s from now, not from a day ahead
+    assert queue.get(dying.id).lease_expires == clock.t + 30
+    assert queue.get(backing_off.id).not_before == clock.t + 10
+    clock.t += 31
+    retaken = queue.claim("w2", lease_s=30)
+    assert retaken.job.id == dying.id and "lease of w1 expired" in retaken.job.last_error
+    again = queue.claim("w2", lease_s=30)
+    assert again.job.id == backing_off.id and again.job.attempts == 2
+
+
+@pytest.mark.parametrize("command", ["show", "retry", "cancel"])
+def test_a_job_id_beyond_sqlites_integers_is_no_such_job(tmp_path, monkeypatch, command):
+    """`rig queue show 99999999999999999999` ended in an OverflowError traceback."""
+    from click.testing import CliRunner
+
+    from rig.cli import main
+
+    monkeypatch.setenv("RIG_DATA_DIR", str(tmp_path))
+    r = CliRunner().invoke(main, ["queue", command, "99999999999999999999"])
+    assert r.exit_code == 2 and r.output == f"rig: error: {tmp_path / 'jobs.sqlite3'}: no job 99999999999999999999\n", r.output
+
+
+def test_a_damaged_database_is_one_error_naming_the_file_for_every_command(tmp_path, monkeypatch):
+    """A page of the file overwritten (an SD card after a power cut): `rig queue show` ended in a
+    sqlite3.DatabaseError traceback; every command now says which file is damaged and what to do."""
+    from click.testing import CliRunner
+
+    from rig.cli import main
+
+    path = tmp_path / "jobs.sqlite3"
+    with JobQueue(path) as q:
+        for k in range(300):
+            q.add("reconstruct", f"stack:{tmp_path}/s{k}", {"pad": "x" * 300})
+        q.conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    with open(path, "r+b") as f:
+        f.seek(4096 * 5)
+        f.write(b"\xff" * 4096)
+    (tmp_path / "stacks" / "a").mkdir(parents=True)
+    (tmp_path / "stacks" / "a" / "manifest.json").write_text("{}")
+    monkeypatch.setenv("RIG_DATA_DIR", str(tmp_path))
+    hint = ("the file is damaged: move it aside with its -wal and -shm files and queue the stacks again "
+            "(rig queue add)")
+    for args in (["queue", "show", "150"], ["queue", "cancel", "150"], ["worker", "--once"]):
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 2 and r.output.startswith(f"rig: error: {path}: "), (args, r.output)
+        assert r.output.endswith(f"database disk image is malformed; {hint}\n") and r.output.count("\n") == 1, (args, r.output)
+
+
+def test_a_full_disk_is_named_as_such_when_the_database_cannot_be_opened(tiny_tmpfs, monkeypatch):
+    """On a full disk SQLite cannot make the WAL's -shm file and says 'disk I/O error' to every
+    command, `rig queue ls` too, which reads like a failing SD card: the error now says the disk
+    holding the database is full."""
+    from click.testing import CliRunner
+
+    from rig.cli import main
+
+    with JobQueue(tiny_tmpfs / "jobs.sqlite3") as q:
+        q.add("k", "a", {})
+    fd = os.open(tiny_tmpfs / "fill", os.O_WRONLY | os.O_CREAT)
+    try:
+        while os.write(fd, b"\0" * 4096):
+            pass
+    except OSError:  # the disk is full
+        pass
+    finally:
+        os.close(fd)
+    monkeypatch.setenv("RIG_DATA_DIR", str(tiny_tmpfs))
+    r = CliRunner().invoke(main, ["queue", "ls"])
+    assert r.exit_code == 2 and r.output.count("\n") == 1, r.output
+    assert r.output.startswith(f"rig: error: {tiny_tmpfs / 'jobs.sqlite3'}: cannot open the jobs database: ")
+    assert r.output.endswith("; the disk holding it is full (0 kB free)\n"), r.output
+
+
+def test_a_job_queued_again_while_it_runs_runs_again_after(queue, clock):
+    """`rig stack verify --repair` re-shoots a stack and queues it again (requeue); when the
+    worker was reconstructing it meanwhile, the requeue changed nothing: the job ended done (or
+    dead: 'images missing' while the repair deleted them) with the pre-repair images, and the
+    repaired stack was never reconstructed, though the command said 'queued it again'."""
+    job, _ = queue.add("k", "stack", {"v": 1})
+    first = queue.claim("w", 30)
+    again, created = queue.add("k", "stack", {"v": 2}, requeue=True)
+    assert not created and again.state == "running" and again.generation == 1
+    queue.complete(first, {"from": "old images"})
+    rerun = queue.get(job.id)
+    assert rerun.state == "queued" and rerun.attempts == 0 and rerun.payload == {"v": 2}
+    assert queue.events(job.id)[-1]["event"] == "requeued"
+    second = queue.claim("w", 30)
+    assert second.job.generation == 1
+    queue.add("k", "stack", {"v": 3}, requeue=True)
+    assert queue.fail(second, "corrupt stack: images missing", permanent=True).state == "queued"
+    third = queue.claim("w", 30)
+    queue.complete(third, {"from": "repaired images"})
+    done = queue.get(job.id)
+    assert done.state == "done" and done.generation == 2 and done.result == {"from": "repaired images"}

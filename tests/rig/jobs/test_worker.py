@@ -101,18 +101,6 @@ def test_full_disk_in_the_body_and_at_the_commit_leaves_the_queue_consistent(tmp
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["job-000"]
 
 
-@pytest.fixture
-def tiny_tmpfs(tmp_path):
-    """A 256 KiB tmpfs (root only): a real full disk."""
-    mnt = tmp_path / "tiny"
-    mnt.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mnt)],
-                                           capture_output=True).returncode != 0:
-        pytest.skip("mounting a tmpfs needs root: the injected-ENOSPC test covers the same path")
-    yield mnt
-    subprocess.run(["umount", "-l", str(mnt)], check=True)
-
-
 def test_outputs_on_a_really_full_disk(tmp_path, tiny_tmpfs):
     db = tmp_path / "jobs.sqlite3"
     with JobQueue(db, QueuePolicy(max_attempts=2)) as q:
@@ -355,3 +343,91 @@ def test_rig_worker_once_cli(tmp_path):
     shown = json.loads(run("queue", "show", "1", "--json").stdout)
     assert shown["state"] == "dead" and shown["last_error"].endswith("images missing: images/0000.png")
     assert json.loads(run("worker", "--once", "--json").stdout)["dead"] == 0  # nothing left: --once returns at once
+
+
+def test_a_stack_deleted_or_moved_after_queuing_goes_dead_and_is_not_made_again(tmp_path):
+    """The output of a stack job is inside its stack: a stack folder deleted or moved away before
+    the worker reaches it is named as gone, and no empty folder is left at its old path (where
+    it would also stop the stack being moved back)."""
+    import shutil
+
+    from capture.stack import StackWriter
+    from rig.jobs.pipeline import KINDS, enqueue_stack
+
+    db = tmp_path / "jobs.sqlite3"
+    with JobQueue(db) as q:
+        jobs = {}
+        for name in ("deleted", "moved"):
+            w = StackWriter.create(tmp_path / name, {"stack_id": name, "plant_id": "plant1",
+                                                     "plan": {"name": "p", "params": {}, "shots": [{"index": 0}]}})
+            w.add_image(0, np.zeros((8, 8, 3), np.uint8), {"world_T_cam": np.eye(4).tolist()})
+            w.mark_complete()
+            jobs[name], _ = enqueue_stack(q, tmp_path / name)
+    shutil.rmtree(tmp_path / "deleted")
+    os.rename(tmp_path / "moved", tmp_path / "elsewhere")
+    report = Worker(db, LocalExecutor(), KINDS, FAST).run("drain")
+    assert report.dead == 2 and report.done == 0
+    with JobQueue(db) as q:
+        for name, job in jobs.items():
+            dead = q.get(job.id)
+            assert dead.state == "dead" and dead.attempts == 1
+            assert dead.last_error == (f"{tmp_path / name}: the folder its output goes into is gone (deleted or moved?); "
+                                       "nothing was written")
+    assert not (tmp_path / "deleted").exists() and not (tmp_path / "moved").exists()
+    assert sorted(p.name for p in (tmp_path / "elsewhere").iterdir()) == ["COMPLETE", "images", "manifest.json"]
+
+
+def test_a_database_locked_by_another_process_does_not_cost_the_running_job(tmp_path, monkeypatch):
+    """Beside a body in its one-core part the worker looks for a next job; a claim that found the
+    database locked longer than the busy timeout (another process's long write) ended the
+    worker's run, and the running job was given back, its work thrown away."""
+    import sqlite3
+
+    from rig.jobs import db as jobs_db
+
+    monkeypatch.setattr(jobs_db, "BUSY_TIMEOUT_MS", 200)
+    db, timeline = tmp_path / "jobs.sqlite3", str(tmp_path / "timeline.txt")
+    with JobQueue(db) as q:
+        (job,) = syn.add_jobs(q, tmp_path, 1, tmp_path / "side.log", mark_one_core=True, sleep_s=3.0, timeline=timeline)
+    worker = make_worker(db)
+    reports = []
+    thread = threading.Thread(target=lambda: reports.append(worker.run("drain")))
+    thread.start()
+    deadline = time.monotonic() + 60
+    while ("job-000", "start") not in syn.events(timeline) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    other = sqlite3.connect(db, isolation_level=None)
+    other.execute("BEGIN IMMEDIATE")  # held for 1.5 s: several of the worker's claims time out
+    time.sleep(1.5)
+    other.execute("COMMIT")
+    other.close()
+    thread.join(60)
+    (report,) = reports
+    assert report.done == 1 and report.given_back == 0
+    with JobQueue(db) as q:
+        done = q.get(job.id)
+    assert done.state == "done" and done.attempts == 1
+    syn.check_output(tmp_path / "out" / "job-000", 0, 4096)
+
+
+def test_a_worker_killed_mid_job_leaves_none_of_its_bodys_processes(tmp_path):
+    """SIGKILL of the worker (the OOM killer, `kill -9`, a watchdog outside systemd): its job's
+    process dies with it (PR_SET_PDEATHSIG), but the processes that body had started (the
+    reconstruction's forkserver and pool workers) stayed under init for good, holding their
+    memory; a pool worker waits on a pipe whose other end it holds itself."""
+    db, pid_file = tmp_path / "jobs.sqlite3", tmp_path / "sleeper.pid"
+    with JobQueue(db) as q:
+        syn.add_jobs(q, tmp_path, 1, tmp_path / "side.log", sleep_s=60, sleeper_pid_file=str(pid_file))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), str(Path(__file__).parent)]))
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).parent / "crash_worker.py"), str(db), "forever", "0.5"],
+                            env=env, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not pid_file.is_file() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sleeper = int(pid_file.read_text())
+    proc.kill()
+    proc.wait(10)
+    gone = _gone(sleeper)
+    if not gone:
+        os.kill(sleeper, signal.SIGKILL)
+    assert gone, f"the body's process {sleeper} outlived the killed worker"
