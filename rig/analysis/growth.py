@@ -5,6 +5,11 @@ All nights share one frame: the robot's world frame, which the pose priors fix, 
 own tray plane as height zero (so a tray that sits a few millimetres differently, or a slightly
 different gauge, does not show up as growth); every night's tray offset and tilt are in the series
 for inspection.
+
+Only metric nights are comparable: a reconstruction without pose priors has its own arbitrary
+scale, so its unitless lengths say nothing about growth. In a series with metric nights a unitless
+night keeps its scan but no values (its `note` says why); a series of unitless nights only shows
+each night's numbers and has no rates.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ class SeriesPoint:
     night: dt.date
     scan: Scan
     values: dict[str, float | None]
+    note: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,8 +62,18 @@ class PlantSeries:
     alerts: tuple[Alert, ...]
 
 
+def length_unit(scan: Scan) -> str | None:
+    """The length unit of a scan's plant metrics ("m", "unitless"; None without any)."""
+    unit = scan.analysis.get("length_unit")
+    if isinstance(unit, str):
+        return unit
+    height = scan.units.get("height")
+    return None if height is None else height.split("^")[0]
+
+
 def series_points(scans: list[Scan], plant_id: str) -> list[SeriesPoint]:
-    """The plant's nights: per night the latest successful scan, else the latest failed one."""
+    """The plant's nights: per night the latest successful scan, else the latest failed one. When
+    some nights are metric, the values of the others (unitless, arbitrary scale) are left out."""
     by_night: dict[dt.date, Scan] = {}
     for s in scans:
         if s.plant_id != plant_id or s.night is None:
@@ -65,14 +81,25 @@ def series_points(scans: list[Scan], plant_id: str) -> list[SeriesPoint]:
         prev = by_night.get(s.night)
         if prev is None or (s.status == "ok") >= (prev.status == "ok"):
             by_night[s.night] = s
-    return [SeriesPoint(n, by_night[n], dict(by_night[n].metrics) if by_night[n].status == "ok" else {})
-            for n in sorted(by_night)]
+    metric = any(s.status == "ok" and length_unit(s) == "m" for s in by_night.values())
+    out = []
+    for n in sorted(by_night):
+        s = by_night[n]
+        if s.status != "ok":
+            out.append(SeriesPoint(n, s, {}))
+        elif metric and length_unit(s) != "m":
+            out.append(SeriesPoint(n, s, {}, f"lengths are {length_unit(s) or 'of no unit'} (no pose priors: an "
+                                             "arbitrary scale), not comparable with the metric nights: left out"))
+        else:
+            out.append(SeriesPoint(n, s, dict(s.metrics)))
+    return out
 
 
 def relative_rate_per_day(points: list[SeriesPoint], metric: str, window_nights: int) -> float | None:
-    """Least-squares slope of ln(value) against days over the last `window_nights` good nights
-    (None with fewer than two of them, or under a day apart)."""
-    good = [(p.scan, p.values.get(metric)) for p in points if p.values.get(metric)]
+    """Least-squares slope of ln(value) against days over the last `window_nights` good metric
+    nights (None with fewer than two of them, or under a day apart: unitless nights each have
+    their own scale)."""
+    good = [(p.scan, p.values.get(metric)) for p in points if p.values.get(metric) and length_unit(p.scan) == "m"]
     good = [(s, v) for s, v in good if v is not None and v > 0][-window_nights:]
     if len(good) < 2:
         return None
@@ -106,7 +133,10 @@ def _bed_alerts(plant_id: str, last: SeriesPoint, scans: list[Scan], band: BedBa
     if band.bed_tolerance is None:
         return []
     out = []
-    peers = [s for s in scans if s.night == last.night and s.bed == last.scan.bed and s.status == "ok" and s.plant_id]
+    if length_unit(last.scan) != "m":
+        return []  # unitless scans each have their own scale: no comparison with the bed
+    peers = [s for s in scans if s.night == last.night and s.bed == last.scan.bed and s.status == "ok" and s.plant_id
+             and length_unit(s) == "m"]
     latest: dict[str, Scan] = {s.plant_id: s for s in peers}  # scans are oldest first
     if len(latest) < 3:
         return []
@@ -129,13 +159,16 @@ def plant_series(scans: list[Scan], plant_id: str, bands: GrowthBands) -> PlantS
     band = bands.for_bed(bed)
     units: dict[str, str] = {}
     for p in points:
-        units.update(p.scan.units)
+        if p.values:
+            units.update(p.scan.units)
     rates = {m: relative_rate_per_day(points, m, band.window_nights) for m in METRIC_NAMES}
     alerts: list[Alert] = []
     if points:
         last = points[-1]
         if last.scan.status != "ok":
             alerts.append(Alert(plant_id, last.night, "scan", f"the last scan failed: {last.scan.reason}"))
+        elif last.note:
+            alerts.append(Alert(plant_id, last.night, "scan", f"the last scan's {last.note}"))
         alerts += _rate_alerts(plant_id, last.night, rates, band)
         if last.scan.status == "ok":
             alerts += _bed_alerts(plant_id, last, scans, band)
@@ -157,7 +190,7 @@ def series_csv(series: PlantSeries) -> str:
         plant = (p.scan.analysis.get("plant") or {})
         plane = plant.get("tray_plane") or {}
         num = (plant.get("metrics") or {}).get("num_points")
-        w.writerow([p.night.isoformat(), p.scan.created_utc or "", p.scan.status, p.scan.reason or ""]
+        w.writerow([p.night.isoformat(), p.scan.created_utc or "", p.scan.status, p.scan.reason or p.note or ""]
                    + ["" if p.values.get(m) is None else f"{p.values[m]:.6g}" for m in METRIC_NAMES]
                    + ["" if plane.get("offset") is None else f"{plane['offset']:.6g}",
                       "" if plane.get("tilt_deg") is None else f"{plane['tilt_deg']:.3f}",

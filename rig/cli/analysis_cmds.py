@@ -189,7 +189,7 @@ def growth_cmd(plant_id, data_dir, config_file, bands_file, out_dir) -> None:
     for p in series.points:
         vals = [p.values.get(k) for k in ("height", "hull_volume", "projected_area")]
         cells = [("n/a" if v is None else f"{v:.5g}") for v in vals]
-        status = "ok" if p.scan.status == "ok" else f"failed: {p.scan.reason}"
+        status = f"failed: {p.scan.reason}" if p.scan.status != "ok" else f"ok, {p.note}" if p.note else "ok"
         click.echo(f"{p.night.isoformat():<12}{cells[0]:>16}{cells[1]:>22}{cells[2]:>18}  {status}")
     click.echo(f"growth rate: height {format_rate(series.rates_per_day.get('height'))}, "
                f"hull volume {format_rate(series.rates_per_day.get('hull_volume'))}")

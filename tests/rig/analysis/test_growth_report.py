@@ -229,3 +229,24 @@ def test_the_report_gives_the_queues_reason_for_a_stack_not_reconstructed(tmp_pa
            "3 inliers &lt; 15; `rig queue retry 1` queues it again" in text["2026-11-30"], text["2026-11-30"]
     assert "queued for reconstruction (job 2), not yet reconstructed" in text["2026-12-01"]
     assert "the stack was not reconstructed" in text["2026-12-02"]  # no job: nothing more to say
+
+
+def test_a_night_without_pose_priors_is_left_out_of_a_metric_series(tmp_path):
+    for plant, nights in (("plant1", range(4)), ("plant2", range(2))):
+        for k in nights:  # plant1's last night lost its priors (unitless, at 4x the scale), plant2 never had any
+            pts, cols = tray_and_cylinder(np.random.default_rng(k), SITES[plant], 0.04, 0.05 * 1.1 ** k, n_plant=1500,
+                                          n_tray=2000)
+            when = dt.datetime(2026, 12, 1, 2, 0, tzinfo=dt.timezone.utc) + dt.timedelta(days=k)
+            metric = plant == "plant1" and k != 3
+            write_recon(tmp_path / f"{plant}-{k}", pts * (1.0 if metric else 4.0 + k), cols, plant,
+                        f"{when:%Y-%m-%dT%H:%M:%SZ}", priors=metric)
+    scans = find_scans(tmp_path)
+    series = plant_series(scans, "plant1", load_growth_bands())
+    assert [bool(p.values) for p in series.points] == [True, True, True, False]
+    assert "unitless" in series.points[3].note and series.units["height"] == "m"
+    assert series.rates_per_day["height"] == pytest.approx(np.log(1.1), abs=0.02)
+    assert [a.metric for a in series.alerts] == ["scan"] and "unitless" in series.alerts[0].message
+    assert "unitless" in series_csv(series).splitlines()[4]
+    unitless = plant_series(scans, "plant2", load_growth_bands())
+    assert unitless.rates_per_day["height"] is None and unitless.units["height"] == "unitless"
+    assert [p.values["height"] > 0.2 for p in unitless.points] == [True, True]  # each night its own scale
