@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import csv
 import datetime as dt
+import hashlib
 import io
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +28,7 @@ import numpy as np
 from rig.analysis.scans import Scan, parse_utc
 from rig.analysis.settings import METRIC_NAMES, BedBand, GrowthBands
 from rig.core.atomic import atomic_write_text
+from rig.core.ids import is_valid_id
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,15 +201,25 @@ def series_csv(series: PlantSeries) -> str:
     return buf.getvalue()
 
 
+def file_stem(plant_id: str) -> str:
+    """`plant_id` as one safe file-name component: itself when it is a valid id (rig.core.ids),
+    else its safe characters and a hash of the whole (a manifest from another tool may hold
+    '/', '..' or characters that break a link: a name must neither leave its folder nor collide)."""
+    if is_valid_id(plant_id):
+        return plant_id
+    safe = re.sub(r"[^A-Za-z0-9_-]+", "_", plant_id).strip("_")[:40]
+    return f"{safe or 'plant'}-{hashlib.sha1(plant_id.encode('utf-8')).hexdigest()[:8]}"
+
+
 def write_series(series: PlantSeries, out_dir: Path) -> dict[str, Path]:
-    """PLANT_growth.csv and PLANT_growth.png in `out_dir`."""
+    """PLANT_growth.csv and PLANT_growth.png in `out_dir` (PLANT: `file_stem`)."""
     from rig.analysis.views import growth_png
 
     out_dir = Path(out_dir)
-    csv_path = out_dir / f"{series.plant_id}_growth.csv"
+    csv_path = out_dir / f"{file_stem(series.plant_id)}_growth.csv"
     atomic_write_text(csv_path, series_csv(series))
     rows = [(p.night, p.values) for p in series.points]
-    png = growth_png(out_dir / f"{series.plant_id}_growth.png", {series.plant_id: rows},
+    png = growth_png(out_dir / f"{file_stem(series.plant_id)}_growth.png", {series.plant_id: rows},
                      ("height", "hull_volume", "projected_area"), series.units, f"{series.plant_id}: growth over nights")
     return {"csv": csv_path, "png": png}
 

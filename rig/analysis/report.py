@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from rig.analysis.growth import PlantSeries, plant_ids, plant_series, write_series
+from rig.analysis.growth import PlantSeries, file_stem, plant_ids, plant_series, write_series
 from rig.analysis.report_html import night_page, overview_page
 from rig.analysis.scans import Scan, find_scans
 from rig.analysis.settings import load_growth_bands
@@ -92,7 +92,7 @@ def build_report(data_dir: str | Path, out_dir: str | Path, night: dt.date | Non
             rows = [(p.night, p.values) for p in ser.points]
             if not any(v.get("height") is not None for _, v in rows):
                 continue  # no good night yet: nothing to draw
-            name = f"curve_{pid}_{n.isoformat() if n else 'undated'}.png"
+            name = f"curve_{file_stem(pid)}_{n.isoformat() if n else 'undated'}.png"
             growth_png(assets / name, {pid: rows}, ("height", "hull_volume"), ser.units, f"{pid} up to {n}")
             curves[pid] = f"assets/{name}"
         html = night_page(n, tonight, pictures, series, curves, links, str(data_dir))

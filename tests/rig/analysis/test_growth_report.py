@@ -250,3 +250,25 @@ def test_a_night_without_pose_priors_is_left_out_of_a_metric_series(tmp_path):
     unitless = plant_series(scans, "plant2", load_growth_bands())
     assert unitless.rates_per_day["height"] is None and unitless.units["height"] == "unitless"
     assert [p.values["height"] > 0.2 for p in unitless.points] == [True, True]  # each night its own scale
+
+
+def test_plant_ids_that_are_no_file_names_stay_in_the_report_folder_and_their_pictures_load(tmp_path):
+    ids = ["../../escaped", "a/b", "p#1?x", "<script>alert(1)</script>", 'q"\'é☃']
+    for k, pid in enumerate(ids):
+        for night in range(2):
+            pts, cols = tray_and_cylinder(np.random.default_rng(night), (0.0, 0.0, 0.0), 0.04, 0.05 * 1.1 ** night,
+                                          n_plant=400, n_tray=500)
+            write_recon(tmp_path / "data" / f"s{k}-{night}", pts, cols, pid, f"2026-12-0{night + 1}T22:00:00Z")
+    out = tmp_path / "deep" / "er" / "report"
+    build_report(tmp_path / "data", out)
+    written = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*growth*"))
+    assert written and all(w.startswith("deep/er/report/assets/") and w.count("/") == 4 for w in written), written
+    assert len(written) == 2 * len(ids) + 1  # csv and png per plant, and the overview
+    pages = [out / "index.html", out / "night-2026-12-01.html", out / "night-2026-12-02.html"]
+    html = "".join(p.read_text() for p in pages)
+    assert "<script>alert" not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html and "q&quot;&#x27;é☃" in html
+    sources = re.findall(r'<img src="([^"]*)"', html)
+    assert len([s for s in sources if "curve_" in s]) == 2 * len(ids)  # each plant's curve on both nights
+    assert all(re.fullmatch(r"assets/[A-Za-z0-9._-]+", s) and (out / s).is_file() for s in sources), sources
+    r = CliRunner().invoke(main, ["growth", "a/b", "--data-dir", str(tmp_path / "data"), "--out", str(tmp_path / "g")])
+    assert r.exit_code == 0 and sorted(p.name for p in (tmp_path / "g").iterdir())[0].startswith("a_b-"), r.output
