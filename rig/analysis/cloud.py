@@ -121,22 +121,54 @@ def _read_json(path: Path) -> dict | None:
     return read_json_object(path, "the file", AnalysisError) if path.is_file() else None
 
 
+def _camera_list(cameras: dict | None, path: Path) -> list:
+    found = (cameras or {}).get("cameras", [])
+    if not isinstance(found, list):
+        raise AnalysisError(f"{path}: cameras must be a list, got {found!r:.60}")
+    return found
+
+
 def _camera_centres(cameras: dict | None, path: Path) -> np.ndarray:
     centres = []
-    for k, cam in enumerate((cameras or {}).get("cameras", [])):
+    for k, cam in enumerate(_camera_list(cameras, path)):
         T = cam.get("world_T_cam") if isinstance(cam, dict) else None
         if T is None:
             continue
-        arr = np.asarray(T, dtype=np.float64)
+        try:
+            arr = np.asarray(T, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise AnalysisError(f"{path}: cameras[{k}].world_T_cam must be a 4x4 matrix of numbers, got {T!r:.60}") from None
         if arr.shape != (4, 4):
             raise AnalysisError(f"{path}: cameras[{k}].world_T_cam must be 4x4, got shape {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise AnalysisError(f"{path}: cameras[{k}].world_T_cam has non-finite entries")
         centres.append(arr[:3, 3])
     return np.array(centres, dtype=np.float64).reshape(-1, 3)
 
 
-def _image_names(cameras: dict | None) -> tuple[str, ...]:
-    cams = [c for c in (cameras or {}).get("cameras", []) if isinstance(c, dict) and "name" in c]
+def _image_names(cameras: dict | None, path: Path) -> tuple[str, ...]:
+    cams = [c for c in _camera_list(cameras, path) if isinstance(c, dict) and "name" in c]
     return tuple(str(c["name"]) for c in cams if c.get("registered")) or tuple(str(c["name"]) for c in cams)
+
+
+def _field(doc: dict, key: str, kinds: tuple[type, ...], what: str, path: Path):
+    """doc[key] (None when absent or null) when it is one of `kinds` (a bool is no int), else an
+    AnalysisError naming the file and the key."""
+    value = doc.get(key)
+    if value is not None and (not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds)):
+        raise AnalysisError(f"{path}: {key} must be {what}, got {value!r:.60}")
+    return value
+
+
+def _plant_xyz(manifest: dict, path: Path) -> tuple[float, float, float] | None:
+    xyz = manifest.get("plant_xyz_m")
+    if xyz is None:
+        return None
+    ok = isinstance(xyz, list) and len(xyz) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                          for v in xyz)
+    if not ok or not np.all(np.isfinite(np.asarray(xyz, np.float64))):
+        raise AnalysisError(f"{path}: plant_xyz_m must be three finite numbers [x, y, z] in metres, got {xyz!r:.60}")
+    return (float(xyz[0]), float(xyz[1]), float(xyz[2]))
 
 
 def _bed(rig: dict) -> tuple[PlantSite, ...]:
@@ -166,29 +198,32 @@ def load_reconstruction(recon_dir: str | Path) -> Reconstruction:
     cameras_path = recon_dir / "cameras.json"
     cameras = _read_json(cameras_path)
     centres = _camera_centres(cameras, cameras_path)
-    report = _read_json(recon_dir / "report.json") or {}
-    inp = report.get("input") or {}
-    if not isinstance(inp, dict):
-        raise AnalysisError(f"{recon_dir / 'report.json'}: input must be an object, got {inp!r:.60}")
+    report_path = recon_dir / "report.json"
+    report = _read_json(report_path) or {}
+    inp = _field(report, "input", (dict,), "an object", report_path) or {}
     source = inp.get("source") if isinstance(inp.get("source"), str) else None
-    priors = bool(inp.get("priors", False))
-    manifest = None
+    where = f"{report_path}: input"
+    priors = bool(_field(inp, "priors", (bool,), "true or false", Path(where)))
+    num_views = _field(inp, "num_views", (int,), "an integer", Path(where))
+    registration = _field(report, "registration", (dict,), "an object", report_path) or {}
+    num_registered = _field(registration, "num_registered", (int,), "an integer", Path(f"{report_path}: registration"))
+    manifest, manifest_path = None, None
     if source and inp.get("kind") == "stack":
         try:
-            manifest = _read_json(Path(source) / "manifest.json")
+            manifest, manifest_path = _read_json(Path(source) / "manifest.json"), Path(source) / "manifest.json"
         except AnalysisError as exc:
             problems.append(str(exc))
     if manifest is None and (recon_dir.parent / "manifest.json").is_file():  # STACK/reconstruction
-        manifest = _read_json(recon_dir.parent / "manifest.json")
+        manifest_path = recon_dir.parent / "manifest.json"
+        manifest = _read_json(manifest_path)
     if not report:
         problems.append(f"no report.json in {recon_dir}: whether the frame is metric is unknown, lengths are unitless")
     manifest = manifest or {}
-    rig = manifest.get("rig") if isinstance(manifest.get("rig"), dict) else {}
-    xyz = manifest.get("plant_xyz_m")
-    registration = report.get("registration") or {}
+    mpath = manifest_path or recon_dir / "manifest.json"
+    rig = _field(manifest, "rig", (dict,), "an object", mpath) or {}
     return Reconstruction(
         recon_dir, cloud, centres, "metric" if priors else "arbitrary", source,
-        manifest.get("plant_id"), tuple(float(v) for v in xyz) if xyz is not None else None,  # type: ignore[arg-type]
-        manifest.get("stack_id"), manifest.get("created_utc"), _bed(rig),
-        inp.get("num_views"), registration.get("num_registered"), tuple(problems),
-        rig.get("name"), _image_names(cameras))
+        _field(manifest, "plant_id", (str,), "a string", mpath), _plant_xyz(manifest, mpath),
+        _field(manifest, "stack_id", (str,), "a string", mpath), _field(manifest, "created_utc", (str,), "a string", mpath),
+        _bed(rig), num_views, num_registered, tuple(problems),
+        _field(rig, "name", (str,), "a string", Path(f"{mpath}: rig")), _image_names(cameras, cameras_path))
