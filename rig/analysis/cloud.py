@@ -89,8 +89,33 @@ class Reconstruction:
         return "m" if self.scale == "metric" else "unitless"
 
 
-def read_ply_cloud(path: str | Path) -> Cloud:
-    """The vertices of a PLY file (x, y, z and, when present, red, green, blue; grey without)."""
+COLOUR_NAMES = (("red", "green", "blue"), ("diffuse_red", "diffuse_green", "diffuse_blue"), ("r", "g", "b"))
+
+
+def _colours_8bit(values: np.ndarray, path: Path, names: tuple[str, ...]) -> np.ndarray:
+    """(N, 3) uint8 from a PLY's colour columns as other tools write them: 0-255 integers, 0-65535
+    (16-bit) or 0-1 floats (and 0-255 floats). AnalysisError for values fitting none of these."""
+    what = f"{path}: vertex colours ({', '.join(names)}, {values.dtype})"
+    if values.size == 0:
+        return np.zeros((0, 3), np.uint8)
+    if np.issubdtype(values.dtype, np.floating) and not np.all(np.isfinite(values)):
+        raise AnalysisError(f"{what} include NaN or infinity")
+    low, high = float(values.min()), float(values.max())
+    if low < 0:
+        raise AnalysisError(f"{what} include negative values (down to {low:.4g})")
+    if np.issubdtype(values.dtype, np.floating) and high <= 1.0:
+        return np.round(values * 255.0).astype(np.uint8)  # 0-1 floats
+    if high <= 255:
+        return np.round(values).astype(np.uint8)
+    if np.issubdtype(values.dtype, np.integer) and high <= 65535:
+        return np.round(values.astype(np.float64) / 257.0).astype(np.uint8)  # 16-bit
+    raise AnalysisError(f"{what} go up to {high:.6g}: neither 0-1, 0-255 nor 16-bit values")
+
+
+def read_ply(path: str | Path) -> tuple[Cloud, tuple[str, ...]]:
+    """The vertices of a PLY file (x, y, z and, when present, red, green, blue or diffuse_red,
+    ... in 8 or 16 bits or 0-1 floats; grey without) and what was wrong with them: no colours,
+    vertices with non-finite coordinates (left out)."""
     path = Path(path)
     try:
         ply = PlyData.read(str(path))
@@ -105,16 +130,29 @@ def read_ply_cloud(path: str | Path) -> Cloud:
     missing = [k for k in ("x", "y", "z") if k not in names]
     if missing:
         raise AnalysisError(f"{path}: vertex element lacks {', '.join(missing)}")
+    problems = []
     points = np.stack([np.asarray(v[k], dtype=np.float64) for k in "xyz"], axis=1).reshape(-1, 3)
-    if all(k in names for k in ("red", "green", "blue")):
-        colors = np.stack([np.asarray(v[k]) for k in ("red", "green", "blue")], axis=1).reshape(-1, 3)
-        colors = np.clip(colors, 0, 255).astype(np.uint8)
+    colour_names = next((c for c in COLOUR_NAMES if all(k in names for k in c)), None)
+    if colour_names is not None:
+        raw = np.stack([np.asarray(v[k]) for k in colour_names], axis=1).reshape(-1, 3)
+        colors = _colours_8bit(raw, path, colour_names)
     else:
         colors = np.full(points.shape, 128, np.uint8)
+        if points.shape[0]:
+            problems.append(f"{path}: the vertices have no colours (red, green, blue): every point is grey, "
+                            "so no plant or grass can be told by its colour")
     finite = np.all(np.isfinite(points), axis=1)
     if not np.all(finite):
-        logger.warning("%s: dropped %d non-finite vertices", path, int((~finite).sum()))
-    return Cloud(np.ascontiguousarray(points[finite]), np.ascontiguousarray(colors[finite]))
+        problems.append(f"{path}: {int((~finite).sum())} of {points.shape[0]} vertices have non-finite coordinates "
+                        "(NaN or infinity) and are left out")
+    for problem in problems:
+        logger.warning("%s", problem)
+    return Cloud(np.ascontiguousarray(points[finite]), np.ascontiguousarray(colors[finite])), tuple(problems)
+
+
+def read_ply_cloud(path: str | Path) -> Cloud:
+    """The vertices of a PLY file (`read_ply` without its problems)."""
+    return read_ply(path)[0]
 
 
 def _read_json(path: Path) -> dict | None:
@@ -191,7 +229,8 @@ def load_reconstruction(recon_dir: str | Path) -> Reconstruction:
     problems: list[str] = []
     ply = recon_dir / "points.ply"
     if ply.is_file():
-        cloud = read_ply_cloud(ply)
+        cloud, found = read_ply(ply)
+        problems.extend(found)
     else:
         problems.append(f"no points.ply in {recon_dir} (the reconstruction failed or did not finish)")
         cloud = Cloud(np.zeros((0, 3)), np.zeros((0, 3), np.uint8))

@@ -51,7 +51,8 @@ def analyze_plant_cmd(recon_dir, as_json, colour, out_dir) -> None:
     else:
         _print_plant(result)
     if plant.reason:
-        exit_error(f"no plant metrics for {result.recon_dir}: {plant.reason}", [f"details: {result.files['analysis']}"])
+        exit_error(f"no plant metrics for {result.recon_dir}: {plant.reason}",
+                   [*result.problems, f"details: {result.files['analysis']}"])
     missing = [f"{name.replace('_', ' ')}: {m.note or 'not computed'}" for name in plant.metrics.NAMES
                for m in [getattr(plant.metrics, name)] if m.value is None]
     if missing or result.problems:
@@ -110,7 +111,9 @@ def analyze_grass_cmd(recon_dir, method, profile_name, profiles_file, as_json, o
         for kind, path in sorted(result.files.items()):
             click.echo(f"  {kind}: {path}")
     if g.reason:
-        exit_error(f"no percentage for {recon_dir}: {g.reason}", [f"details: {result.files['analysis']}"])
+        exit_error(f"no percentage for {recon_dir}: {g.reason}", [*result.problems, f"details: {result.files['analysis']}"])
+    if result.problems:
+        exit_partial(f"{len(result.problems)} input problems", list(result.problems))
 
 
 def _rgb_triplet(ctx, param, value):

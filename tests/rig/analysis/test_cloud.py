@@ -62,3 +62,67 @@ def test_the_cli_gives_one_line_and_status_2_for_a_damaged_report(recon):
     r = CliRunner().invoke(main, ["analyze", "plant", str(recon)])
     assert r.exit_code == 2 and (r.exception is None or isinstance(r.exception, SystemExit))
     assert r.output.strip().splitlines() == [f"rig: error: {recon / 'report.json'}: input: priors must be true or false, got 'no'"]
+
+
+def _write_ply(path, points, colours=None, dtype="u1", names=("red", "green", "blue"), text=False, byte_order="<",
+               extra=()):
+    from plyfile import PlyData, PlyElement
+
+    fields = [(k, "f4") for k in "xyz"] + ([(k, dtype) for k in names] if colours is not None else []) + list(extra)
+    vertex = np.zeros(points.shape[0], dtype=fields)
+    for k, name in enumerate("xyz"):
+        vertex[name] = points[:, k]
+    for k, name in enumerate(names if colours is not None else ()):
+        vertex[name] = colours[:, k]
+    PlyData([PlyElement.describe(vertex, "vertex")], text=text, byte_order=byte_order).write(str(path))
+
+
+RGB = np.array([[70, 140, 55], [105, 80, 55], [0, 255, 128], [255, 0, 1]], np.uint8)
+FORMS = {  # how other tools write the same colours
+    "uchar, ascii": dict(text=True),
+    "uchar, big-endian": dict(byte_order=">"),
+    "with alpha": dict(extra=[("alpha", "u1")]),
+    "floats 0-1": dict(colours=RGB / 255.0, dtype="f4"),
+    "floats 0-255": dict(colours=RGB.astype(np.float64), dtype="f8"),
+    "16 bit": dict(colours=RGB.astype(np.uint16) * 257, dtype="u2"),
+    "diffuse_red ...": dict(names=("diffuse_red", "diffuse_green", "diffuse_blue")),
+}
+
+
+@pytest.mark.parametrize("form", FORMS)
+def test_ply_colours_in_other_tools_forms_read_as_8_bit(tmp_path, form):
+    kwargs = {"colours": RGB, **FORMS[form]}
+    _write_ply(tmp_path / "p.ply", np.arange(12, dtype=np.float64).reshape(4, 3), **kwargs)
+    from rig.analysis.cloud import read_ply
+
+    cloud, problems = read_ply(tmp_path / "p.ply")
+    assert problems == () and cloud.colors_rgb.tolist() == RGB.tolist()
+
+
+@pytest.mark.parametrize("colours, dtype, message", [
+    (np.full((4, 3), 300.0), "f4", "go up to 300: neither 0-1, 0-255 nor 16-bit values"),
+    (np.full((4, 3), -0.5), "f4", "include negative values"),
+    (np.full((4, 3), np.nan), "f4", "include NaN or infinity"),
+])
+def test_ply_colours_of_no_known_range_are_an_error_naming_the_file(tmp_path, colours, dtype, message):
+    from rig.analysis.cloud import read_ply
+
+    _write_ply(tmp_path / "p.ply", np.zeros((4, 3)), colours, dtype)
+    with pytest.raises(AnalysisError, match=f"{tmp_path / 'p.ply'}: vertex colours .*{message}"):
+        read_ply(tmp_path / "p.ply")
+
+
+def test_a_cloud_without_colours_or_with_non_finite_points_is_an_input_problem(recon):
+    from plyfile import PlyData
+
+    v = PlyData.read(str(recon / "points.ply"))["vertex"].data
+    points = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64)
+    points[::3, 2] = np.inf
+    colours = np.column_stack([v["red"], v["green"], v["blue"]])
+    _write_ply(recon / "points.ply", points, colours)
+    r = CliRunner().invoke(main, ["analyze", "plant", str(recon)])
+    assert r.exit_code == 3 and f"{len(points[::3])} of {len(points)} vertices have non-finite" in r.output
+    assert load_reconstruction(recon).cloud.size == len(points) - len(points[::3])
+    _write_ply(recon / "points.ply", points[1::3])
+    r = CliRunner().invoke(main, ["analyze", "grass", str(recon)])
+    assert r.exit_code == 2 and "no vegetation" in r.output and "points.ply: the vertices have no colours" in r.output
