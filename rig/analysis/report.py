@@ -47,6 +47,9 @@ def _scan_pictures(scan: Scan, index: int, assets: Path) -> dict[str, str]:
     out = {}
     for kind in PICTURES:
         src = files.get(kind)
+        if src and not Path(src).is_file() and scan.recon_dir is not None:  # the data directory was moved
+            beside = scan.recon_dir / "analysis" / Path(src).name
+            src = str(beside) if beside.is_file() else src
         rel = _copy_asset(src, assets, f"scan{index:03d}_{kind}{Path(src).suffix if src else ''}")
         if rel:
             out[kind] = rel

@@ -172,6 +172,8 @@ def find_scans(data_dir: str | Path, night_starts_utc_hour: int = 12, reanalyse:
         inputs = (_read_json(r / "report.json") or {}).get("input")
         source = inputs.get("source") if isinstance(inputs, dict) else None
         stack = Path(source).resolve() if isinstance(source, str) and source else r.parent.resolve()
+        if stack not in stacks and stack not in damaged and r.parent.resolve() in stacks.keys() | damaged:
+            stack = r.parent.resolve()  # STACK/reconstruction of a data directory moved since (a stale source)
         if stack in damaged:
             continue  # listed once, as the damaged stack
         if stack in stacks:

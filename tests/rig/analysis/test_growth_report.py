@@ -272,3 +272,16 @@ def test_plant_ids_that_are_no_file_names_stay_in_the_report_folder_and_their_pi
     assert all(re.fullmatch(r"assets/[A-Za-z0-9._-]+", s) and (out / s).is_file() for s in sources), sources
     r = CliRunner().invoke(main, ["growth", "a/b", "--data-dir", str(tmp_path / "data"), "--out", str(tmp_path / "g")])
     assert r.exit_code == 0 and sorted(p.name for p in (tmp_path / "g").iterdir())[0].startswith("a_b-"), r.output
+
+
+def test_a_moved_data_directory_keeps_each_reconstruction_with_its_stack(data_dir, tmp_path):
+    first, moved = tmp_path / "on-the-robot", tmp_path / "copied-to-a-laptop"
+    shutil.copytree(data_dir, first)
+    find_scans(first, reanalyse=True)  # analysis.json names its pictures where they were written
+    first.rename(moved)  # and report.json's input.source names the old stacks
+    scans = find_scans(moved)
+    assert len(scans) == 2 * NIGHTS + 5 and all(s.stack_dir and moved in s.stack_dir.parents for s in scans)
+    assert [s.status for s in scans].count("failed") == 2
+    page = build_report(moved, tmp_path / "report").nights[dt.date(2026, 12, 1)].read_text()
+    assert page.count("_plant_views.png") == 3 and all((tmp_path / "report" / s).is_file()
+                                                       for s in re.findall(r'src="([^"]+)"', page))
