@@ -85,10 +85,13 @@ def _grass_block(scan: Scan) -> str:
         return ""
     if g.get("percent_cut") is None:
         return f"<p>Grass: no percentage: {escape(str(g.get('reason')))}</p>"
+    def pct(key: str) -> str:
+        return "&ndash;" if g.get(key) is None else f"{g[key]:.1f} %"
+
     return (f"<p>Properly cut grass ({escape(str(g.get('method')))}, profile {escape(str(g.get('profile')))}): "
-            f"<b>{g['percent_cut']:.1f} %</b> of the {escape(str(g.get('percent_basis', 'grass points')))}; "
-            f"{g.get('percent_cut_of_points', g['percent_cut']):.1f} % of {g.get('num_vegetation')} grass points, "
-            f"{g['percent_cut_of_all']:.1f} % of all {g.get('num_points')} points (the paper's figure).</p>")
+            f"<b>{pct('percent_cut')}</b> of the {escape(str(g.get('percent_basis', 'grass points')))}; "
+            f"{pct('percent_cut_of_points')} of {g.get('num_vegetation')} grass points, "
+            f"{pct('percent_cut_of_all')} of all {g.get('num_points')} points (the paper's figure).</p>")
 
 
 def scan_block(scan: Scan, pictures: dict[str, str], series: PlantSeries | None, curve: str | None) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import logging
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,7 @@ from capture.errors import StackError
 from capture.stack import read_stack
 from rig.analysis.analyze import analyze_reconstruction
 from rig.analysis.errors import AnalysisError
+from rig.analysis.settings import METRIC_NAMES
 from rig.core.errors import RigError
 
 logger = logging.getLogger(__name__)
@@ -96,10 +98,44 @@ def _analysis_of(recon_dir: Path, reanalyse: bool) -> tuple[dict | None, str | N
     return _read_json(path), None
 
 
-def _number(value, where: str) -> float | None:
-    if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
-        raise ValueError(f"{where}: expected a number or null, got {value!r}")
+def _kind(value, kinds: tuple[type, ...], where: str, what: str):
+    """`value` when it is None or one of `kinds` (a bool is no number), else ValueError naming `where`."""
+    if value is not None and (not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds)):
+        raise ValueError(f"{where}: expected {what} or null, got {value!r:.60}")
     return value
+
+
+def _number(value, where: str) -> float | None:
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{where}: expected a finite number or null, got {value!r}")
+    return _kind(value, (int, float), where, "a number")
+
+
+def _check_shown(data: dict, plant: dict, grass: dict) -> None:
+    """ValueError naming the first key, of those the report shows, whose type is wrong."""
+    for k, v in (_kind(data.get("files"), (dict,), "files", "an object") or {}).items():
+        _kind(v, (str,), f"files.{k}", "a path")
+    _kind(data.get("scale_note"), (str,), "scale_note", "a text")
+    for k, v in enumerate(_kind(data.get("problems"), (list,), "problems", "a list") or []):
+        _kind(v, (str,), f"problems[{k}]", "a text")
+    metrics = plant.get("metrics") or {}
+    for name in METRIC_NAMES:
+        m = _kind(metrics.get(name), (dict,), f"plant.metrics.{name}", "an object") or {}
+        _kind(m.get("num_points"), (int,), f"plant.metrics.{name}.num_points", "a count")
+        _kind(m.get("note"), (str,), f"plant.metrics.{name}.note", "a text")
+    _kind(metrics.get("num_points"), (int,), "plant.metrics.num_points", "a count")
+    colour = _kind(metrics.get("colour"), (dict,), "plant.metrics.colour", "an object") or {}
+    for k, v in enumerate(_kind(colour.get("mean_rgb"), (list,), "plant.metrics.colour.mean_rgb", "a list") or []):
+        _number(v, f"plant.metrics.colour.mean_rgb[{k}]")
+    for key in ("mean_hue_deg", "mean_exg"):
+        _number(colour.get(key), f"plant.metrics.colour.{key}")
+    plane = _kind(plant.get("tray_plane"), (dict,), "plant.tray_plane", "an object") or {}
+    for key in ("offset", "tilt_deg"):
+        _number(plane.get(key), f"plant.tray_plane.{key}")
+    for key in ("percent_cut_of_points", "percent_cut_of_all"):
+        _number(grass.get(key), f"grass.{key}")
+    for key in ("num_points", "num_vegetation"):
+        _kind(grass.get(key), (int,), f"grass.{key}", "a count")
 
 
 def _results(data: dict) -> tuple[dict[str, float | None], dict[str, str], str | None]:
@@ -125,6 +161,7 @@ def _results(data: dict) -> tuple[dict[str, float | None], dict[str, str], str |
         metrics["percent_cut"], units["percent_cut"] = _number(grass.get("percent_cut"), "grass.percent_cut"), "%"
     if reason is not None and not isinstance(reason, str):
         raise ValueError(f"reason: expected a text, got {reason!r}")
+    _check_shown(data, plant or {}, grass or {})
     return metrics, units, reason
 
 

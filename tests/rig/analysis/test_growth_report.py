@@ -285,3 +285,48 @@ def test_a_moved_data_directory_keeps_each_reconstruction_with_its_stack(data_di
     page = build_report(moved, tmp_path / "report").nights[dt.date(2026, 12, 1)].read_text()
     assert page.count("_plant_views.png") == 3 and all((tmp_path / "report" / s).is_file()
                                                        for s in re.findall(r'src="([^"]+)"', page))
+
+
+SHOWN_DAMAGE = {  # analysis.json keys the report shows: each ended the report in a traceback
+    "files": ({"files": [1]}, r"files: expected an object or null, got \[1\]"),
+    "a file": ({"files": {"plant_views": 5}}, "files.plant_views: expected a path or null, got 5"),
+    "scale note": ({"scale_note": 5}, "scale_note: expected a text or null, got 5"),
+    "problems": ({"problems": 5}, "problems: expected a list or null, got 5"),
+    "a problem": ({"problems": [5]}, r"problems\[0\]: expected a text or null, got 5"),
+    "note": ({"plant.metrics.height.note": 5}, "plant.metrics.height.note: expected a text or null, got 5"),
+    "metric": ({"plant.metrics.hull_volume": [1]}, r"plant.metrics.hull_volume: expected an object or null, got \[1\]"),
+    "colour": ({"plant.metrics.colour": [1]}, r"plant.metrics.colour: expected an object or null, got \[1\]"),
+    "mean rgb": ({"plant.metrics.colour.mean_rgb": ["a", "b", "c"]}, r"mean_rgb\[0\]: expected a number or null, got 'a'"),
+    "tray plane": ({"plant.tray_plane": "x"}, "plant.tray_plane: expected an object or null, got 'x'"),
+    "NaN": ({"plant.metrics.height.value": float("nan")}, "plant.metrics.height.value: expected a finite number"),
+    "grass share": ({"grass": {"percent_cut": 5.0, "percent_cut_of_all": "x"}},
+                    "grass.percent_cut_of_all: expected a number or null, got 'x'"),
+}
+
+
+@pytest.mark.parametrize("case", SHOWN_DAMAGE)
+def test_a_damaged_key_the_report_shows_is_a_failed_scan(tmp_path, case):
+    recon = _stack(tmp_path / "data", "plant1", 0, 0.04, 0.05, 10)
+    (scan,) = find_scans(tmp_path / "data")
+    path = recon / "analysis" / "analysis.json"
+    doc = json.loads(path.read_text())
+    (dotted, value), = SHOWN_DAMAGE[case][0].items()
+    *parents, key = dotted.split(".")
+    node = doc
+    for name in parents:
+        node = node[name]
+    node[key] = value
+    path.write_text(json.dumps(doc))
+    (scan,) = find_scans(tmp_path / "data")
+    assert scan.status == "failed" and re.search(SHOWN_DAMAGE[case][1], scan.reason), scan.reason
+    result = build_report(tmp_path / "data", tmp_path / "html")
+    assert result.num_failed == 1 and "damaged analysis" in result.nights[scan.night].read_text()
+
+
+def test_a_grass_share_without_the_point_shares_is_shown(tmp_path):
+    recon = _stack(tmp_path / "data", "plant1", 0, 0.04, 0.05, 10)
+    find_scans(tmp_path / "data")
+    path = recon / "analysis" / "analysis.json"
+    path.write_text(json.dumps({**json.loads(path.read_text()), "grass": {"percent_cut": 41.0, "num_points": 10}}))
+    result = build_report(tmp_path / "data", tmp_path / "html")
+    assert "<b>41.0 %</b>" in result.nights[dt.date(2026, 11, 30)].read_text() and result.num_failed == 0
