@@ -66,6 +66,13 @@ class GrassProfile:
     rgb: RgbFilter = field(default_factory=RgbFilter)
     hsv: HsvFilter = field(default_factory=HsvFilter)
 
+    def __post_init__(self) -> None:
+        # ExG = 2g - r - b = 3g - 1 on chromaticity lies in [-1, 2]: at 2 or above no point is
+        # vegetation but the cut ones, and every share would read 100 %
+        if not -1.0 <= self.vegetation_exg_min < 2.0:
+            raise ValueError(f"vegetation_exg_min must be in [-1, 2) (excess green 2g - r - b lies in [-1, 2]), "
+                             f"got {self.vegetation_exg_min}")
+
 
 @dataclass(frozen=True, slots=True)
 class GrassProfiles:
