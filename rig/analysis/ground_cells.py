@@ -32,7 +32,8 @@ class CellsConfig:
     reach_spacings: a cell farther than this many spacings from every point is not covered (the
     reconstruction has no evidence there). min_neighbours: a point with fewer other points within
     reach is left out (a stray triangulation far off the lawn would otherwise claim a reach-sized
-    disc of ground and stretch the map). max_cells: the cell side grows so the grid stays within
+    disc of ground and stretch the map); so is a point outside the 0.5-99.5 percentile box of
+    the points grown by half its size and the reach. max_cells: the cell side grows so the grid stays within
     this many cells."""
 
     cell_spacings: float = 1.0
@@ -98,16 +99,21 @@ def ground_cells(ground_points: np.ndarray, vegetation: np.ndarray, cut: np.ndar
     if spacing == 0.0:
         return None
     reach = config.reach_spacings * spacing
-    left_out = 0
+    keep = np.ones(xy.shape[0], bool)
     if config.min_neighbours:
         kth = tree.query(xy, k=min(config.min_neighbours + 1, xy.shape[0]))[0][:, -1]
         keep = kth <= reach
-        if keep.sum() < 2:
-            return None
-        left_out = int((~keep).sum())
-        if left_out:
-            xy, vegetation, cut = xy[keep], vegetation[keep], cut[keep]
-            tree = cKDTree(xy)
+    # a few strays far off the lawn (points triangulated near infinity, each with a neighbour)
+    # would stretch the grid until its cells outgrow the reach and no cell is covered
+    lo, hi = np.percentile(xy, [0.5, 99.5], axis=0)
+    margin = 0.5 * (hi - lo) + reach
+    keep &= np.all((xy >= lo - margin) & (xy <= hi + margin), axis=1)
+    if keep.sum() < 2:
+        return None
+    left_out = int((~keep).sum())
+    if left_out:
+        xy, vegetation, cut = xy[keep], vegetation[keep], cut[keep]
+        tree = cKDTree(xy)
     lo, hi = xy.min(axis=0), xy.max(axis=0)
     cell = config.cell_spacings * spacing
     extent = hi - lo + 2 * reach

@@ -103,7 +103,7 @@ def analyze_grass_cmd(recon_dir, method, profile_name, profiles_file, as_json, o
     if as_json:
         click.echo(json.dumps(json.loads(Path(result.files["analysis"]).read_text()), indent=1))
     elif not g.reason:
-        area = "" if g.cells is None else f" ({g.cells.grass_area:.4g} {g.length_unit}^2)"
+        area = "" if g.basis != "ground area" else f" ({g.cells.grass_area:.4g} {g.length_unit}^2)"
         click.echo(f"properly cut grass ({g.method}, profile {g.profile_name}): {g.percent_cut:.1f} % of the "
                    f"{g.basis}{area}; {g.percent_cut_of_points:.1f} % of {g.num_vegetation} grass points, "
                    f"{g.percent_cut_of_all:.1f} % of all {g.num_points} points")

@@ -121,3 +121,17 @@ def test_profiles_file_errors_name_file_key_and_line(tmp_path):
         grass_profile("rye")
     name, profile = grass_profile()
     assert name == "default" and profile.rgb.reference == (72, 111, 56)
+
+
+def test_a_pair_of_stray_points_far_off_the_lawn_leaves_the_area_share_alone(tmp_path):
+    """Two neighbouring strays 10,000 km away stretched the grid until no cell was covered: the
+    share fell back to the points' (36.6 % for 38.8 % of the area) and the map went blank."""
+    pts, cols, _ = grass_field(np.random.default_rng(3), 0.5, n=6000)
+    clean = analyze_reconstruction(write_recon(tmp_path / "clean", pts, cols, plant_id=None), write=False).grass
+    strays = np.array([[1e7, 1e7, 0.0], [1e7 + 0.05, 1e7, 0.0]])
+    recon = write_recon(tmp_path / "strays", np.vstack([pts, strays]), np.vstack([cols, [[72, 111, 56]] * 2]).astype(np.uint8),
+                        plant_id=None)
+    g = analyze_reconstruction(recon, write=False).grass
+    assert clean.basis == g.basis == "ground area" and g.cells.points_left_out == clean.cells.points_left_out + 2
+    assert g.percent_cut == pytest.approx(clean.percent_cut, abs=0.2) and g.cells.grass_area == pytest.approx(
+        clean.cells.grass_area, rel=0.02)
