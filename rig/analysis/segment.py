@@ -136,6 +136,11 @@ def segment_plant(recon: Reconstruction, config: SegmentConfig = SegmentConfig()
         radius = _crop_radius(recon, config)
         candidates = np.flatnonzero(np.linalg.norm(pts[:, :2] - base[:2], axis=1) <= radius)
         counts["cropped"] = int(candidates.size)
+        if candidates.size < config.min_plant_points:  # a cloud in another unit or frame, or a wrong base
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            return _empty(f"{candidates.size} of the {cloud.size} points lie within {radius:.3g} m of the plant's base "
+                          f"({base[0]:.3g}, {base[1]:.3g}) m, the cloud spans x {lo[0]:.4g}..{hi[0]:.4g}, "
+                          f"y {lo[1]:.4g}..{hi[1]:.4g}: is it in metres, in the robot's world frame?", counts)
     green = green_mask(cloud.colors_rgb[candidates], config)
     counts["green"] = int(green.sum())
     ground = candidates[~green] if (~green).sum() >= 50 else candidates

@@ -150,3 +150,12 @@ def test_analyze_cli(cylinder_recon, tmp_path):
     assert r.exit_code == 2 and "rig: error: no percentage" in r.output and "empty" in r.output
     r = CliRunner().invoke(main, ["analyze", "grass", str(empty), "--profile", "nosuch"])
     assert r.exit_code == 2 and "no grass profile 'nosuch'" in r.output
+
+
+def test_a_cloud_in_millimetres_says_that_no_point_is_near_the_plant(tmp_path):
+    """It said 'no tray plane: a plane needs at least 3 points, the cloud has 0'."""
+    pts, cols = tray_and_cylinder(np.random.default_rng(1), BASE, RADIUS_M, HEIGHT_M)
+    result = analyze_reconstruction(write_recon(tmp_path / "stack", pts * 1000.0, cols), write=False)
+    assert result.plant.metrics is None
+    assert result.plant.reason.startswith(f"0 of the {len(pts)} points lie within 0.225 m of the plant's base (1.2, 0.7) m")
+    assert "the cloud spans x 980.1..1420, y 480.1..919.9: is it in metres, in the robot's world frame?" in result.plant.reason
