@@ -31,6 +31,7 @@ from rig.core.geometry import transform_points
 
 Method = Literal["rgb", "hsv"]
 HIGHLIGHT_RGB = (255, 0, 0)  # the paper paints the properly cut points red
+MIN_POINTS = 10  # fewer give no ground plane, and a share of a handful of points is no survey's
 
 
 def rgb_cut_mask(colors_rgb: np.ndarray, f: RgbFilter) -> np.ndarray:
@@ -108,7 +109,7 @@ def ground_frame(recon: Reconstruction, plane_config: PlaneConfig = PlaneConfig(
     """(the (N, 3) cloud in the dominant plane's frame (z along its normal, towards the cameras),
     its (4, 4) ground_T_world), or None when the cloud is too small or degenerate for a plane."""
     pts = recon.cloud.points
-    if pts.shape[0] < 10:
+    if pts.shape[0] < MIN_POINTS:
         return None
     toward = recon.camera_centres.mean(axis=0) if recon.camera_centres.shape[0] else None
     try:
@@ -130,17 +131,20 @@ def analyze_grass(recon: Reconstruction, profile_name: str, profile: GrassProfil
     reason = None
     if n == 0:
         reason = "the cloud is empty" + (f" ({recon.problems[0]})" if recon.problems else "")
+    elif n < MIN_POINTS:
+        reason = f"the cloud has {n} points, too few for a share of properly cut grass (need {MIN_POINTS})"
     elif not veg.any():
         reason = f"no vegetation among {n} points (no point has excess green >= {profile.vegetation_exg_min})"
     nv, nc = int(veg.sum()), int(cut.sum())
-    of_points = 100.0 * nc / nv if nv else None
+    enough = n >= MIN_POINTS
+    of_points = 100.0 * nc / nv if nv and enough else None
     frame = ground_frame(recon)
     ground, cells = None, None
     if frame is not None:
         ground = frame[0]
         cells = ground_cells(ground, veg, cut, frame[1], cells_config)
     percent = cells.percent_cut if cells is not None and cells.num_grass else of_points
-    return GrassResult(method, profile_name, n, nv, nc, percent, of_points, 100.0 * nc / n if n else None,
+    return GrassResult(method, profile_name, n, nv, nc, percent, of_points, 100.0 * nc / n if enough else None,
                        cut, veg, ground, cells, recon.unit, reason)
 
 

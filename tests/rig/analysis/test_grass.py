@@ -135,3 +135,14 @@ def test_a_pair_of_stray_points_far_off_the_lawn_leaves_the_area_share_alone(tmp
     assert clean.basis == g.basis == "ground area" and g.cells.points_left_out == clean.cells.points_left_out + 2
     assert g.percent_cut == pytest.approx(clean.percent_cut, abs=0.2) and g.cells.grass_area == pytest.approx(
         clean.cells.grass_area, rel=0.02)
+
+
+@pytest.mark.parametrize("n", [1, 9])
+def test_a_handful_of_points_gives_a_reason_not_a_share(tmp_path, n):
+    """One point of a survey gave '0.0 % of the grass points' with exit 0."""
+    pts, cols, _ = grass_field(np.random.default_rng(4), 0.5, n=n)
+    g = analyze_reconstruction(write_recon(tmp_path / "survey", pts, cols, plant_id=None), write=False).grass
+    assert (g.percent_cut, g.percent_cut_of_points, g.percent_cut_of_all) == (None, None, None)
+    assert g.reason == f"the cloud has {n} points, too few for a share of properly cut grass (need 10)"
+    pts, cols, _ = grass_field(np.random.default_rng(4), 0.5, n=10)
+    assert analyze_reconstruction(write_recon(tmp_path / "ten", pts, cols, plant_id=None), write=False).grass.reason is None
