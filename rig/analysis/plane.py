@@ -66,9 +66,11 @@ def robust_extent(points: np.ndarray) -> float:
 
 def fit_plane(points: np.ndarray, toward: np.ndarray | None, metric: bool, config: PlaneConfig = PlaneConfig()) -> Plane:
     """The plane with the most inliers among `config.iterations` three-point samples, refit by
-    least squares on its inliers (twice, re-selecting inliers). `toward`: (3,) a point on the
-    upper side (the mean camera centre) that orients the normal; None keeps +z up (metric) or
-    the sign that puts most points above. Raises AnalysisError for fewer than 3 points."""
+    least squares on its inliers (twice, re-selecting inliers). The normal points up (+z) in a
+    metric frame (z up by definition, whatever cameras.json says), towards `toward` ((3,) a point
+    on the upper side: the mean camera centre) for a plane steeper than 60 degrees there and in
+    an arbitrary gauge, else to the side with most points. Raises AnalysisError for fewer than 3
+    points."""
     check_array("points", points, (None, 3))
     n = points.shape[0]
     if n < 3:
@@ -101,10 +103,10 @@ def fit_plane(points: np.ndarray, toward: np.ndarray | None, metric: bool, confi
             break
         normal, offset = _svd_plane(points[inliers])
         inliers = np.abs(points @ normal - offset) < threshold
-    if toward is not None:
-        flip = float(normal @ np.asarray(toward, np.float64) - offset) < 0
-    elif metric:
+    if metric and (toward is None or abs(normal[2]) >= 0.5):  # a z-up frame says which side is up
         flip = normal[2] < 0
+    elif toward is not None:
+        flip = float(normal @ np.asarray(toward, np.float64) - offset) < 0
     else:
         flip = np.median(points @ normal - offset) < 0
     if flip:

@@ -159,3 +159,17 @@ def test_a_cloud_in_millimetres_says_that_no_point_is_near_the_plant(tmp_path):
     assert result.plant.metrics is None
     assert result.plant.reason.startswith(f"0 of the {len(pts)} points lie within 0.225 m of the plant's base (1.2, 0.7) m")
     assert "the cloud spans x 980.1..1420, y 480.1..919.9: is it in metres, in the robot's world frame?" in result.plant.reason
+
+
+def test_a_metric_tray_faces_up_whatever_the_cameras_say(tmp_path):
+    """cameras.json of another model (the cameras below the tray) turned the tray's normal down:
+    'no plant: 0 green points above the tray'."""
+    pts, cols = tray_and_cylinder(np.random.default_rng(3), BASE, RADIUS_M, HEIGHT_M)
+    recon = write_recon(tmp_path / "stack", pts, cols)
+    cameras = json.loads((recon / "cameras.json").read_text())
+    for cam in cameras["cameras"]:
+        cam["world_T_cam"][2][3] = -0.5
+    (recon / "cameras.json").write_text(json.dumps(cameras))
+    plant = analyze_reconstruction(recon, write=False, metrics=BARE).plant
+    assert plant.reason is None and plant.segmentation.plane.normal[2] > 0.99
+    assert plant.metrics.height.value == pytest.approx(HEIGHT_M, abs=0.004)
