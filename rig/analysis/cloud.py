@@ -130,9 +130,12 @@ def read_ply(path: str | Path) -> tuple[Cloud, tuple[str, ...]]:
     missing = [k for k in ("x", "y", "z") if k not in names]
     if missing:
         raise AnalysisError(f"{path}: vertex element lacks {', '.join(missing)}")
+    colour_names = next((c for c in COLOUR_NAMES if all(k in names for k in c)), None)
+    lists = [k for k in ("x", "y", "z", *(colour_names or ())) if v.dtype[k].kind not in "iuf"]
+    if lists:
+        raise AnalysisError(f"{path}: vertex properties {', '.join(lists)} must be numbers, not lists")
     problems = []
     points = np.stack([np.asarray(v[k], dtype=np.float64) for k in "xyz"], axis=1).reshape(-1, 3)
-    colour_names = next((c for c in COLOUR_NAMES if all(k in names for k in c)), None)
     if colour_names is not None:
         raw = np.stack([np.asarray(v[k]) for k in colour_names], axis=1).reshape(-1, 3)
         colors = _colours_8bit(raw, path, colour_names)

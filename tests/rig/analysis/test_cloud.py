@@ -126,3 +126,18 @@ def test_a_cloud_without_colours_or_with_non_finite_points_is_an_input_problem(r
     _write_ply(recon / "points.ply", points[1::3])
     r = CliRunner().invoke(main, ["analyze", "grass", str(recon)])
     assert r.exit_code == 2 and "no vegetation" in r.output and "points.ply: the vertices have no colours" in r.output
+
+
+@pytest.mark.parametrize("properties, row, which", [
+    ("property list uchar float x\nproperty float y\nproperty float z\n", "1 0.5 0 0", "x"),
+    ("property float x\nproperty float y\nproperty float z\nproperty list uchar uchar red\nproperty uchar green\n"
+     "property uchar blue\n", "0 0 0 1 5 6 7", "red"),
+])
+def test_a_list_where_a_coordinate_or_colour_belongs_is_an_error_naming_the_file(tmp_path, properties, row, which):
+    """A list property ended the analysis in a ValueError / TypeError traceback."""
+    from rig.analysis.cloud import read_ply
+
+    path = tmp_path / "p.ply"
+    path.write_text(f"ply\nformat ascii 1.0\nelement vertex 2\n{properties}end_header\n{row}\n{row}\n")
+    with pytest.raises(AnalysisError, match=f"{path}: vertex properties {which} must be numbers, not lists"):
+        read_ply(path)
