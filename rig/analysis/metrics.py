@@ -88,6 +88,9 @@ class PlantMetrics:
     NAMES = ("height", "projected_area", "hull_volume", "voxel_volume", "canopy_diameter")
 
 
+MAX_GRID = 4096
+
+
 def _units(length_unit: str) -> tuple[str, str, str]:
     if length_unit == "m":
         return "m", "m^2", "m^3"
@@ -126,6 +129,8 @@ def plant_metrics(points: np.ndarray, colors_rgb: np.ndarray, length_unit: str,
     """Metrics of (M, 3) tray-frame plant points with (M, 3) uint8 colours (see the module doc)."""
     lin, area_u, vol_u = _units(length_unit)
     cell = config.voxel_m if length_unit == "m" else config.voxel_fraction * max(robust_extent(points), 1e-12)
+    if points.shape[0]:  # at most MAX_GRID cells across (a few far points beside a heap of duplicates)
+        cell = max(cell, float(np.ptp(points[:, :2], axis=0).max()) / MAX_GRID)
     geo, note = geometry_points(points, cell, config.min_support)
     n = int(geo.shape[0])
     if n == 0:

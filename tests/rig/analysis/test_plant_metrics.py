@@ -173,3 +173,15 @@ def test_a_metric_tray_faces_up_whatever_the_cameras_say(tmp_path):
     plant = analyze_reconstruction(recon, write=False, metrics=BARE).plant
     assert plant.reason is None and plant.segmentation.plane.normal[2] > 0.99
     assert plant.metrics.height.value == pytest.approx(HEIGHT_M, abs=0.004)
+
+
+def test_a_heap_of_duplicates_with_a_few_far_points_keeps_the_grid_small():
+    """98.5 % of the points at one spot gave a robust extent of 0, a 1e-14 cell and a ValueError
+    ('array is too big') building the grid."""
+    from rig.analysis.metrics import plant_metrics
+
+    pts = np.zeros((1000, 3))
+    pts[:, 2] = 0.1
+    pts[-15:] = np.random.default_rng(0).uniform(0, 1, (15, 3))
+    m = plant_metrics(pts, np.full((1000, 3), 100, np.uint8), "unitless")
+    assert m.height.value == pytest.approx(0.1, abs=0.01) and 0 < m.projected_area.value < 1e-5
