@@ -55,7 +55,8 @@ class Alert:
 @dataclass(frozen=True, slots=True)
 class PlantSeries:
     """A plant's nights, oldest first; rates_per_day: metric -> relative growth rate over the
-    last window (None with fewer than two good nights); alerts raised on the last night."""
+    last window (None with fewer than two good nights); alerts raised on the last night;
+    undated: the plant's scans without a readable created_utc (in no night)."""
 
     plant_id: str
     bed: str | None
@@ -63,6 +64,7 @@ class PlantSeries:
     units: dict[str, str]
     rates_per_day: dict[str, float | None]
     alerts: tuple[Alert, ...]
+    undated: tuple[Scan, ...] = ()
 
 
 def length_unit(scan: Scan) -> str | None:
@@ -175,7 +177,8 @@ def plant_series(scans: list[Scan], plant_id: str, bands: GrowthBands) -> PlantS
         alerts += _rate_alerts(plant_id, last.night, rates, band)
         if last.scan.status == "ok":
             alerts += _bed_alerts(plant_id, last, scans, band)
-    return PlantSeries(plant_id, bed, tuple(points), units, rates, tuple(alerts))
+    undated = tuple(s for s in scans if s.plant_id == plant_id and s.night is None)
+    return PlantSeries(plant_id, bed, tuple(points), units, rates, tuple(alerts), undated)
 
 
 def plant_ids(scans: list[Scan]) -> list[str]:

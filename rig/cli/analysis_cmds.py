@@ -184,6 +184,8 @@ def growth_cmd(plant_id, data_dir, config_file, bands_file, out_dir) -> None:
     root = _data_dir(data_dir, config_file)
     bands = load_growth_bands(bands_file)
     series = plant_series(find_scans(root, bands.night_starts_utc_hour), plant_id, bands)
+    for scan in series.undated:
+        warn(f"{scan.stack_dir or scan.recon_dir}: no readable created_utc ({scan.created_utc!r}), in no night: left out")
     if not series.points:
         exit_error(f"no scans of plant {plant_id!r} in {root}", ["give --data-dir DIR (or --config FILE) where its stacks are"])
     u = series.units

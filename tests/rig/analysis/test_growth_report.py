@@ -330,3 +330,17 @@ def test_a_grass_share_without_the_point_shares_is_shown(tmp_path):
     path.write_text(json.dumps({**json.loads(path.read_text()), "grass": {"percent_cut": 41.0, "num_points": 10}}))
     result = build_report(tmp_path / "data", tmp_path / "html")
     assert "<b>41.0 %</b>" in result.nights[dt.date(2026, 11, 30)].read_text() and result.num_failed == 0
+
+
+def test_growth_names_the_scans_it_leaves_out_for_want_of_a_date(tmp_path):
+    """A scan whose manifest has no readable created_utc is in no night: it vanished from the
+    series without a word."""
+    for k in range(2):
+        _stack(tmp_path, "plant1", k, 0.04, 0.05, k)
+    bad = _stack(tmp_path, "plant1", 2, 0.04, 0.05, 2).parent
+    manifest = json.loads((bad / "manifest.json").read_text())
+    (bad / "manifest.json").write_text(json.dumps({**manifest, "created_utc": "last Tuesday"}))
+    series = plant_series(find_scans(tmp_path), "plant1", load_growth_bands())
+    assert len(series.points) == 2 and [s.stack_dir for s in series.undated] == [bad.resolve()]
+    r = CliRunner().invoke(main, ["growth", "plant1", "--data-dir", str(tmp_path), "--out", str(tmp_path / "g")])
+    assert r.exit_code == 0 and f"rig: warning: {bad.resolve()}: no readable created_utc ('last Tuesday'), in no night" in r.output
