@@ -68,7 +68,7 @@ def _metrics_table(scan: Scan) -> str:
     for name in METRIC_NAMES:
         m = metrics.get(name) or {}
         rows.append(f'<tr><td class="l">{escape(name.replace("_", " "))}</td><td>{_fmt(m.get("value"), m.get("unit", ""))}</td>'
-                    f'<td>{_fmt(m.get("num_points"))}</td><td class="l">{escape(m.get("note", ""))}</td></tr>')
+                    f'<td>{_fmt(m.get("num_points"))}</td><td class="l">{escape(m.get("note") or "")}</td></tr>')
     colour = metrics.get("colour") or {}
     if colour:
         rgb = colour.get("mean_rgb") or []

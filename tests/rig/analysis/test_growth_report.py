@@ -323,11 +323,13 @@ def test_a_damaged_key_the_report_shows_is_a_failed_scan(tmp_path, case):
     assert result.num_failed == 1 and "damaged analysis" in result.nights[scan.night].read_text()
 
 
-def test_a_grass_share_without_the_point_shares_is_shown(tmp_path):
+def test_a_grass_share_without_the_point_shares_and_a_null_note_are_shown(tmp_path):
     recon = _stack(tmp_path / "data", "plant1", 0, 0.04, 0.05, 10)
     find_scans(tmp_path / "data")
     path = recon / "analysis" / "analysis.json"
-    path.write_text(json.dumps({**json.loads(path.read_text()), "grass": {"percent_cut": 41.0, "num_points": 10}}))
+    doc = json.loads(path.read_text())
+    doc["plant"]["metrics"]["height"]["note"] = None  # a null note ended the page in an AttributeError
+    path.write_text(json.dumps({**doc, "grass": {"percent_cut": 41.0, "num_points": 10}}))
     result = build_report(tmp_path / "data", tmp_path / "html")
     assert "<b>41.0 %</b>" in result.nights[dt.date(2026, 11, 30)].read_text() and result.num_failed == 0
 
