@@ -201,25 +201,30 @@ def _field(doc: dict, key: str, kinds: tuple[type, ...], what: str, path: Path):
     return value
 
 
-def _plant_xyz(manifest: dict, path: Path) -> tuple[float, float, float] | None:
-    xyz = manifest.get("plant_xyz_m")
+def _xyz(xyz, where: str) -> tuple[float, float, float] | None:
+    """A position (None when absent); AnalysisError `where` (file: key) unless three finite numbers."""
     if xyz is None:
         return None
     ok = isinstance(xyz, list) and len(xyz) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                                           for v in xyz)
     if not ok or not np.all(np.isfinite(np.asarray(xyz, np.float64))):
-        raise AnalysisError(f"{path}: plant_xyz_m must be three finite numbers [x, y, z] in metres, got {xyz!r:.60}")
+        raise AnalysisError(f"{where} must be three finite numbers [x, y, z] in metres, got {xyz!r:.60}")
     return (float(xyz[0]), float(xyz[1]), float(xyz[2]))
 
 
-def _bed(rig: dict) -> tuple[PlantSite, ...]:
-    plants = rig.get("plants") or []
+def _bed(rig: dict, path: Path) -> tuple[PlantSite, ...]:
+    """The rig section's plants; AnalysisError naming the entry that has no id or no position
+    (a neighbour left out silently would let the crop take in its leaves)."""
+    plants = _field(rig, "plants", (list,), "a list of plants", Path(f"{path}: rig")) or []
     out = []
-    for p in plants:
-        try:
-            out.append(PlantSite(str(p["id"]), tuple(float(v) for v in p["xyz_m"])))  # type: ignore[arg-type]
-        except (KeyError, TypeError, ValueError):
-            continue
+    for k, p in enumerate(plants):
+        where = f"{path}: rig.plants[{k}]"
+        if not isinstance(p, dict) or not isinstance(p.get("id"), str):
+            raise AnalysisError(f"{where}: expected an object with an id, got {p!r:.60}")
+        xyz = _xyz(p.get("xyz_m"), f"{where}.xyz_m")
+        if xyz is None:
+            raise AnalysisError(f"{where}: plant {p['id']!r} has no xyz_m")
+        out.append(PlantSite(p["id"], xyz))
     return tuple(out)
 
 
@@ -265,7 +270,7 @@ def load_reconstruction(recon_dir: str | Path) -> Reconstruction:
     rig = _field(manifest, "rig", (dict,), "an object", mpath) or {}
     return Reconstruction(
         recon_dir, cloud, centres, "metric" if priors else "arbitrary", source,
-        _field(manifest, "plant_id", (str,), "a string", mpath), _plant_xyz(manifest, mpath),
+        _field(manifest, "plant_id", (str,), "a string", mpath), _xyz(manifest.get("plant_xyz_m"), f"{mpath}: plant_xyz_m"),
         _field(manifest, "stack_id", (str,), "a string", mpath), _field(manifest, "created_utc", (str,), "a string", mpath),
-        _bed(rig), num_views, num_registered, tuple(problems),
+        _bed(rig, mpath), num_views, num_registered, tuple(problems),
         _field(rig, "name", (str,), "a string", Path(f"{mpath}: rig")), _image_names(cameras, cameras_path))

@@ -44,6 +44,11 @@ DAMAGE = {  # file, change, what the message must say
     "text coordinate": ("../manifest.json", lambda d: d.update(plant_xyz_m=["a", 0.7, 0]),
                         "plant_xyz_m must be three finite numbers"),
     "plant id a number": ("../manifest.json", lambda d: d.update(plant_id=7), "plant_id must be a string, got 7"),
+    "plants a number": ("../manifest.json", lambda d: d["rig"].update(plants=5), "rig: plants must be a list of plants"),
+    "a neighbour at ''": ("../manifest.json", lambda d: d["rig"]["plants"][1].update(xyz_m=""),
+                          "rig.plants[1].xyz_m must be three finite numbers"),
+    "a neighbour nowhere": ("../manifest.json", lambda d: d["rig"]["plants"][2].pop("xyz_m"),
+                            "rig.plants[2]: plant 'plant3' has no xyz_m"),
 }
 
 
