@@ -154,6 +154,8 @@ def overview_page(scans: list[Scan], series: dict[str, PlantSeries], overview_pn
                     cells.append("<td>&ndash;</td>")
                 elif p.scan.status != "ok":
                     cells.append(f'<td class="failed" title="{escape(p.scan.reason or "")}">failed</td>')
+                elif p.note:  # a night of another unit than the series'
+                    cells.append(f'<td title="{escape(p.note)}">left out</td>')
                 else:
                     h, v = p.values.get("height"), p.values.get("hull_volume")
                     cells.append(f"<td>{_fmt(h, ser.units.get('height', ''))}<br>{_fmt(v, ser.units.get('hull_volume', ''))}</td>")

@@ -247,6 +247,8 @@ def test_a_night_without_pose_priors_is_left_out_of_a_metric_series(tmp_path):
     assert series.rates_per_day["height"] == pytest.approx(np.log(1.1), abs=0.02)
     assert [a.metric for a in series.alerts] == ["scan"] and "unitless" in series.alerts[0].message
     assert "unitless" in series_csv(series).splitlines()[4]
+    overview = build_report(tmp_path, tmp_path / "html").index.read_text()
+    assert '<td title="lengths are unitless (no pose priors: an arbitrary scale)' in overview
     unitless = plant_series(scans, "plant2", load_growth_bands())
     assert unitless.rates_per_day["height"] is None and unitless.units["height"] == "unitless"
     assert [p.values["height"] > 0.2 for p in unitless.points] == [True, True]  # each night its own scale
