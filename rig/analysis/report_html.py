@@ -68,7 +68,7 @@ def _metrics_table(scan: Scan) -> str:
     for name in METRIC_NAMES:
         m = metrics.get(name) or {}
         rows.append(f'<tr><td class="l">{escape(name.replace("_", " "))}</td><td>{_fmt(m.get("value"), m.get("unit", ""))}</td>'
-                    f'<td>{_fmt(m.get("num_points"))}</td><td class="l">{escape(m.get("note", ""))}</td></tr>')
+                    f'<td>{_fmt(m.get("num_points"))}</td><td class="l">{escape(m.get("note") or "")}</td></tr>')
     colour = metrics.get("colour") or {}
     if colour:
         rgb = colour.get("mean_rgb") or []
@@ -85,10 +85,13 @@ def _grass_block(scan: Scan) -> str:
         return ""
     if g.get("percent_cut") is None:
         return f"<p>Grass: no percentage: {escape(str(g.get('reason')))}</p>"
+    def pct(key: str) -> str:
+        return "&ndash;" if g.get(key) is None else f"{g[key]:.1f} %"
+
     return (f"<p>Properly cut grass ({escape(str(g.get('method')))}, profile {escape(str(g.get('profile')))}): "
-            f"<b>{g['percent_cut']:.1f} %</b> of the {escape(str(g.get('percent_basis', 'grass points')))}; "
-            f"{g.get('percent_cut_of_points', g['percent_cut']):.1f} % of {g.get('num_vegetation')} grass points, "
-            f"{g['percent_cut_of_all']:.1f} % of all {g.get('num_points')} points (the paper's figure).</p>")
+            f"<b>{pct('percent_cut')}</b> of the {escape(str(g.get('percent_basis', 'grass points')))}; "
+            f"{pct('percent_cut_of_points')} of {g.get('num_vegetation')} grass points, "
+            f"{pct('percent_cut_of_all')} of all {g.get('num_points')} points (the paper's figure).</p>")
 
 
 def scan_block(scan: Scan, pictures: dict[str, str], series: PlantSeries | None, curve: str | None) -> str:
@@ -151,6 +154,8 @@ def overview_page(scans: list[Scan], series: dict[str, PlantSeries], overview_pn
                     cells.append("<td>&ndash;</td>")
                 elif p.scan.status != "ok":
                     cells.append(f'<td class="failed" title="{escape(p.scan.reason or "")}">failed</td>')
+                elif p.note:  # a night of another unit than the series'
+                    cells.append(f'<td title="{escape(p.note)}">left out</td>')
                 else:
                     h, v = p.values.get("height"), p.values.get("hull_volume")
                     cells.append(f"<td>{_fmt(h, ser.units.get('height', ''))}<br>{_fmt(v, ser.units.get('hull_volume', ''))}</td>")

@@ -51,7 +51,8 @@ def analyze_plant_cmd(recon_dir, as_json, colour, out_dir) -> None:
     else:
         _print_plant(result)
     if plant.reason:
-        exit_error(f"no plant metrics for {result.recon_dir}: {plant.reason}", [f"details: {result.files['analysis']}"])
+        exit_error(f"no plant metrics for {result.recon_dir}: {plant.reason}",
+                   [*result.problems, f"details: {result.files['analysis']}"])
     missing = [f"{name.replace('_', ' ')}: {m.note or 'not computed'}" for name in plant.metrics.NAMES
                for m in [getattr(plant.metrics, name)] if m.value is None]
     if missing or result.problems:
@@ -102,7 +103,7 @@ def analyze_grass_cmd(recon_dir, method, profile_name, profiles_file, as_json, o
     if as_json:
         click.echo(json.dumps(json.loads(Path(result.files["analysis"]).read_text()), indent=1))
     elif not g.reason:
-        area = "" if g.cells is None else f" ({g.cells.grass_area:.4g} {g.length_unit}^2)"
+        area = "" if g.basis != "ground area" else f" ({g.cells.grass_area:.4g} {g.length_unit}^2)"
         click.echo(f"properly cut grass ({g.method}, profile {g.profile_name}): {g.percent_cut:.1f} % of the "
                    f"{g.basis}{area}; {g.percent_cut_of_points:.1f} % of {g.num_vegetation} grass points, "
                    f"{g.percent_cut_of_all:.1f} % of all {g.num_points} points")
@@ -110,7 +111,9 @@ def analyze_grass_cmd(recon_dir, method, profile_name, profiles_file, as_json, o
         for kind, path in sorted(result.files.items()):
             click.echo(f"  {kind}: {path}")
     if g.reason:
-        exit_error(f"no percentage for {recon_dir}: {g.reason}", [f"details: {result.files['analysis']}"])
+        exit_error(f"no percentage for {recon_dir}: {g.reason}", [*result.problems, f"details: {result.files['analysis']}"])
+    if result.problems:
+        exit_partial(f"{len(result.problems)} input problems", list(result.problems))
 
 
 def _rgb_triplet(ctx, param, value):
@@ -181,6 +184,8 @@ def growth_cmd(plant_id, data_dir, config_file, bands_file, out_dir) -> None:
     root = _data_dir(data_dir, config_file)
     bands = load_growth_bands(bands_file)
     series = plant_series(find_scans(root, bands.night_starts_utc_hour), plant_id, bands)
+    for scan in series.undated:
+        warn(f"{scan.stack_dir or scan.recon_dir}: no readable created_utc ({scan.created_utc!r}), in no night: left out")
     if not series.points:
         exit_error(f"no scans of plant {plant_id!r} in {root}", ["give --data-dir DIR (or --config FILE) where its stacks are"])
     u = series.units
@@ -189,7 +194,7 @@ def growth_cmd(plant_id, data_dir, config_file, bands_file, out_dir) -> None:
     for p in series.points:
         vals = [p.values.get(k) for k in ("height", "hull_volume", "projected_area")]
         cells = [("n/a" if v is None else f"{v:.5g}") for v in vals]
-        status = "ok" if p.scan.status == "ok" else f"failed: {p.scan.reason}"
+        status = f"failed: {p.scan.reason}" if p.scan.status != "ok" else f"ok, {p.note}" if p.note else "ok"
         click.echo(f"{p.night.isoformat():<12}{cells[0]:>16}{cells[1]:>22}{cells[2]:>18}  {status}")
     click.echo(f"growth rate: height {format_rate(series.rates_per_day.get('height'))}, "
                f"hull volume {format_rate(series.rates_per_day.get('hull_volume'))}")

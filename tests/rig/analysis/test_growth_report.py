@@ -269,3 +269,120 @@ def test_a_moved_data_directory_keeps_each_stack_with_its_reconstruction(tmp_pat
     assert scan.stack_dir == (tmp_path / "new" / "stacks" / "s1").resolve()
     assert scan.recon_dir == tmp_path / "new" / "stacks" / "s1" / "reconstruction"
     assert scan.metrics["height"] == pytest.approx(0.05, abs=0.01)
+def test_a_night_without_pose_priors_is_left_out_of_a_metric_series(tmp_path):
+    for plant, nights in (("plant1", range(4)), ("plant2", range(2))):
+        for k in nights:  # plant1's last night lost its priors (unitless, at 4x the scale), plant2 never had any
+            pts, cols = tray_and_cylinder(np.random.default_rng(k), SITES[plant], 0.04, 0.05 * 1.1 ** k, n_plant=1500,
+                                          n_tray=2000)
+            when = dt.datetime(2026, 12, 1, 2, 0, tzinfo=dt.timezone.utc) + dt.timedelta(days=k)
+            metric = plant == "plant1" and k != 3
+            write_recon(tmp_path / f"{plant}-{k}", pts * (1.0 if metric else 4.0 + k), cols, plant,
+                        f"{when:%Y-%m-%dT%H:%M:%SZ}", priors=metric)
+    scans = find_scans(tmp_path)
+    series = plant_series(scans, "plant1", load_growth_bands())
+    assert [bool(p.values) for p in series.points] == [True, True, True, False]
+    assert "unitless" in series.points[3].note and series.units["height"] == "m"
+    assert series.rates_per_day["height"] == pytest.approx(np.log(1.1), abs=0.02)
+    assert [a.metric for a in series.alerts] == ["scan"] and "unitless" in series.alerts[0].message
+    assert "unitless" in series_csv(series).splitlines()[4]
+    overview = build_report(tmp_path, tmp_path / "html").index.read_text()
+    assert '<td title="lengths are unitless (no pose priors: an arbitrary scale)' in overview
+    unitless = plant_series(scans, "plant2", load_growth_bands())
+    assert unitless.rates_per_day["height"] is None and unitless.units["height"] == "unitless"
+    assert [p.values["height"] > 0.2 for p in unitless.points] == [True, True]  # each night its own scale
+
+
+def test_plant_ids_that_are_no_file_names_stay_in_the_report_folder_and_their_pictures_load(tmp_path):
+    ids = ["../../escaped", "a/b", "p#1?x", "<script>alert(1)</script>", 'q"\'é☃']
+    for k, pid in enumerate(ids):
+        for night in range(2):
+            pts, cols = tray_and_cylinder(np.random.default_rng(night), (0.0, 0.0, 0.0), 0.04, 0.05 * 1.1 ** night,
+                                          n_plant=400, n_tray=500)
+            write_recon(tmp_path / "data" / f"s{k}-{night}", pts, cols, pid, f"2026-12-0{night + 1}T22:00:00Z")
+    out = tmp_path / "deep" / "er" / "report"
+    build_report(tmp_path / "data", out)
+    written = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*growth*"))
+    assert written and all(w.startswith("deep/er/report/assets/") and w.count("/") == 4 for w in written), written
+    assert len(written) == 2 * len(ids) + 1  # csv and png per plant, and the overview
+    pages = [out / "index.html", out / "night-2026-12-01.html", out / "night-2026-12-02.html"]
+    html = "".join(p.read_text() for p in pages)
+    assert "<script>alert" not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html and "q&quot;&#x27;é☃" in html
+    sources = re.findall(r'<img src="([^"]*)"', html)
+    assert len([s for s in sources if "curve_" in s]) == 2 * len(ids)  # each plant's curve on both nights
+    assert all(re.fullmatch(r"assets/[A-Za-z0-9._-]+", s) and (out / s).is_file() for s in sources), sources
+    r = CliRunner().invoke(main, ["growth", "a/b", "--data-dir", str(tmp_path / "data"), "--out", str(tmp_path / "g")])
+    assert r.exit_code == 0 and sorted(p.name for p in (tmp_path / "g").iterdir())[0].startswith("a_b-"), r.output
+
+
+def test_a_moved_data_directory_keeps_each_reconstruction_with_its_stack(data_dir, tmp_path):
+    first, moved = tmp_path / "on-the-robot", tmp_path / "copied-to-a-laptop"
+    shutil.copytree(data_dir, first)
+    find_scans(first, reanalyse=True)  # analysis.json names its pictures where they were written
+    first.rename(moved)  # and report.json's input.source names the old stacks
+    scans = find_scans(moved)
+    assert len(scans) == 2 * NIGHTS + 5 and all(s.stack_dir and moved in s.stack_dir.parents for s in scans)
+    assert [s.status for s in scans].count("failed") == 2
+    page = build_report(moved, tmp_path / "report").nights[dt.date(2026, 12, 1)].read_text()
+    assert page.count("_plant_views.png") == 3 and all((tmp_path / "report" / s).is_file()
+                                                       for s in re.findall(r'src="([^"]+)"', page))
+
+
+SHOWN_DAMAGE = {  # analysis.json keys the report shows: each ended the report in a traceback
+    "files": ({"files": [1]}, r"files: expected an object or null, got \[1\]"),
+    "a file": ({"files": {"plant_views": 5}}, "files.plant_views: expected a path or null, got 5"),
+    "scale note": ({"scale_note": 5}, "scale_note: expected a text or null, got 5"),
+    "problems": ({"problems": 5}, "problems: expected a list or null, got 5"),
+    "a problem": ({"problems": [5]}, r"problems\[0\]: expected a text or null, got 5"),
+    "note": ({"plant.metrics.height.note": 5}, "plant.metrics.height.note: expected a text or null, got 5"),
+    "metric": ({"plant.metrics.hull_volume": [1]}, r"plant.metrics.hull_volume: expected an object or null, got \[1\]"),
+    "colour": ({"plant.metrics.colour": [1]}, r"plant.metrics.colour: expected an object or null, got \[1\]"),
+    "mean rgb": ({"plant.metrics.colour.mean_rgb": ["a", "b", "c"]}, r"mean_rgb\[0\]: expected a number or null, got 'a'"),
+    "tray plane": ({"plant.tray_plane": "x"}, "plant.tray_plane: expected an object or null, got 'x'"),
+    "NaN": ({"plant.metrics.height.value": float("nan")}, "plant.metrics.height.value: expected a finite number"),
+    "grass share": ({"grass": {"percent_cut": 5.0, "percent_cut_of_all": "x"}},
+                    "grass.percent_cut_of_all: expected a number or null, got 'x'"),
+}
+
+
+@pytest.mark.parametrize("case", SHOWN_DAMAGE)
+def test_a_damaged_key_the_report_shows_is_a_failed_scan(tmp_path, case):
+    recon = _stack(tmp_path / "data", "plant1", 0, 0.04, 0.05, 10)
+    (scan,) = find_scans(tmp_path / "data")
+    path = recon / "analysis" / "analysis.json"
+    doc = json.loads(path.read_text())
+    (dotted, value), = SHOWN_DAMAGE[case][0].items()
+    *parents, key = dotted.split(".")
+    node = doc
+    for name in parents:
+        node = node[name]
+    node[key] = value
+    path.write_text(json.dumps(doc))
+    (scan,) = find_scans(tmp_path / "data")
+    assert scan.status == "failed" and re.search(SHOWN_DAMAGE[case][1], scan.reason), scan.reason
+    result = build_report(tmp_path / "data", tmp_path / "html")
+    assert result.num_failed == 1 and "damaged analysis" in result.nights[scan.night].read_text()
+
+
+def test_a_grass_share_without_the_point_shares_and_a_null_note_are_shown(tmp_path):
+    recon = _stack(tmp_path / "data", "plant1", 0, 0.04, 0.05, 10)
+    find_scans(tmp_path / "data")
+    path = recon / "analysis" / "analysis.json"
+    doc = json.loads(path.read_text())
+    doc["plant"]["metrics"]["height"]["note"] = None  # a null note ended the page in an AttributeError
+    path.write_text(json.dumps({**doc, "grass": {"percent_cut": 41.0, "num_points": 10}}))
+    result = build_report(tmp_path / "data", tmp_path / "html")
+    assert "<b>41.0 %</b>" in result.nights[dt.date(2026, 11, 30)].read_text() and result.num_failed == 0
+
+
+def test_growth_names_the_scans_it_leaves_out_for_want_of_a_date(tmp_path):
+    """A scan whose manifest has no readable created_utc is in no night: it vanished from the
+    series without a word."""
+    for k in range(2):
+        _stack(tmp_path, "plant1", k, 0.04, 0.05, k)
+    bad = _stack(tmp_path, "plant1", 2, 0.04, 0.05, 2).parent
+    manifest = json.loads((bad / "manifest.json").read_text())
+    (bad / "manifest.json").write_text(json.dumps({**manifest, "created_utc": "last Tuesday"}))
+    series = plant_series(find_scans(tmp_path), "plant1", load_growth_bands())
+    assert len(series.points) == 2 and [s.stack_dir for s in series.undated] == [bad.resolve()]
+    r = CliRunner().invoke(main, ["growth", "plant1", "--data-dir", str(tmp_path), "--out", str(tmp_path / "g")])
+    assert r.exit_code == 0 and f"rig: warning: {bad.resolve()}: no readable created_utc ('last Tuesday'), in no night" in r.output

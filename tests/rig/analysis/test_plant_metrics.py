@@ -150,3 +150,38 @@ def test_analyze_cli(cylinder_recon, tmp_path):
     assert r.exit_code == 2 and "rig: error: no percentage" in r.output and "empty" in r.output
     r = CliRunner().invoke(main, ["analyze", "grass", str(empty), "--profile", "nosuch"])
     assert r.exit_code == 2 and "no grass profile 'nosuch'" in r.output
+
+
+def test_a_cloud_in_millimetres_says_that_no_point_is_near_the_plant(tmp_path):
+    """It said 'no tray plane: a plane needs at least 3 points, the cloud has 0'."""
+    pts, cols = tray_and_cylinder(np.random.default_rng(1), BASE, RADIUS_M, HEIGHT_M)
+    result = analyze_reconstruction(write_recon(tmp_path / "stack", pts * 1000.0, cols), write=False)
+    assert result.plant.metrics is None
+    assert result.plant.reason.startswith(f"0 of the {len(pts)} points lie within 0.225 m of the plant's base (1.2, 0.7) m")
+    assert "the cloud spans x 980.1..1420, y 480.1..919.9: is it in metres, in the robot's world frame?" in result.plant.reason
+
+
+def test_a_metric_tray_faces_up_whatever_the_cameras_say(tmp_path):
+    """cameras.json of another model (the cameras below the tray) turned the tray's normal down:
+    'no plant: 0 green points above the tray'."""
+    pts, cols = tray_and_cylinder(np.random.default_rng(3), BASE, RADIUS_M, HEIGHT_M)
+    recon = write_recon(tmp_path / "stack", pts, cols)
+    cameras = json.loads((recon / "cameras.json").read_text())
+    for cam in cameras["cameras"]:
+        cam["world_T_cam"][2][3] = -0.5
+    (recon / "cameras.json").write_text(json.dumps(cameras))
+    plant = analyze_reconstruction(recon, write=False, metrics=BARE).plant
+    assert plant.reason is None and plant.segmentation.plane.normal[2] > 0.99
+    assert plant.metrics.height.value == pytest.approx(HEIGHT_M, abs=0.004)
+
+
+def test_a_heap_of_duplicates_with_a_few_far_points_keeps_the_grid_small():
+    """98.5 % of the points at one spot gave a robust extent of 0, a 1e-14 cell and a ValueError
+    ('array is too big') building the grid."""
+    from rig.analysis.metrics import plant_metrics
+
+    pts = np.zeros((1000, 3))
+    pts[:, 2] = 0.1
+    pts[-15:] = np.random.default_rng(0).uniform(0, 1, (15, 3))
+    m = plant_metrics(pts, np.full((1000, 3), 100, np.uint8), "unitless")
+    assert m.height.value == pytest.approx(0.1, abs=0.01) and 0 < m.projected_area.value < 1e-5
