@@ -3,7 +3,8 @@ console summary that goes with a partial or interrupted run.
 
 0: complete. 2: an error (bad input, a fault, nothing produced). 3: done, but partial (images
 skipped, pairs failed, shots unreachable): what was skipped and why is printed on stderr.
-130: interrupted (SIGINT), with what was kept and the command that continues.
+130: interrupted (SIGINT), with what was kept and the command that continues. 141: the reader of
+the standard output went away (`rig ... | head`), as a tool that SIGPIPE ends, with no message.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ OK = 0
 ERROR = 2
 PARTIAL = 3
 INTERRUPTED = 130
+PIPE_CLOSED = 141  # 128 + SIGPIPE, what a shell reports for `git log | head`
 
 
 class Interrupted(click.exceptions.Exit):

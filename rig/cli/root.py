@@ -16,7 +16,7 @@ import sys
 
 import click
 
-from rig.cli.exit_codes import ERROR, INTERRUPTED
+from rig.cli.exit_codes import ERROR, INTERRUPTED, PIPE_CLOSED
 
 logger = logging.getLogger("rig.cli")
 
@@ -64,6 +64,9 @@ class _Group(click.Group):
             click.secho(f"rig: error: {exc}", err=True, fg="red")
             ctx.exit(ERROR)
         except OSError as exc:  # a file or device the system refused (permission, disk full, ...): not a bug
+            if isinstance(exc, BrokenPipeError) and _stdout_closed():
+                _quiet_stdout()
+                ctx.exit(PIPE_CLOSED)
             click.secho(f"rig: error: {exc}", err=True, fg="red")
             ctx.exit(ERROR)
         except KeyboardInterrupt:
@@ -74,6 +77,27 @@ class _Group(click.Group):
                 raise
             click.secho("rig: interrupted (Ctrl-C)", err=True, fg="yellow")
             ctx.exit(INTERRUPTED)
+
+
+def _stdout_closed() -> bool:
+    """Whether the standard output is a pipe whose reader has gone (`rig queue ls | head`), as
+    poll reports it, rather than some other pipe the command wrote to."""
+    import select
+
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poller.poll(0))
+    except (OSError, ValueError, AttributeError):  # no file descriptor (a test runner's buffer)
+        return False
+
+
+def _quiet_stdout() -> None:
+    """Point the standard output at /dev/null, so that the interpreter's last flush of what the
+    reader did not take does not raise again at exit."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
 
 
 def _caused_by_interrupt(exc: BaseException) -> bool:
