@@ -227,14 +227,13 @@ def scan_cmd(bed, plan_name, resume, no_progress, parked, config_file, as_json) 
 
     Exit status 3 when some plants failed (each is listed with its reason), 2 when all did.
     """
-    from rig.jobs.queue import JobQueue
-    from rig.jobs.scan import run_scan
+    from rig.jobs.scan import run_scan, scan_queue
 
     cfg = load_config(config_file)
     with on_interrupt("the scan and its current stack are marked interrupted",
                       f"resume with: rig scan --resume{' --config ' + config_file if config_file else ''}"), \
             StageProgress("scan", enabled=not no_progress and not quiet(), unit="shot") as bar, \
-            JobQueue.for_data_dir(cfg.data_root()) as q:
+            scan_queue(cfg.data_root()) as q:
         record = run_scan(cfg, plan_name, q, bed=bed, resume=resume, progress=bar if bar.enabled else None,
                           assume_parked=parked)
     failed = [p for p in record.plants if p.state != "done"]

@@ -16,7 +16,7 @@ import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
 
-from rig.jobs.errors import QueueError
+from rig.jobs.errors import DamagedDatabase, QueueError
 
 logger = logging.getLogger(__name__)
 
@@ -97,7 +97,8 @@ def connect(path: str | Path) -> sqlite3.Connection:
         conn.execute("PRAGMA foreign_keys = ON")
         _migrate(conn, path)
     except sqlite3.Error as exc:
-        raise QueueError(f"{path}: cannot open the jobs database: {why(exc)}{full_disk(path)}") from None
+        kind = DamagedDatabase if damaged(exc) else QueueError
+        raise kind(f"{path}: cannot open the jobs database: {why(exc)}{full_disk(path)}") from None
     except OSError as exc:
         raise QueueError(f"{path}: cannot create the jobs database: {exc}") from None
     return conn
@@ -147,10 +148,14 @@ def reading(where: str | Path, what: str) -> Iterator[None]:
         raise QueueError(f"{where}: cannot read {what}: {why(exc)}") from None
 
 
+def damaged(exc: sqlite3.Error) -> bool:
+    """Whether SQLite says the file itself is damaged (the primary code of an extended one)."""
+    return ((getattr(exc, "sqlite_errorcode", None) or 0) & 0xFF) in _DAMAGED
+
+
 def why(exc: sqlite3.Error) -> str:
     """SQLite's words, and what to do when they say the file is damaged."""
-    damaged = ((getattr(exc, "sqlite_errorcode", None) or 0) & 0xFF) in _DAMAGED  # the primary code of an extended one
-    return f"{exc}; {DAMAGED_HINT}" if damaged else str(exc)
+    return f"{exc}; {DAMAGED_HINT}" if damaged(exc) else str(exc)
 
 
 def full_disk(path: str | Path) -> str:
@@ -172,3 +177,36 @@ DAMAGED_HINT = "the file is damaged: move it aside with its -wal and -shm files 
 def integrity_check(conn: sqlite3.Connection) -> list[str]:
     """`PRAGMA integrity_check`'s findings (['ok'] when the file is sound)."""
     return [row[0] for row in conn.execute("PRAGMA integrity_check")]
+
+
+def quick_check(path: str | Path) -> str | None:
+    """What `PRAGMA quick_check` finds wrong with the jobs database at `path` (None when sound or
+    absent): a file whose header opens can still hold damaged pages that only a later read meets."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    try:
+        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=BUSY_TIMEOUT_MS / 1000)
+        try:
+            rows = [row[0] for row in conn.execute("PRAGMA quick_check")]
+        finally:
+            conn.close()
+    except sqlite3.Error as exc:
+        return str(exc) if damaged(exc) else None  # a lock or a full disk is no damage: the open says so
+    return None if rows == ["ok"] else "; ".join(rows[:3])
+
+
+def set_aside(path: str | Path, stamp: str) -> Path:
+    """Rename the damaged jobs database at `path`, with its -wal and -shm files, to
+    PATH.damaged-STAMP (kept for a look, never deleted) so that a new one can be made; returns
+    the new name of the database file."""
+    path = Path(path)
+    aside = path.with_name(f"{path.name}.damaged-{stamp}")
+    try:
+        for suffix in ("-wal", "-shm", ""):  # the database file last: no new file meets an old WAL
+            part = path.with_name(path.name + suffix)
+            if part.exists():
+                part.rename(aside.with_name(aside.name + suffix))
+    except OSError as exc:
+        raise QueueError(f"{path}: cannot set the damaged jobs database aside: {exc}") from None
+    return aside

@@ -17,6 +17,11 @@ class QueueError(RuntimeError, JobsError):
     """The queue database cannot be opened, read or written (the message names the file)."""
 
 
+class DamagedDatabase(QueueError):
+    """SQLite says the queue database's file is damaged (SQLITE_CORRUPT, SQLITE_NOTADB): no retry
+    will read it; `rig scan` sets it aside and starts a new one (`rig.jobs.db.set_aside`)."""
+
+
 class NoSuchJob(LookupError, JobsError):
     """No job has the given id."""
 

@@ -11,11 +11,12 @@ the same robot.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import logging
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -30,8 +31,8 @@ from capture.stack import COMPLETE, MANIFEST
 from rig.core.errors import RigError
 from rig.core.ids import check_id
 from rig.devices.config import RigConfig
-from rig.jobs.db import write_transaction
-from rig.jobs.errors import JobsError, ScanError
+from rig.jobs.db import db_path, quick_check, set_aside, write_transaction
+from rig.jobs.errors import DamagedDatabase, JobsError, ScanError
 from rig.jobs.pipeline import enqueue_stack
 from rig.jobs.queue import JobQueue
 from rig.jobs.stacks import stacks_root
@@ -69,11 +70,18 @@ class ScanRecord:
 
 
 class _RigLock:
+    """The rig's scan lock (flock on a file beside the database); re-entrant within a process, as
+    `scan_queue` holds it around the scan that takes it again."""
+
+    _held: set[Path] = set()
+
     def __init__(self, path: Path):
-        self.path = path
+        self.path = Path(path).resolve()
         self.fd: int | None = None
 
     def __enter__(self) -> "_RigLock":
+        if self.path in _RigLock._held:
+            return self
         self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -83,11 +91,40 @@ class _RigLock:
             raise ScanError(f"{self.path}: another scan holds the rig (pid {holder})") from None
         os.ftruncate(self.fd, 0)
         os.pwrite(self.fd, f"{os.getpid()}\n".encode(), 0)
+        _RigLock._held.add(self.path)
         return self
 
     def __exit__(self, *exc: object) -> None:
         if self.fd is not None:
+            _RigLock._held.discard(self.path)
             os.close(self.fd)
+            self.fd = None
+
+
+@contextlib.contextmanager
+def scan_queue(data_dir: Path) -> Iterator[JobQueue]:
+    """The jobs database of `data_dir` for a scan, under the rig's scan lock. A damaged one (SQLite
+    cannot open it, or `quick_check` finds bad pages) would stop every night's capture until
+    someone moved it: it is set aside as jobs.sqlite3.damaged-STAMP (kept, with its -wal and -shm)
+    and a new one is begun, so that the capture goes on; the stacks queued before are on disk, not
+    in the new queue (logged, with how to queue them again)."""
+    data_dir = Path(data_dir)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    with _RigLock(data_dir / LOCK_NAME):
+        path = db_path(data_dir)
+        problem = quick_check(path)
+        try:
+            queue = JobQueue(path) if problem is None else None
+        except DamagedDatabase as exc:
+            problem, queue = str(exc), None
+        if queue is None:
+            aside = set_aside(path, datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ"))
+            logger.error("jobs database %s is damaged (%s): set aside as %s and a new one begun, so that the scan "
+                         "goes on; the stacks queued before are not in the new queue: `rig stack ls` lists them, "
+                         "`rig queue add` queues them again", path, problem, aside)
+            queue = JobQueue(path)
+        with queue:
+            yield queue
 
 
 def get_scan(queue: JobQueue, scan_id: int) -> ScanRecord:

@@ -22,3 +22,22 @@ def tiny_tmpfs(tmp_path):
         pytest.skip("mounting a tmpfs needs root: the injected-ENOSPC test covers the same path")
     yield mnt
     subprocess.run(["umount", "-l", str(mnt)], check=True)
+
+
+@pytest.fixture
+def damage_jobs_database():
+    """`damage(path)`: a jobs database at `path` with 300 queued jobs, checkpointed, then one of its
+    pages overwritten, as an SD card can leave it after a power cut."""
+    from rig.jobs.queue import JobQueue
+
+    def damage(path: Path) -> Path:
+        with JobQueue(path) as q:
+            for k in range(300):
+                q.add("reconstruct", f"stack:{path.parent}/s{k}", {"pad": "x" * 300})
+            q.conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        with open(path, "r+b") as f:
+            f.seek(4096 * 5)
+            f.write(b"\xff" * 4096)
+        return path
+
+    return damage

@@ -195,21 +195,14 @@ def test_a_job_id_beyond_sqlites_integers_is_no_such_job(tmp_path, monkeypatch, 
     assert r.exit_code == 2 and r.output == f"rig: error: {tmp_path / 'jobs.sqlite3'}: no job 99999999999999999999\n", r.output
 
 
-def test_a_damaged_database_is_one_error_naming_the_file_for_every_command(tmp_path, monkeypatch):
+def test_a_damaged_database_is_one_error_naming_the_file_for_every_command(tmp_path, monkeypatch, damage_jobs_database):
     """A page of the file overwritten (an SD card after a power cut): `rig queue show` ended in a
     sqlite3.DatabaseError traceback; every command now says which file is damaged and what to do."""
     from click.testing import CliRunner
 
     from rig.cli import main
 
-    path = tmp_path / "jobs.sqlite3"
-    with JobQueue(path) as q:
-        for k in range(300):
-            q.add("reconstruct", f"stack:{tmp_path}/s{k}", {"pad": "x" * 300})
-        q.conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
-    with open(path, "r+b") as f:
-        f.seek(4096 * 5)
-        f.write(b"\xff" * 4096)
+    path = damage_jobs_database(tmp_path / "jobs.sqlite3")
     (tmp_path / "stacks" / "a").mkdir(parents=True)
     (tmp_path / "stacks" / "a" / "manifest.json").write_text("{}")
     monkeypatch.setenv("RIG_DATA_DIR", str(tmp_path))

@@ -232,3 +232,21 @@ def test_a_winch_alarm_that_loses_the_position_ends_the_scan(bed, monkeypatch, t
         rows = q.conn.execute("SELECT state, reason FROM scan_plants ORDER BY position").fetchall()
     assert [row["state"] for row in rows] == ["failed", "pending", "pending", "pending"], [tuple(r_) for r_ in rows]
     assert "ALARM:1 (hard limit" in rows[0]["reason"]
+
+
+def test_a_damaged_jobs_database_is_set_aside_and_the_night_is_still_captured(bed, damage_jobs_database):
+    """A page of the jobs database overwritten (an SD card after a power cut): every `rig scan`
+    exited 2 and no plant was captured, night after night, until someone moved the file. The scan
+    now keeps the damaged file aside (with its name in the log) and captures and queues into a
+    new one."""
+    rig_file, plan, data = bed
+    path = damage_jobs_database(data / "jobs.sqlite3")
+    r = rig("scan", "--config", str(rig_file), "--plan", str(plan), "--no-progress")
+    assert r.exit_code == 0, r.output
+    (aside,) = data.glob("jobs.sqlite3.damaged-*Z")  # beside its -wal and -shm, if it had them
+    assert aside.stat().st_size > 4096 * 6  # the old file, kept whole
+    assert f"ERROR rig.jobs.scan: jobs database {path} is damaged (" in r.output, r.output  # in the journal
+    assert f"set aside as {aside} and a new one begun" in r.output and "`rig queue add` queues them again" in r.output
+    with JobQueue(path) as q:
+        jobs = q.list()
+    assert len(jobs) == 4 and {j.state for j in jobs} == {"queued"}  # tonight's 4 plants, in the new queue
