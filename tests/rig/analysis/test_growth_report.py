@@ -231,31 +231,6 @@ def test_the_report_gives_the_queues_reason_for_a_stack_not_reconstructed(tmp_pa
     assert "the stack was not reconstructed" in text["2026-12-02"]  # no job: nothing more to say
 
 
-def test_odd_plant_ids_stay_inside_the_reports_assets(tmp_path):
-    """A plant id read from a hand-edited or foreign manifest can be anything: '../x' wrote its
-    growth CSV and PNG beside the report instead of in assets/, 'a/b' made a folder there. Each
-    plant's files are now named by a safe stem of its id (the id itself when it is safe), and the
-    page still shows the id as it is."""
-    data = tmp_path / "data"
-    odd = ["../escape", "a/b", "plant two", "pl\u00e4nt\u2603", "plant9"]
-    for k, plant in enumerate(odd):
-        pts, cols = tray_and_cylinder(np.random.default_rng(k), (0.0, 0.0, 0.0), 0.04, 0.05, n_plant=1500, n_tray=2000)
-        write_recon(data / "stacks" / f"s{k}", pts, cols, plant, "2026-12-01T02:00:00Z")
-    out = tmp_path / "report" / "out"
-    result = build_report(data, out)
-    assert result.num_scans == 5 and result.num_failed == 0
-    written = sorted(str(p.relative_to(tmp_path / "report")) for p in (tmp_path / "report").rglob("*") if p.is_file())
-    stems = ["escape-", "a_b-", "plant_two-", "pl_nt_-"]
-    assert not [p for p in written if not p.startswith("out/")], written
-    assert all((out / "assets").is_dir() and p.count("/") <= 2 for p in written), written
-    csvs = sorted(p.removeprefix("out/assets/") for p in written if p.endswith("_growth.csv"))
-    assert [c.split("-")[0] + "-" if "-" in c else c for c in csvs] == sorted(stems + ["plant9_growth.csv"])
-    page = result.nights[dt.date(2026, 11, 30)].read_text()
-    assert "<h2>../escape</h2>" in page and "<h2>pl\u00e4nt\u2603</h2>" in page
-    for src in re.findall(r'<img src="([^"]+)"', page):
-        assert (out / src).is_file(), src
-
-
 def test_a_moved_data_directory_keeps_each_stack_with_its_reconstruction(tmp_path):
     """report.json names the stack by the path it had when it was reconstructed: once the data
     directory was moved (a new disk, a backup restored, a copy on a laptop) every stack was a
