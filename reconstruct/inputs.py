@@ -168,6 +168,11 @@ def _distinct_files(paths: list[Path]) -> tuple[list[Path], list[tuple[str, str]
     return [p for p in paths if p.name not in gone], dropped
 
 
+def _first_five(names: list[str], sep: str = ", ") -> str:
+    """The first five of `names` joined by `sep`, and " ..." when there are more."""
+    return sep.join(names[:5]) + (" ..." if len(names) > 5 else "")
+
+
 def _with_gps_priors(dataset: Dataset, paths: list[Path], required: bool) -> Dataset:
     """`dataset` with its photos' EXIF GPS as position priors when every readable photo has a fix.
     A file that cannot be read whole (`image_problem`: empty, truncated, no image) is skipped with
@@ -187,16 +192,15 @@ def _with_gps_priors(dataset: Dataset, paths: list[Path], required: bool) -> Dat
     if missing:
         if required:
             raise InputError(f"{dataset.source}: --gps-priors needs EXIF GPS on every photo; "
-                             f"{len(missing)} have none (or no altitude): {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
+                             f"{len(missing)} have none (or no altitude): {_first_five(missing)}")
         if len(missing) < len(readable):  # the model then comes out in its own frame: say so
-            logger.warning("folder %s: %d of %d photos without a usable EXIF GPS position (%s%s): no position priors, "
+            logger.warning("folder %s: %d of %d photos without a usable EXIF GPS position (%s): no position priors, "
                            "the model will not be georeferenced (--gps-priors makes this an error)", dataset.source,
-                           len(missing), len(readable), ", ".join(missing[:5]), " ..." if len(missing) > 5 else "")
+                           len(missing), len(readable), _first_five(missing))
         return dataset
     if bad:
         logger.warning("folder %s: %d unreadable files skipped, the EXIF GPS of the other %d photos used: %s",
-                       dataset.source, len(bad), len(readable), "; ".join(f"{n}: {r}" for n, r in bad[:5])
-                       + (" ..." if len(bad) > 5 else ""))
+                       dataset.source, len(bad), len(readable), _first_five([f"{n}: {r}" for n, r in bad], "; "))
     kept = [v for v in dataset.views if problems[v.name] is None]
     priors = position_priors([fixes[p.name] for p in readable])
     views = tuple(replace(v, prior_world_T_cam=T) for v, T in zip(kept, priors))
