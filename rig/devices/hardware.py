@@ -63,7 +63,7 @@ class RigHardware:
         arm_cfg = self._arm_cfg
         models = self.arm.ping_all()
         logger.info("arm servos found: %s", models)
-        rest = {i: 0.0 for i in self._ids}  # the arm hangs straight down: no joint falls without torque
+        rest = self._rest_rad()
         written = self.arm.configure(
             profile_velocity_rad_s=math.radians(arm_cfg.profile_velocity_deg_s),
             profile_acceleration_rad_s2=math.radians(arm_cfg.profile_acceleration_deg_s2),
@@ -126,9 +126,13 @@ class RigHardware:
         the base back into its parking fixture, so that a power cut before the next capture finds it
         where homing expects it."""
         self._require_winches_back()
-        self._arm_to({i: 0.0 for i in self._ids})
+        self._arm_to(self._rest_rad())
         self._last_base_xyz_m = self.robot.park(self._cable_cfg.max_speed_m_s, self._cable_cfg.max_accel_m_s2)
         logger.info("parked: base at %s m", np.round(self._last_base_xyz_m, 4).tolist())
+
+    def _rest_rad(self) -> dict[int, float]:
+        """The arm's rest pose, every joint at 0: it hangs straight down, so no joint falls without torque."""
+        return {i: 0.0 for i in self._ids}
 
     def _arm_to(self, goals_rad: dict[int, float]) -> None:
         self.arm.set_goal_positions_rad(goals_rad)
