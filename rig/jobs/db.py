@@ -179,20 +179,15 @@ def integrity_check(conn: sqlite3.Connection) -> list[str]:
     return [row[0] for row in conn.execute("PRAGMA integrity_check")]
 
 
-def quick_check(path: str | Path) -> str | None:
-    """What `PRAGMA quick_check` finds wrong with the jobs database at `path` (None when sound or
-    absent): a file whose header opens can still hold damaged pages that only a later read meets."""
-    path = Path(path)
-    if not path.exists():
-        return None
+def quick_check(conn: sqlite3.Connection, where: str | Path) -> str | None:
+    """What `PRAGMA quick_check` finds wrong with the open jobs database (None when sound): a file
+    whose header opens can still hold damaged pages that only a later read meets."""
     try:
-        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=BUSY_TIMEOUT_MS / 1000)
-        try:
-            rows = [row[0] for row in conn.execute("PRAGMA quick_check")]
-        finally:
-            conn.close()
+        rows = [row[0] for row in conn.execute("PRAGMA quick_check")]
     except sqlite3.Error as exc:
-        return str(exc) if damaged(exc) else None  # a lock or a full disk is no damage: the open says so
+        if damaged(exc):
+            return str(exc)
+        raise QueueError(f"{where}: cannot check the jobs database: {why(exc)}") from None
     return None if rows == ["ok"] else "; ".join(rows[:3])
 
 

@@ -112,12 +112,15 @@ def scan_queue(data_dir: Path) -> Iterator[JobQueue]:
     data_dir.mkdir(parents=True, exist_ok=True)
     with _RigLock(data_dir / LOCK_NAME):
         path = db_path(data_dir)
-        problem = quick_check(path)
+        queue: JobQueue | None = None
         try:
-            queue = JobQueue(path) if problem is None else None
+            queue = JobQueue(path)
+            problem = quick_check(queue.conn, path)
         except DamagedDatabase as exc:
-            problem, queue = str(exc), None
-        if queue is None:
+            problem = str(exc)
+        if problem is not None:
+            if queue is not None:
+                queue.close()
             aside = set_aside(path, datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ"))
             logger.error("jobs database %s is damaged (%s): set aside as %s and a new one begun, so that the scan "
                          "goes on; the stacks queued before are not in the new queue: `rig stack ls` lists them, "
