@@ -22,6 +22,7 @@ from rig.analysis.analyze import analyze_reconstruction
 from rig.analysis.errors import AnalysisError
 from rig.analysis.settings import METRIC_NAMES
 from rig.core.errors import RigError
+from rig.core.jsonfile import is_one_of
 
 logger = logging.getLogger(__name__)
 
@@ -100,7 +101,7 @@ def _analysis_of(recon_dir: Path, reanalyse: bool) -> tuple[dict | None, str | N
 
 def _kind(value, kinds: tuple[type, ...], where: str, what: str):
     """`value` when it is None or one of `kinds` (a bool is no number), else ValueError naming `where`."""
-    if value is not None and (not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds)):
+    if value is not None and not is_one_of(value, kinds):
         raise ValueError(f"{where}: expected {what} or null, got {value!r:.60}")
     return value
 
@@ -205,12 +206,12 @@ def find_scans(data_dir: str | Path, night_starts_utc_hour: int = 12, reanalyse:
         if (d / "report.json").is_file() or (d / "points.ply").is_file():
             recons.append(d)
     recon_of_stack: dict[Path, Path] = {}
+    known = stacks.keys() | damaged
     for r in recons:
         inputs = (_read_json(r / "report.json") or {}).get("input")
         source = inputs.get("source") if isinstance(inputs, dict) else None
         named = Path(source).resolve() if isinstance(source, str) and source else None
         parent = r.parent.resolve()
-        known = stacks.keys() | damaged
         # the path report.json recorded, unless it names no stack here and the folder around the
         # reconstruction is one: the data directory was moved since (a new disk, a restored backup)
         stack = named if named in known else parent if parent in known else named or parent
