@@ -21,6 +21,7 @@ import numpy as np
 from capture.errors import StackError
 from capture.stack_header import StackHeader, check_prior_sigmas
 from rig.core.atomic import atomic_write_bytes, atomic_writer, fsync_directory
+from rig.core.jsonfile import is_one_of
 
 logger = logging.getLogger(__name__)
 
@@ -94,7 +95,7 @@ def read_json_file(path: Path, what: str, missing: str, error: type[Exception] =
 
 def _kind(value: Any, kinds: tuple[type, ...], where: str, what: str) -> Any:
     """`value` when it is one of `kinds` (a bool is no int), else a StackError naming `where`."""
-    if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+    if not is_one_of(value, kinds):
         raise StackError(f"{where}: expected {what}, got {value!r}")
     return value
 

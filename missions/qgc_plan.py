@@ -23,6 +23,7 @@ from missions.item_import import ImportedMission
 from missions.items import MissionItem
 from missions.mission_file import ENTRY_LOCATIONS
 from missions.planner import MissionPlan
+from rig.core.jsonfile import is_one_of
 
 PLAN_VERSION, MISSION_VERSION, SURVEY_VERSION, TRANSECT_VERSION, CAMERA_CALC_VERSION = 1, 2, 5, 2, 2
 FENCE_VERSION, RALLY_VERSION = 2, 2
@@ -129,7 +130,7 @@ def _get(obj: Any, key: str, kind: type | tuple[type, ...], where: str, source: 
             return default
         raise MissionFileError(f"{source}: {where}: missing key {key!r}")
     value = obj[key]
-    if not isinstance(value, kind) or (isinstance(value, bool) and bool not in (kind if isinstance(kind, tuple) else (kind,))):
+    if not is_one_of(value, kind):
         raise MissionFileError(f"{source}: {where}.{key}: expected {getattr(kind, '__name__', kind)}, got {value!r}")
     return value
 

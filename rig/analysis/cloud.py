@@ -18,7 +18,7 @@ import numpy as np
 from plyfile import PlyData
 
 from rig.analysis.errors import AnalysisError
-from rig.core.jsonfile import read_json_object
+from rig.core.jsonfile import is_one_of, read_json_object
 from rig.core.arrays import check_array
 
 logger = logging.getLogger(__name__)
@@ -196,7 +196,7 @@ def _field(doc: dict, key: str, kinds: tuple[type, ...], what: str, path: Path):
     """doc[key] (None when absent or null) when it is one of `kinds` (a bool is no int), else an
     AnalysisError naming the file and the key."""
     value = doc.get(key)
-    if value is not None and (not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds)):
+    if value is not None and not is_one_of(value, kinds):
         raise AnalysisError(f"{path}: {key} must be {what}, got {value!r:.60}")
     return value
 
@@ -205,8 +205,7 @@ def _xyz(xyz, where: str) -> tuple[float, float, float] | None:
     """A position (None when absent); AnalysisError `where` (file: key) unless three finite numbers."""
     if xyz is None:
         return None
-    ok = isinstance(xyz, list) and len(xyz) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                          for v in xyz)
+    ok = isinstance(xyz, list) and len(xyz) == 3 and all(is_one_of(v, (int, float)) for v in xyz)
     if not ok or not np.all(np.isfinite(np.asarray(xyz, np.float64))):
         raise AnalysisError(f"{where} must be three finite numbers [x, y, z] in metres, got {xyz!r:.60}")
     return (float(xyz[0]), float(xyz[1]), float(xyz[2]))

@@ -7,6 +7,13 @@ from pathlib import Path
 from typing import Any
 
 
+def is_one_of(value: Any, kinds: type | tuple[type, ...]) -> bool:
+    """Whether the JSON `value` is one of `kinds`, a bool counting as an int only when `bool` is
+    named (Python's True is an int, JSON's true is no number)."""
+    kinds = kinds if isinstance(kinds, tuple) else (kinds,)
+    return isinstance(value, kinds) and (not isinstance(value, bool) or bool in kinds)
+
+
 def read_json_object(path: Path, what: str, error: type[Exception]) -> dict[str, Any]:
     """The JSON object (`what`, for the message) at `path`; `error` naming the file when it cannot
     be read, is not UTF-8 JSON, or is not an object at the top level."""
