@@ -26,6 +26,7 @@ import numpy as np
 from shapely.geometry import Point, Polygon
 
 from missions.items import MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, MissionItem
+from missions.link import mavlink
 
 logger = logging.getLogger(__name__)
 
@@ -40,8 +41,6 @@ ACTION_REPORT_ONLY, ACTION_RTL_OR_LAND, ACTION_LAND, ACTION_SMART_RTL_OR_RTL, AC
 GIVE_UP_DISTANCE_M = 100.0  # further outside than this, ArduCopter lands where it is
 BACKUP_DISTANCE_M = 20.0    # after a breach the altitude and circle fences move this much further out
 CHECK_PERIOD_S = 0.04       # ArduCopter checks its fences at 25 Hz
-# MAVLink FENCE_BREACH, the breach_type of FENCE_STATUS
-FENCE_BREACH_NONE, FENCE_BREACH_MINALT, FENCE_BREACH_MAXALT, FENCE_BREACH_BOUNDARY = 0, 1, 2, 3
 
 
 def fence_names(mask: int) -> str:
@@ -56,10 +55,10 @@ def fence_names(mask: int) -> str:
 def mavlink_breach_type(mask: int) -> int:
     """FENCE_STATUS.breach_type of the breached fences `mask` (a boundary outranks an altitude)."""
     if mask & (FENCE_TYPE_CIRCLE | FENCE_TYPE_POLYGON):
-        return FENCE_BREACH_BOUNDARY
+        return mavlink.FENCE_BREACH_BOUNDARY
     if mask & FENCE_TYPE_ALT_MAX:
-        return FENCE_BREACH_MAXALT
-    return FENCE_BREACH_MINALT if mask & FENCE_TYPE_ALT_MIN else FENCE_BREACH_NONE
+        return mavlink.FENCE_BREACH_MAXALT
+    return mavlink.FENCE_BREACH_MINALT if mask & FENCE_TYPE_ALT_MIN else mavlink.FENCE_BREACH_NONE
 
 
 @dataclass(frozen=True, slots=True)

@@ -8,7 +8,8 @@ import pytest
 from mission_testkit import fence_items
 
 from missions.sim_autopilot import Autopilot, SimVehicleParams
-from missions.sim_fence import (BACKUP_DISTANCE_M, FENCE_BREACH_BOUNDARY, FENCE_BREACH_MAXALT, FENCE_PARAMS,
+from missions.link import mavlink
+from missions.sim_fence import (BACKUP_DISTANCE_M, FENCE_PARAMS,
                                 FENCE_TYPE_ALT_MAX, FENCE_TYPE_CIRCLE, FENCE_TYPE_POLYGON, Fence, FencePolygon,
                                 copter_response, fence_names, mavlink_breach_type, polygons_from_items)
 
@@ -45,13 +46,13 @@ def test_the_altitude_fence_and_its_backup_20_m_higher():
     assert f.check(np.array([0.0, 0.0, 11.0 + BACKUP_DISTANCE_M - 1]), 2.0) == 0
     assert f.check(np.array([0.0, 0.0, 11.0 + BACKUP_DISTANCE_M]), 3.0) == FENCE_TYPE_ALT_MAX
     assert f.breach_count == 2 and f.breach_time_s == 1.0  # the time is that of the first, unbroken breach
-    assert mavlink_breach_type(f.breaches) == FENCE_BREACH_MAXALT
+    assert mavlink_breach_type(f.breaches) == mavlink.FENCE_BREACH_MAXALT
 
 
 def test_the_circle_around_home_and_the_fence_type_mask():
     f = fence(FENCE_RADIUS=4.0, FENCE_TYPE=float(FENCE_TYPE_CIRCLE))
     assert f.check(np.array([0.0, 4.5, 3.0]), 1.0) == FENCE_TYPE_CIRCLE  # the polygon is not configured
-    assert mavlink_breach_type(f.breaches) == FENCE_BREACH_BOUNDARY
+    assert mavlink_breach_type(f.breaches) == mavlink.FENCE_BREACH_BOUNDARY
 
 
 def test_a_disabled_fence_checks_nothing_and_disabling_clears_the_breach():
