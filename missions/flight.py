@@ -86,13 +86,17 @@ class FlightLog:
     fence_breaches: tuple[FenceBreach, ...] = ()
 
     @property
+    def cut_short(self) -> bool:
+        """Whether a breach made the vehicle leave its mission (its response, not a report only)."""
+        return any(b.left_the_mission for b in self.fence_breaches)
+
+    @property
     def incomplete_reason(self) -> str | None:
         """Why this flight is not the planned survey (None when it is, as far as the vehicle said)."""
         if not self.fence_breaches:
             return None
-        cut = any(b.left_the_mission for b in self.fence_breaches)
         return ("; ".join(b.describe() for b in self.fence_breaches)
-                + ("; the survey was cut short: only the photos taken before are here" if cut
+                + ("; the survey was cut short: only the photos taken before are here" if self.cut_short
                    else "; photos may lie outside the fence"))
 
 

@@ -258,7 +258,7 @@ def fly_cmd(mission_file, out, photos, end, flight_timeout, fence_as_is, url, si
     problems = [f"photo {p.name}: no CAMERA_FEEDBACK matched it (not geotagged)" for p in matching.photos_without_feedback]
     problems += [f"trigger image {f.img_idx}: no photo on the card" for f in matching.feedback_without_photo]
     if breaches:
-        cut = "cut short by" if any(b.left_the_mission for b in log.fence_breaches) else "flown through"
+        cut = "cut short by" if log.cut_short else "flown through"
         exit_partial(f"stack {out} is incomplete: the survey was {cut} a geofence breach; its {len(matching.matches)} "
                      "geotagged photos are kept", breaches + problems[:20])
     if problems:
